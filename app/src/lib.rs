@@ -1,0 +1,1 @@
+//! The fvv command line.

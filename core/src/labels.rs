@@ -1,0 +1,205 @@
+//! Material label maps: one byte per texel, the material id (0 = none).
+//!
+//! On disk they are 8-bit PNGs whose value is the id: indexed colour (the
+//! palette index is the id, the palette only a preview) or greyscale. The
+//! reader takes the raw index, never the palette colour.
+
+use std::path::Path;
+
+use thiserror::Error;
+
+/// Why a label map could not be read or written.
+#[derive(Debug, Error)]
+pub enum LabelError {
+    /// The file could not be opened or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The PNG is broken.
+    #[error("{path}: not a readable PNG: {message}")]
+    Decode {
+        /// The file.
+        path: String,
+        /// The decoder's message.
+        message: String,
+    },
+    /// The PNG is not an 8-bit indexed or greyscale image.
+    #[error("{path}: label maps must be 8-bit indexed or greyscale PNGs, found {found}")]
+    Kind {
+        /// The file.
+        path: String,
+        /// The colour type and depth found.
+        found: String,
+    },
+}
+
+/// A label map: material id per texel, row-major, top row first.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LabelMap {
+    /// Width in texels.
+    pub width: u32,
+    /// Height in texels.
+    pub height: u32,
+    /// Material id per texel (0 = none).
+    pub ids: Vec<u8>,
+}
+
+impl LabelMap {
+    /// A map with every texel 0.
+    #[must_use]
+    pub fn new(width: u32, height: u32) -> Self {
+        Self {
+            width,
+            height,
+            ids: vec![0; width as usize * height as usize],
+        }
+    }
+}
+
+/// Preview colour of material `id` in written palettes: a fixed, distinct
+/// colour per id so that files from different runs look alike.
+#[must_use]
+pub fn palette_colour(id: u8) -> [u8; 3] {
+    const BASE: [[u8; 3]; 8] = [
+        [0, 0, 0],
+        [255, 170, 120],
+        [40, 90, 255],
+        [230, 40, 40],
+        [40, 200, 60],
+        [240, 220, 40],
+        [170, 60, 220],
+        [40, 210, 220],
+    ];
+    if let Some(c) = BASE.get(id as usize) {
+        return *c;
+    }
+    // Golden-ratio hue walk for ids beyond the base palette.
+    let h = (id as f32 * 0.618_034).fract() * 6.0;
+    let x = (1.0 - ((h % 2.0) - 1.0).abs()) * 200.0 + 40.0;
+    let (r, g, b) = match h as u32 {
+        0 => (240.0, x, 40.0),
+        1 => (x, 240.0, 40.0),
+        2 => (40.0, 240.0, x),
+        3 => (40.0, x, 240.0),
+        4 => (x, 40.0, 240.0),
+        _ => (240.0, 40.0, x),
+    };
+    [r as u8, g as u8, b as u8]
+}
+
+/// Reads a label map (indexed or greyscale 8-bit PNG).
+pub fn read_label_png(path: &Path) -> Result<LabelMap, LabelError> {
+    let p = path.display().to_string();
+    let file = std::fs::File::open(path).map_err(|source| LabelError::Io {
+        path: p.clone(),
+        source,
+    })?;
+    let mut dec = png::Decoder::new(std::io::BufReader::new(file));
+    // Identity: keep palette indices instead of expanding them to colours.
+    dec.set_transformations(png::Transformations::IDENTITY);
+    let decode = |e: png::DecodingError| LabelError::Decode {
+        path: p.clone(),
+        message: e.to_string(),
+    };
+    let mut reader = dec.read_info().map_err(decode)?;
+    let info = reader.info();
+    let (ct, depth) = (info.color_type, info.bit_depth);
+    if !matches!(ct, png::ColorType::Indexed | png::ColorType::Grayscale)
+        || depth != png::BitDepth::Eight
+    {
+        return Err(LabelError::Kind {
+            path: p,
+            found: format!("{ct:?} at {depth:?} bits"),
+        });
+    }
+    let size = reader
+        .output_buffer_size()
+        .ok_or_else(|| LabelError::Decode {
+            path: p.clone(),
+            message: "image too large".into(),
+        })?;
+    let mut buf = vec![0; size];
+    let out = reader.next_frame(&mut buf).map_err(decode)?;
+    let (w, h) = (out.width, out.height);
+    let mut ids = Vec::with_capacity(w as usize * h as usize);
+    for row in buf.chunks(out.line_size).take(h as usize) {
+        ids.extend_from_slice(&row[..w as usize]);
+    }
+    Ok(LabelMap {
+        width: w,
+        height: h,
+        ids,
+    })
+}
+
+/// Writes a label map as an indexed PNG with the preview palette.
+pub fn write_label_png(path: &Path, map: &LabelMap) -> Result<(), LabelError> {
+    let p = path.display().to_string();
+    let io = |source| LabelError::Io {
+        path: p.clone(),
+        source,
+    };
+    let file = std::fs::File::create(path).map_err(io)?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), map.width, map.height);
+    enc.set_color(png::ColorType::Indexed);
+    enc.set_depth(png::BitDepth::Eight);
+    let max = map.ids.iter().copied().max().unwrap_or(0);
+    let palette: Vec<u8> = (0..=max).flat_map(palette_colour).collect();
+    enc.set_palette(palette);
+    let enc_err = |e: png::EncodingError| LabelError::Decode {
+        path: p.clone(),
+        message: e.to_string(),
+    };
+    let mut w = enc.write_header().map_err(enc_err)?;
+    w.write_image_data(&map.ids).map_err(enc_err)?;
+    w.finish().map_err(enc_err)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn indexed_round_trip_keeps_ids() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("l.png");
+        let mut map = LabelMap::new(5, 3);
+        for (i, v) in map.ids.iter_mut().enumerate() {
+            *v = (i % 7) as u8;
+        }
+        write_label_png(&path, &map).expect("write");
+        assert_eq!(read_label_png(&path).expect("read"), map);
+    }
+
+    #[test]
+    fn greyscale_is_read_as_ids_and_rgb_is_rejected() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let g = dir.path().join("g.png");
+        image::GrayImage::from_raw(2, 1, vec![3, 0])
+            .expect("size")
+            .save(&g)
+            .expect("save");
+        assert_eq!(read_label_png(&g).expect("read").ids, vec![3, 0]);
+        let c = dir.path().join("c.png");
+        image::RgbImage::new(2, 2).save(&c).expect("save");
+        let e = read_label_png(&c).expect_err("rgb");
+        assert!(e.to_string().contains("c.png"), "{e}");
+        let missing = read_label_png(&dir.path().join("none.png")).expect_err("missing");
+        assert!(matches!(missing, LabelError::Io { .. }));
+    }
+
+    #[test]
+    fn palette_colours_are_distinct() {
+        let cols: Vec<_> = (0..=40u8).map(palette_colour).collect();
+        for i in 0..cols.len() {
+            for j in 0..i {
+                assert_ne!(cols[i], cols[j], "{i} {j}");
+            }
+        }
+    }
+}

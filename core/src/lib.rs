@@ -1,0 +1,18 @@
+//! Algorithms and data types of the free-viewpoint video pipeline.
+//!
+//! This crate has no dependencies on egui, eframe or wgpu: everything here is
+//! a function over plain data (images, slices, glam types), usable from the
+//! command line, the editor, tests and benchmarks alike.
+//!
+//! Data flow: [`scene`] reads a capture; [`layers`] turns each frame into
+//! λ texture layers with camera maps; [`render`] blends them into any view
+//! (Eq. 1); [`metrics`] and [`eval`] score renders against held-out views.
+
+pub mod camera;
+pub mod color;
+pub mod labels;
+pub mod mesh;
+pub mod raster;
+pub mod scene;
+pub mod shading;
+pub mod texture;

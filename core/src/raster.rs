@@ -1,0 +1,398 @@
+//! Triangle rasterisation into visibility buffers: per pixel, the nearest
+//! triangle and the perspective-correct barycentric coordinates of the
+//! pixel centre on it.
+//!
+//! One sample per pixel centre, with a top-left fill rule so that shared
+//! edges are covered exactly once. Triangles crossing the camera's near
+//! plane are clipped in camera space, so cameras inside or behind geometry
+//! are well defined. Degenerate and non-finite triangles cover nothing.
+
+use glam::{Vec2, Vec3};
+
+use crate::camera::{Camera, NEAR_PLANE};
+
+/// Marks a pixel that no triangle covers.
+pub const NO_TRI: u32 = u32::MAX;
+
+/// Per-pixel triangle id, barycentrics and depth.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VisBuffer {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Triangle index per pixel, [`NO_TRI`] where empty. Row-major.
+    pub tri: Vec<u32>,
+    /// Barycentric weights of corners 1 and 2 (corner 0 gets the rest).
+    pub bary: Vec<[f32; 2]>,
+    /// Distance along the view axis (camera buffers) or 0 (UV buffers);
+    /// `f32::INFINITY` where empty.
+    pub depth: Vec<f32>,
+}
+
+impl VisBuffer {
+    /// An empty buffer.
+    #[must_use]
+    pub fn new(width: u32, height: u32) -> Self {
+        let n = width as usize * height as usize;
+        Self {
+            width,
+            height,
+            tri: vec![NO_TRI; n],
+            bary: vec![[0.0; 2]; n],
+            depth: vec![f32::INFINITY; n],
+        }
+    }
+
+    /// Full barycentric triple of pixel `i`.
+    #[inline]
+    #[must_use]
+    pub fn bary3(&self, i: usize) -> [f32; 3] {
+        let [b1, b2] = self.bary[i];
+        [1.0 - b1 - b2, b1, b2]
+    }
+
+    /// Number of covered pixels.
+    #[must_use]
+    pub fn covered(&self) -> usize {
+        self.tri.iter().filter(|&&t| t != NO_TRI).count()
+    }
+}
+
+/// Calls `f(x, y, b)` for every pixel centre of a `width`×`height` grid
+/// inside the screen-space triangle `p`, with linear barycentrics `b`.
+/// Pixel (x, y) has its centre at (x + 0.5, y + 0.5).
+pub fn for_each_pixel(
+    p: [Vec2; 3],
+    width: u32,
+    height: u32,
+    mut f: impl FnMut(u32, u32, [f32; 3]),
+) {
+    if !p.iter().all(|q| q.is_finite()) {
+        return;
+    }
+    let edge = |a: Vec2, b: Vec2, q: Vec2| (b.x - a.x) * (q.y - a.y) - (b.y - a.y) * (q.x - a.x);
+    let area = edge(p[0], p[1], p[2]);
+    if area == 0.0 || !area.is_finite() {
+        return;
+    }
+    // Orient so that all three edge functions are positive inside.
+    let (q, flipped) = if area < 0.0 {
+        ([p[0], p[2], p[1]], true)
+    } else {
+        (p, false)
+    };
+    let area = area.abs();
+    let min = q[0].min(q[1]).min(q[2]);
+    let max = q[0].max(q[1]).max(q[2]);
+    let x0 = (min.x - 0.5).ceil().max(0.0) as i64;
+    let y0 = (min.y - 0.5).ceil().max(0.0) as i64;
+    let x1 = ((max.x - 0.5).floor() as i64).min(width as i64 - 1);
+    let y1 = ((max.y - 0.5).floor() as i64).min(height as i64 - 1);
+    if x0 > x1 || y0 > y1 {
+        return;
+    }
+    // Top-left rule: an edge owns the pixels exactly on it if it is walked
+    // in one fixed direction; the neighbour sharing it walks it the other way.
+    let owns = |a: Vec2, b: Vec2| {
+        let d = b - a;
+        d.y > 0.0 || (d.y == 0.0 && d.x < 0.0)
+    };
+    let edges = [(q[1], q[2]), (q[2], q[0]), (q[0], q[1])];
+    let own = edges.map(|(a, b)| owns(a, b));
+    let inv = 1.0 / area;
+    for y in y0..=y1 {
+        let py = y as f32 + 0.5;
+        for x in x0..=x1 {
+            let pt = Vec2::new(x as f32 + 0.5, py);
+            let mut w = [0.0f32; 3];
+            let mut inside = true;
+            for k in 0..3 {
+                let (a, b) = edges[k];
+                let e = edge(a, b, pt);
+                if e < 0.0 || (e == 0.0 && !own[k]) {
+                    inside = false;
+                    break;
+                }
+                w[k] = e * inv;
+            }
+            if inside {
+                let b = if flipped { [w[0], w[2], w[1]] } else { w };
+                f(x as u32, y as u32, b);
+            }
+        }
+    }
+}
+
+/// One corner of a (possibly clipped) triangle: camera-space position and
+/// its barycentric coordinates on the original triangle.
+#[derive(Clone, Copy)]
+struct ClipVert {
+    pc: Vec3,
+    bary: Vec3,
+}
+
+/// Clips a triangle to the half space z ≤ -NEAR_PLANE (in front of the camera).
+fn clip_near(tri: [ClipVert; 3]) -> Vec<ClipVert> {
+    let inside = |v: &ClipVert| v.pc.z <= -NEAR_PLANE;
+    let mut out = Vec::with_capacity(4);
+    for i in 0..3 {
+        let a = tri[i];
+        let b = tri[(i + 1) % 3];
+        if inside(&a) {
+            out.push(a);
+        }
+        if inside(&a) != inside(&b) {
+            let t = (-NEAR_PLANE - a.pc.z) / (b.pc.z - a.pc.z);
+            out.push(ClipVert {
+                pc: a.pc.lerp(b.pc, t),
+                bary: a.bary.lerp(b.bary, t),
+            });
+        }
+    }
+    out
+}
+
+/// Rasterises a mesh into `cam`: nearest surface per pixel centre.
+#[must_use]
+pub fn rasterize_camera(cam: &Camera, positions: &[Vec3], tris: &[[u32; 3]]) -> VisBuffer {
+    let mut buf = VisBuffer::new(cam.width, cam.height);
+    let pcs: Vec<Vec3> = positions.iter().map(|&p| cam.to_camera(p)).collect();
+    for (ti, t) in tris.iter().enumerate() {
+        let Some(v) = t
+            .iter()
+            .map(|&i| pcs.get(i as usize).copied())
+            .collect::<Option<Vec<_>>>()
+        else {
+            continue;
+        };
+        if v.iter().all(|p| p.z > -NEAR_PLANE) || !v.iter().all(|p| p.is_finite()) {
+            continue;
+        }
+        let corners = [
+            ClipVert {
+                pc: v[0],
+                bary: Vec3::X,
+            },
+            ClipVert {
+                pc: v[1],
+                bary: Vec3::Y,
+            },
+            ClipVert {
+                pc: v[2],
+                bary: Vec3::Z,
+            },
+        ];
+        let poly = if v.iter().all(|p| p.z <= -NEAR_PLANE) {
+            corners.to_vec()
+        } else {
+            clip_near(corners)
+        };
+        for k in 1..poly.len().saturating_sub(1) {
+            let sub = [poly[0], poly[k], poly[k + 1]];
+            let screen = sub.map(|c| {
+                let (u, v) = cam.camera_to_pixel(c.pc);
+                Vec2::new(u, v)
+            });
+            let inv_w = sub.map(|c| 1.0 / -c.pc.z);
+            let w = buf.width as usize;
+            for_each_pixel(screen, buf.width, buf.height, |x, y, b| {
+                // Perspective-correct interpolation: attributes over w are linear on screen.
+                let s = b[0] * inv_w[0] + b[1] * inv_w[1] + b[2] * inv_w[2];
+                if s <= 0.0 {
+                    return;
+                }
+                let depth = 1.0 / s;
+                let i = y as usize * w + x as usize;
+                if depth < buf.depth[i] {
+                    let bary = (sub[0].bary * (b[0] * inv_w[0])
+                        + sub[1].bary * (b[1] * inv_w[1])
+                        + sub[2].bary * (b[2] * inv_w[2]))
+                        * depth;
+                    buf.depth[i] = depth;
+                    buf.tri[i] = ti as u32;
+                    buf.bary[i] = [bary.y, bary.z];
+                }
+            });
+        }
+    }
+    buf
+}
+
+/// Screen position of a texture coordinate in a `width`×`height` texel grid
+/// (texel (i, j) has its centre at uv = ((j + 0.5) / W, 1 − (i + 0.5) / H)).
+#[inline]
+#[must_use]
+pub fn uv_to_texel(uv: Vec2, width: u32, height: u32) -> Vec2 {
+    Vec2::new(uv.x * width as f32, (1.0 - uv.y) * height as f32)
+}
+
+/// Rasterises the texture-space triangles: per texel centre, the triangle
+/// that contains it (the last one wins where charts overlap).
+#[must_use]
+pub fn rasterize_uv(uvs: &[Vec2], tri_uvs: &[[u32; 3]], width: u32, height: u32) -> VisBuffer {
+    let mut buf = VisBuffer::new(width, height);
+    for (ti, t) in tri_uvs.iter().enumerate() {
+        let Some(p) = t
+            .iter()
+            .map(|&i| uvs.get(i as usize).copied())
+            .collect::<Option<Vec<_>>>()
+        else {
+            continue;
+        };
+        let screen = [p[0], p[1], p[2]].map(|uv| uv_to_texel(uv, width, height));
+        let w = width as usize;
+        for_each_pixel(screen, width, height, |x, y, b| {
+            let i = y as usize * w + x as usize;
+            buf.tri[i] = ti as u32;
+            buf.bary[i] = [b[1], b[2]];
+            buf.depth[i] = 0.0;
+        });
+    }
+    buf
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::Mat4;
+    use proptest::prelude::*;
+
+    #[test]
+    fn shared_edges_are_covered_once() {
+        // Two triangles splitting an 8x8 square along its diagonal.
+        let mut count = vec![0u8; 64];
+        let a = Vec2::new(0.0, 0.0);
+        let b = Vec2::new(8.0, 0.0);
+        let c = Vec2::new(8.0, 8.0);
+        let d = Vec2::new(0.0, 8.0);
+        for tri in [[a, b, c], [a, c, d]] {
+            for_each_pixel(tri, 8, 8, |x, y, bary| {
+                count[(y * 8 + x) as usize] += 1;
+                assert!((bary.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+            });
+        }
+        assert!(count.iter().all(|&c| c == 1), "{count:?}");
+    }
+
+    #[test]
+    fn barycentrics_reproduce_the_pixel_centre() {
+        let p = [
+            Vec2::new(0.3, 0.2),
+            Vec2::new(7.7, 1.1),
+            Vec2::new(2.5, 6.9),
+        ];
+        let mut n = 0;
+        for_each_pixel(p, 8, 8, |x, y, b| {
+            let q = p[0] * b[0] + p[1] * b[1] + p[2] * b[2];
+            assert!((q - Vec2::new(x as f32 + 0.5, y as f32 + 0.5)).length() < 1e-4);
+            n += 1;
+        });
+        assert!(n > 10);
+    }
+
+    fn camera() -> Camera {
+        Camera::new(
+            "c",
+            32,
+            32,
+            32.0,
+            32.0,
+            16.0,
+            16.0,
+            Mat4::from_translation(Vec3::new(0.0, 0.0, 2.0)),
+        )
+        .expect("valid")
+    }
+
+    #[test]
+    fn nearer_triangle_wins_and_bary_is_perspective_correct() {
+        let cam = camera();
+        // A tilted triangle: perspective-correct bary must map back to a point on it.
+        let pos = vec![
+            Vec3::new(-1.0, -1.0, 0.0),
+            Vec3::new(1.0, -1.0, -1.0),
+            Vec3::new(0.0, 1.0, 0.5),
+            Vec3::new(-0.5, -0.5, 1.0),
+            Vec3::new(0.5, -0.5, 1.0),
+            Vec3::new(0.0, 0.5, 1.0),
+        ];
+        let vb = rasterize_camera(&cam, &pos, &[[0, 1, 2], [3, 4, 5]]);
+        let centre = (16 * 32 + 16) as usize;
+        assert_eq!(vb.tri[centre], 1, "front triangle covers the centre");
+        for i in 0..vb.tri.len() {
+            if vb.tri[i] == 0 {
+                let b = vb.bary3(i);
+                let p = pos[0] * b[0] + pos[1] * b[1] + pos[2] * b[2];
+                let (u, v, d) = cam.project(p).expect("in front");
+                let (x, y) = ((i % 32) as f32 + 0.5, (i / 32) as f32 + 0.5);
+                assert!(
+                    (u - x).abs() < 1e-3 && (v - y).abs() < 1e-3,
+                    "{u},{v} vs {x},{y}"
+                );
+                assert!((d - vb.depth[i]).abs() < 1e-4);
+            }
+        }
+    }
+
+    #[test]
+    fn triangle_through_the_camera_is_clipped() {
+        let cam = camera();
+        // Crosses the camera plane at z = 2: one corner far behind the camera.
+        let pos = vec![
+            Vec3::new(-1.0, -0.2, 0.0),
+            Vec3::new(1.0, -0.2, 0.0),
+            Vec3::new(0.0, 0.2, 10.0),
+        ];
+        let vb = rasterize_camera(&cam, &pos, &[[0, 1, 2]]);
+        assert!(vb.covered() > 0);
+        assert!(
+            vb.depth
+                .iter()
+                .all(|d| d.is_infinite() || (*d >= NEAR_PLANE && d.is_finite()))
+        );
+        // Fully behind: nothing.
+        let behind: Vec<Vec3> = pos.iter().map(|p| Vec3::new(p.x, p.y, 5.0)).collect();
+        assert_eq!(rasterize_camera(&cam, &behind, &[[0, 1, 2]]).covered(), 0);
+    }
+
+    #[test]
+    fn uv_raster_matches_texel_convention() {
+        // One triangle covering the lower-left half of uv space (v up).
+        let uvs = [
+            Vec2::new(0.0, 0.0),
+            Vec2::new(1.0, 0.0),
+            Vec2::new(0.0, 1.0),
+        ];
+        let vb = rasterize_uv(&uvs, &[[0, 1, 2]], 4, 4);
+        // Texel (row 3, col 0) is uv (0.125, 0.125): inside. Row 0, col 3 is (0.875, 0.875): outside.
+        assert_eq!(vb.tri[12], 0);
+        assert_eq!(vb.tri[3], NO_TRI);
+    }
+
+    proptest! {
+        #[test]
+        fn any_finite_triangle_gives_finite_output(
+            c in prop::array::uniform9(-5.0f32..5.0),
+            eye in prop::array::uniform3(-3.0f32..3.0),
+        ) {
+            let cam = Camera::look_at("p", 16, 16, 1.0, Vec3::from_array(eye), Vec3::ZERO);
+            prop_assume!(cam.is_ok());
+            let cam = cam.expect("checked");
+            let pos = vec![
+                Vec3::new(c[0], c[1], c[2]),
+                Vec3::new(c[3], c[4], c[5]),
+                Vec3::new(c[6], c[7], c[8]),
+            ];
+            let vb = rasterize_camera(&cam, &pos, &[[0, 1, 2], [0, 0, 1]]);
+            for i in 0..vb.tri.len() {
+                if vb.tri[i] != NO_TRI {
+                    prop_assert_eq!(vb.tri[i], 0, "degenerate triangle covered a pixel");
+                    prop_assert!(vb.depth[i].is_finite() && vb.depth[i] > 0.0);
+                    let b = vb.bary3(i);
+                    prop_assert!(b.iter().all(|v| v.is_finite() && *v > -1e-3 && *v < 1.0 + 1e-3), "{:?}", b);
+                }
+            }
+        }
+    }
+}
