@@ -1,1 +1,8 @@
-//! The fvv command line.
+//! The `fvv` application: the command line now, the studio editor later.
+//!
+//! Rule: this crate may depend on every other crate of the workspace; no
+//! crate depends on it. Algorithms live in `fvv-core`; this crate parses
+//! arguments, shows progress and formats reports.
+
+pub mod bench;
+pub mod cli;

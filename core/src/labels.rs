@@ -12,12 +12,12 @@ use thiserror::Error;
 #[derive(Debug, Error)]
 pub enum LabelError {
     /// The file could not be opened or written.
-    #[error("{path}: {source}")]
+    #[error("{path}: {cause}")]
     Io {
         /// The file.
         path: String,
         /// The cause.
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// The PNG is broken.
     #[error("{path}: not a readable PNG: {message}")]
@@ -94,9 +94,9 @@ pub fn palette_colour(id: u8) -> [u8; 3] {
 /// Reads a label map (indexed or greyscale 8-bit PNG).
 pub fn read_label_png(path: &Path) -> Result<LabelMap, LabelError> {
     let p = path.display().to_string();
-    let file = std::fs::File::open(path).map_err(|source| LabelError::Io {
+    let file = std::fs::File::open(path).map_err(|cause| LabelError::Io {
         path: p.clone(),
-        source,
+        cause,
     })?;
     let mut dec = png::Decoder::new(std::io::BufReader::new(file));
     // Identity: keep palette indices instead of expanding them to colours.
@@ -139,9 +139,9 @@ pub fn read_label_png(path: &Path) -> Result<LabelMap, LabelError> {
 /// Writes a label map as an indexed PNG with the preview palette.
 pub fn write_label_png(path: &Path, map: &LabelMap) -> Result<(), LabelError> {
     let p = path.display().to_string();
-    let io = |source| LabelError::Io {
+    let io = |cause| LabelError::Io {
         path: p.clone(),
-        source,
+        cause,
     };
     let file = std::fs::File::create(path).map_err(io)?;
     let mut enc = png::Encoder::new(std::io::BufWriter::new(file), map.width, map.height);

@@ -10,9 +10,14 @@
 
 pub mod camera;
 pub mod color;
+pub mod eval;
 pub mod labels;
+pub mod layer_files;
+pub mod layers;
 pub mod mesh;
+pub mod metrics;
 pub mod raster;
+pub mod render;
 pub mod scene;
 pub mod shading;
 pub mod texture;

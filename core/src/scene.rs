@@ -27,20 +27,20 @@ pub const VERSION: u32 = 1;
 #[derive(Debug, Error)]
 pub enum SceneError {
     /// A file is missing or unreadable.
-    #[error("{path}: {source}")]
+    #[error("{path}: {cause}")]
     Io {
         /// The file.
         path: PathBuf,
         /// The cause.
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// `scene.json` is not valid JSON or lacks required fields.
-    #[error("{path}: {source}")]
+    #[error("{path}: {cause}")]
     Json {
         /// The file.
         path: PathBuf,
         /// The parser's message, with line and column.
-        source: serde_json::Error,
+        cause: serde_json::Error,
     },
     /// `scene.json` parsed but its content is inconsistent.
     #[error("{path}: {message}")]
@@ -51,22 +51,22 @@ pub enum SceneError {
         message: String,
     },
     /// A camera's intrinsics or pose are unusable.
-    #[error("{path}: camera `{name}`: {source}")]
+    #[error("{path}: camera `{name}`: {cause}")]
     Camera {
         /// The file.
         path: PathBuf,
         /// The camera's name.
         name: String,
         /// The cause.
-        source: CameraError,
+        cause: CameraError,
     },
     /// A mesh file is malformed or its topology differs from frame 0.
-    #[error("{path}: {source}")]
+    #[error("{path}: {cause}")]
     Mesh {
         /// The file.
         path: PathBuf,
         /// The cause.
-        source: MeshError,
+        cause: MeshError,
     },
     /// An image is unreadable or has the wrong size.
     #[error("{path}: {message}")]
@@ -263,16 +263,20 @@ pub struct Scene {
 }
 
 fn read_file(path: &Path) -> Result<Vec<u8>, SceneError> {
-    std::fs::read(path).map_err(|source| SceneError::Io {
+    std::fs::read(path).map_err(|cause| SceneError::Io {
         path: path.to_path_buf(),
-        source,
+        cause,
     })
 }
 
 impl Scene {
     /// Opens a scene from its folder or its `scene.json`.
     pub fn open(path: &Path) -> Result<Self, SceneError> {
-        let json = if path.is_dir() {
+        // A folder, or anything not named *.json, means the scene.json inside it.
+        let is_json = path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("json"));
+        let json = if path.is_dir() || !is_json {
             path.join("scene.json")
         } else {
             path.to_path_buf()
@@ -290,9 +294,9 @@ impl Scene {
             format: Option<String>,
             version: Option<u32>,
         }
-        let header: Header = serde_json::from_slice(&bytes).map_err(|source| SceneError::Json {
+        let header: Header = serde_json::from_slice(&bytes).map_err(|cause| SceneError::Json {
             path: json.clone(),
-            source,
+            cause,
         })?;
         if header.format.as_deref() != Some(FORMAT) {
             return Err(invalid(format!(
@@ -309,11 +313,10 @@ impl Scene {
             }
             None => return Err(invalid("missing `version`".into())),
         }
-        let file: SceneFile =
-            serde_json::from_slice(&bytes).map_err(|source| SceneError::Json {
-                path: json.clone(),
-                source,
-            })?;
+        let file: SceneFile = serde_json::from_slice(&bytes).map_err(|cause| SceneError::Json {
+            path: json.clone(),
+            cause,
+        })?;
         if file.frames == 0 {
             return Err(invalid("`frames` is 0".into()));
         }
@@ -343,10 +346,10 @@ impl Scene {
             if cameras.iter().any(|c: &Camera| c.name == d.name) {
                 return Err(invalid(format!("camera `{}` is listed twice", d.name)));
             }
-            cameras.push(d.to_camera().map_err(|source| SceneError::Camera {
+            cameras.push(d.to_camera().map_err(|cause| SceneError::Camera {
                 path: json.clone(),
                 name: d.name.clone(),
-                source,
+                cause,
             })?);
         }
         let mut capture = Vec::with_capacity(file.capture_cameras.len());
@@ -387,11 +390,10 @@ impl Scene {
         };
         let mesh_path = scene.mesh_path(0)?;
         let text = read_file(&mesh_path)?;
-        let obj =
-            parse_obj(&String::from_utf8_lossy(&text)).map_err(|source| SceneError::Mesh {
-                path: mesh_path,
-                source,
-            })?;
+        let obj = parse_obj(&String::from_utf8_lossy(&text)).map_err(|cause| SceneError::Mesh {
+            path: mesh_path,
+            cause,
+        })?;
         scene.topology = Arc::new(obj.topology);
         Ok(scene)
     }
@@ -441,14 +443,13 @@ impl Scene {
     pub fn load_positions(&self, frame: usize) -> Result<Vec<Vec3>, SceneError> {
         let path = self.mesh_path(frame)?;
         let text = read_file(&path)?;
-        let obj =
-            parse_obj(&String::from_utf8_lossy(&text)).map_err(|source| SceneError::Mesh {
-                path: path.clone(),
-                source,
-            })?;
+        let obj = parse_obj(&String::from_utf8_lossy(&text)).map_err(|cause| SceneError::Mesh {
+            path: path.clone(),
+            cause,
+        })?;
         self.topology
             .check_same(&obj.topology)
-            .map_err(|source| SceneError::Mesh { path, source })?;
+            .map_err(|cause| SceneError::Mesh { path, cause })?;
         Ok(obj.positions)
     }
 

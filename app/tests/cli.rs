@@ -1,0 +1,181 @@
+//! The command line as scripts use it: subcommands, exit codes, `--json`
+//! fields, and clear errors on bad input.
+
+use std::path::Path;
+use std::process::Command;
+
+fn fvv(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_fvv"))
+        .args(args)
+        .output()
+        .expect("fvv runs");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn sample(dir: &Path, extra: &[&str]) {
+    let d = dir.to_str().expect("utf8 path");
+    let mut args = vec![
+        "sample",
+        d,
+        "--frames",
+        "3",
+        "--image-size",
+        "160",
+        "--uv-size",
+        "256",
+    ];
+    args.extend_from_slice(extra);
+    let (ok, _, err) = fvv(&args);
+    assert!(ok, "sample failed: {err}");
+}
+
+#[test]
+fn eval_json_carries_the_contract_fields() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let scene = tmp.path().join("s");
+    sample(&scene, &[]);
+    let (ok, out, err) = fvv(&[
+        "eval",
+        scene.to_str().expect("utf8"),
+        "--json",
+        "--uv-size",
+        "256",
+        "--frame-step",
+        "2",
+    ]);
+    assert!(ok, "eval failed: {err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("stdout is one JSON object");
+    let cap = v["capture"]["psnr_avg"].as_f64().expect("capture.psnr_avg");
+    let held = v["heldout"]["psnr_avg"].as_f64().expect("heldout.psnr_avg");
+    assert!(cap > 20.0 && cap < 100.0, "{cap}");
+    assert!(held > 15.0 && held <= cap + 1.0, "{held} vs {cap}");
+    let layers = v["layers"].as_u64().expect("layers");
+    assert!((1..=4).contains(&layers));
+    let table = v["per_layers"].as_array().expect("per_layers");
+    assert_eq!(table.len(), 4);
+    for (i, row) in table.iter().enumerate() {
+        assert_eq!(row["layers"].as_u64(), Some(i as u64 + 1));
+        assert!(row["heldout"]["psnr_avg"].as_f64().is_some());
+    }
+    assert!(v["best_camera"]["capture"]["psnr_avg"].as_f64().is_some());
+    assert_eq!(
+        v["frames"].as_array().map(Vec::len),
+        Some(2),
+        "frames 0 and 2"
+    );
+    assert_eq!(v["capture"]["per_frame"].as_array().map(Vec::len), Some(2));
+}
+
+#[test]
+fn layers_then_render_from_files() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let scene = tmp.path().join("s");
+    sample(&scene, &[]);
+    let s = scene.to_str().expect("utf8");
+    let out = tmp.path().join("layers");
+    let o = out.to_str().expect("utf8");
+    let (ok, stdout, err) = fvv(&[
+        "layers",
+        s,
+        "--out",
+        o,
+        "--layers",
+        "2",
+        "--uv-size",
+        "256",
+        "--json",
+    ]);
+    assert!(ok, "layers failed: {err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("json");
+    assert_eq!(v["layers"].as_u64(), Some(2));
+    assert!(out.join("layers.json").exists());
+    for f in 0..3 {
+        for k in 0..2 {
+            let p = out.join(format!("frame_{f:04}/layer_{k}.png"));
+            let img = image::open(&p).expect("layer png").to_rgba8();
+            assert_eq!(img.dimensions(), (256, 256));
+            assert!(
+                img.pixels().all(|p| p.0[3] <= 8),
+                "camera map names one of 8 cameras"
+            );
+            assert!(
+                img.pixels().filter(|p| p.0[3] != 0).count() > 1000,
+                "{}",
+                p.display()
+            );
+        }
+    }
+    let png = tmp.path().join("r.png");
+    let (ok, stdout, err) = fvv(&[
+        "render",
+        s,
+        "--layers-dir",
+        o,
+        "--frame",
+        "1",
+        "--camera",
+        "nov_03",
+        "--out",
+        png.to_str().expect("utf8"),
+    ]);
+    assert!(ok, "render failed: {err}");
+    assert!(stdout.contains("PSNR"), "{stdout}");
+    let img = image::open(&png).expect("render png").to_rgba8();
+    assert_eq!(img.dimensions(), (160, 160));
+    assert!(img.pixels().filter(|p| p.0[3] == 255).count() > 500);
+    // Free viewpoint at the default 800x600.
+    let (ok, _, err) = fvv(&[
+        "render",
+        s,
+        "--layers-dir",
+        o,
+        "--eye",
+        "2,1.5,2",
+        "--target",
+        "0,0.9,0",
+        "--out",
+        png.to_str().expect("utf8"),
+    ]);
+    assert!(ok, "free render failed: {err}");
+    assert_eq!(
+        image::open(&png).expect("png").to_rgba8().dimensions(),
+        (800, 600)
+    );
+}
+
+#[test]
+fn bad_input_gives_clear_errors() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let (ok, _, err) = fvv(&["eval", tmp.path().join("missing").to_str().expect("utf8")]);
+    assert!(!ok);
+    assert!(err.contains("scene.json"), "{err}");
+    let scene = tmp.path().join("s");
+    sample(&scene, &[]);
+    let s = scene.to_str().expect("utf8");
+    let (ok, _, err) = fvv(&["render", s, "--camera", "nope", "--out", "x.png"]);
+    assert!(
+        !ok && err.contains("no camera `nope`") && err.contains("cap_00"),
+        "{err}"
+    );
+    let (ok, _, err) = fvv(&["layers", s, "--out", "x", "--layers", "0"]);
+    assert!(!ok && err.contains("auto"), "{err}");
+    // A frame whose mesh lost a face names the file and the difference.
+    let obj = scene.join("meshes/frame_0002.obj");
+    let text = std::fs::read_to_string(&obj).expect("obj");
+    let cut: String = text
+        .lines()
+        .filter(|l| !l.starts_with("f "))
+        .chain(text.lines().filter(|l| l.starts_with("f ")).skip(1))
+        .collect::<Vec<_>>()
+        .join("\n");
+    std::fs::write(&obj, cut).expect("write");
+    let (ok, _, err) = fvv(&["eval", s, "--uv-size", "64"]);
+    assert!(
+        !ok && err.contains("frame_0002.obj") && err.contains("face count"),
+        "{err}"
+    );
+}

@@ -1,0 +1,377 @@
+//! End-to-end evaluation of a capture: build the layers of each frame,
+//! render every capture and held-out camera from them, and score the
+//! renders against the photographs (PSNR over the figure, see
+//! [`crate::metrics`]).
+//!
+//! Per frame and camera group, the errors of all the group's views are
+//! pooled into one PSNR; the report gives avg, max and min over frames (as
+//! the method's Table 3), the same for λ = 1..λ_max (Table 1) and for the
+//! best-camera baseline (Fig. 3), and the λ chosen by the held-out rule.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use rayon::prelude::*;
+use serde::Serialize;
+use thiserror::Error;
+
+use crate::layers::{LayerError, LayerParams, LayerStack, UvAtlas, build_layers};
+use crate::metrics::{ErrorSum, MaskParams, MetricError, masked_error};
+use crate::render::{BlendMode, RenderError, RenderParams, ViewGeometry, render_view};
+use crate::scene::{Scene, SceneError};
+use crate::texture::LinearImage;
+
+/// Why an evaluation stopped.
+#[derive(Debug, Error)]
+pub enum EvalError {
+    /// A scene file could not be read.
+    #[error(transparent)]
+    Scene(#[from] SceneError),
+    /// Layer building failed.
+    #[error(transparent)]
+    Layers(#[from] LayerError),
+    /// Rendering failed.
+    #[error(transparent)]
+    Render(#[from] RenderError),
+    /// Images could not be compared.
+    #[error(transparent)]
+    Metric(#[from] MetricError),
+    /// Parameters make no sense.
+    #[error("{0}")]
+    Params(String),
+    /// The caller cancelled.
+    #[error("cancelled")]
+    Cancelled,
+}
+
+/// Parameters of [`evaluate`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalParams {
+    /// Largest λ evaluated; the table covers 1..=layers_max.
+    pub layers_max: usize,
+    /// UV texture size of the layers.
+    pub uv_size: u32,
+    /// Gutter width around UV charts in texels.
+    pub gutter: u32,
+    /// Layer building parameters (its `layers` is replaced by `layers_max`).
+    pub layer: LayerParams,
+    /// k and γ of Eq. 1 (its `layers` and `mode` are set per row).
+    pub render: RenderParams,
+    /// Foreground mask of the PSNR.
+    pub mask: MaskParams,
+    /// Evaluate every `frame_step`-th frame.
+    pub frame_step: usize,
+    /// Stop after this many evaluated frames (all if `None`).
+    pub max_frames: Option<usize>,
+    /// The auto rule keeps adding a layer while it raises held-out PSNR by
+    /// at least this much (dB).
+    pub auto_min_gain_db: f64,
+}
+
+impl Default for EvalParams {
+    fn default() -> Self {
+        Self {
+            layers_max: 4,
+            uv_size: 1024,
+            gutter: 8,
+            layer: LayerParams::default(),
+            render: RenderParams::default(),
+            mask: MaskParams::default(),
+            frame_step: 1,
+            max_frames: None,
+            auto_min_gain_db: 0.05,
+        }
+    }
+}
+
+/// PSNR of one camera group over the evaluated frames.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GroupStats {
+    /// Mean over frames of the per-frame pooled PSNR (dB).
+    pub psnr_avg: f64,
+    /// Best frame.
+    pub psnr_max: f64,
+    /// Worst frame.
+    pub psnr_min: f64,
+    /// Per evaluated frame, in the order of [`EvalReport::frames`].
+    pub per_frame: Vec<f64>,
+}
+
+impl GroupStats {
+    fn from_frames(per_frame: Vec<f64>) -> Option<Self> {
+        if per_frame.is_empty() {
+            return None;
+        }
+        let avg = per_frame.iter().sum::<f64>() / per_frame.len() as f64;
+        let max = per_frame.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let min = per_frame.iter().copied().fold(f64::INFINITY, f64::min);
+        Some(Self {
+            psnr_avg: avg,
+            psnr_max: max,
+            psnr_min: min,
+            per_frame,
+        })
+    }
+}
+
+/// Capture and held-out statistics of one rendering setup.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GroupPair {
+    /// Capture cameras (their own photographs are in the layers).
+    pub capture: Option<GroupStats>,
+    /// Held-out cameras (never used to build layers).
+    pub heldout: Option<GroupStats>,
+}
+
+/// One row of the λ table.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LayerRow {
+    /// λ.
+    pub layers: usize,
+    /// Scores with the first λ layers.
+    #[serde(flatten)]
+    pub scores: GroupPair,
+}
+
+/// Wall-clock costs measured during the run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Timing {
+    /// Mean layer build time per frame (ms), images already decoded.
+    pub layers_ms_per_frame: f64,
+    /// Mean shading time per rendered view (ms), rasterisation excluded.
+    pub render_ms_per_view: f64,
+    /// Whole run (s).
+    pub total_s: f64,
+}
+
+/// Everything `fvv eval` reports.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EvalReport {
+    /// Frame indices evaluated.
+    pub frames: Vec<usize>,
+    /// UV size of the layers.
+    pub uv_size: u32,
+    /// k of Eq. 1.
+    pub k: usize,
+    /// γ of Eq. 1.
+    pub gamma: f32,
+    /// λ chosen by the auto rule.
+    pub layers: usize,
+    /// Largest λ evaluated.
+    pub layers_max: usize,
+    /// How `layers` was chosen.
+    pub layers_rule: String,
+    /// Scores at the chosen λ.
+    #[serde(flatten)]
+    pub chosen: GroupPair,
+    /// The λ table, λ = 1..=layers_max.
+    pub per_layers: Vec<LayerRow>,
+    /// Best camera only (top layer), the baseline.
+    pub best_camera: GroupPair,
+    /// Mean share of texels holding data in each layer, relative to layer 0.
+    pub layer_fill: Vec<f32>,
+    /// How the foreground was masked.
+    pub mask: String,
+    /// Costs.
+    pub timing: Timing,
+}
+
+/// The frames an evaluation visits.
+#[must_use]
+pub fn frame_list(frames: usize, step: usize, max: Option<usize>) -> Vec<usize> {
+    (0..frames)
+        .step_by(step.max(1))
+        .take(max.unwrap_or(usize::MAX))
+        .collect()
+}
+
+/// The auto rule: the smallest λ after which one more layer gains less
+/// than `min_gain` dB. `psnr[i]` is the score with i + 1 layers.
+#[must_use]
+pub fn choose_layers(psnr: &[f64], min_gain: f64) -> usize {
+    for i in 0..psnr.len().saturating_sub(1) {
+        if psnr[i + 1] - psnr[i] < min_gain {
+            return i + 1;
+        }
+    }
+    psnr.len().max(1)
+}
+
+/// Errors of one frame: `[setup][camera]`, setups being λ = 1..=max then best camera.
+type FrameErrors = Vec<Vec<ErrorSum>>;
+
+/// Runs the evaluation. `progress(done, total)` is called after each frame;
+/// setting `cancel` stops at the next frame.
+pub fn evaluate(
+    scene: &Scene,
+    params: &EvalParams,
+    progress: &(dyn Fn(usize, usize) + Sync),
+    cancel: &AtomicBool,
+) -> Result<EvalReport, EvalError> {
+    let start = Instant::now();
+    if params.layers_max == 0 {
+        return Err(EvalError::Params("layers_max must be at least 1".into()));
+    }
+    let frames = frame_list(scene.frames(), params.frame_step, params.max_frames);
+    let atlas = UvAtlas::new(&scene.topology, params.uv_size, params.gutter)?;
+    let cams: Vec<_> = scene
+        .capture
+        .iter()
+        .map(|&i| scene.cameras[i].clone())
+        .collect();
+    let lp = LayerParams {
+        layers: params.layers_max.min(cams.len()),
+        ..params.layer.clone()
+    };
+    let nsetups = lp.layers + 1;
+    let views: Vec<usize> = scene
+        .capture
+        .iter()
+        .chain(&scene.heldout)
+        .copied()
+        .collect();
+    let mut per_frame: Vec<FrameErrors> = Vec::with_capacity(frames.len());
+    let mut layer_ms = 0.0;
+    let mut render_ms = 0.0;
+    let mut renders = 0usize;
+    let mut fill = vec![0.0f32; lp.layers];
+    for (n, &f) in frames.iter().enumerate() {
+        if cancel.load(Ordering::Relaxed) {
+            return Err(EvalError::Cancelled);
+        }
+        let positions = scene.load_positions(f)?;
+        let images: Vec<LinearImage> = views
+            .par_iter()
+            .map(|&c| scene.load_image(c, f))
+            .collect::<Result<_, _>>()?;
+        let t = Instant::now();
+        let stack: LayerStack = build_layers(
+            &atlas,
+            &scene.topology,
+            &positions,
+            &cams,
+            &images[..cams.len()],
+            &lp,
+        )?;
+        layer_ms += t.elapsed().as_secs_f64() * 1e3;
+        for (a, b) in fill.iter_mut().zip(stack.fill_ratio()) {
+            *a += b;
+        }
+        let mut errors: FrameErrors = vec![Vec::with_capacity(views.len()); nsetups];
+        for (vi, &c) in views.iter().enumerate() {
+            let geom = ViewGeometry::new(&scene.cameras[c], &scene.topology, &positions)?;
+            for (s, errs) in errors.iter_mut().enumerate() {
+                let rp = if s < lp.layers {
+                    RenderParams {
+                        layers: s + 1,
+                        mode: BlendMode::Blend,
+                        ..params.render.clone()
+                    }
+                } else {
+                    RenderParams {
+                        mode: BlendMode::BestCamera,
+                        ..params.render.clone()
+                    }
+                };
+                let t = Instant::now();
+                let img = render_view(&geom, &stack, &cams, &rp)?;
+                render_ms += t.elapsed().as_secs_f64() * 1e3;
+                renders += 1;
+                errs.push(masked_error(&images[vi], &img, &params.mask)?);
+            }
+        }
+        per_frame.push(errors);
+        progress(n + 1, frames.len());
+    }
+
+    let ncap = cams.len();
+    let group = |setup: usize, range: std::ops::Range<usize>| -> Option<GroupStats> {
+        if range.is_empty() {
+            return None;
+        }
+        let psnrs: Vec<f64> = per_frame
+            .iter()
+            .filter_map(|fe| {
+                let mut e = ErrorSum::default();
+                for v in &fe[setup][range.clone()] {
+                    e.add(*v);
+                }
+                e.psnr()
+            })
+            .collect();
+        GroupStats::from_frames(psnrs)
+    };
+    let pair = |s: usize| GroupPair {
+        capture: group(s, 0..ncap),
+        heldout: group(s, ncap..views.len()),
+    };
+    let per_layers: Vec<LayerRow> = (0..lp.layers)
+        .map(|s| LayerRow {
+            layers: s + 1,
+            scores: pair(s),
+        })
+        .collect();
+    let (criterion, scores): (&str, Vec<f64>) = if scene.heldout.is_empty() {
+        (
+            "capture",
+            per_layers
+                .iter()
+                .map(|r| r.scores.capture.as_ref().map_or(0.0, |g| g.psnr_avg))
+                .collect(),
+        )
+    } else {
+        (
+            "held-out",
+            per_layers
+                .iter()
+                .map(|r| r.scores.heldout.as_ref().map_or(0.0, |g| g.psnr_avg))
+                .collect(),
+        )
+    };
+    let chosen_layers = choose_layers(&scores, params.auto_min_gain_db);
+    let nf = frames.len().max(1) as f32;
+    Ok(EvalReport {
+        uv_size: params.uv_size,
+        k: params.render.k,
+        gamma: params.render.gamma,
+        layers: chosen_layers,
+        layers_max: lp.layers,
+        layers_rule: format!(
+            "smallest λ after which one more layer raises mean {criterion} PSNR by less than {} dB",
+            params.auto_min_gain_db
+        ),
+        chosen: per_layers[chosen_layers - 1].scores.clone(),
+        best_camera: pair(lp.layers),
+        per_layers,
+        layer_fill: fill.into_iter().map(|v| v / nf).collect(),
+        mask: format!(
+            "pixels where the photograph's alpha or the render's coverage is at least {}; both over black, 8-bit sRGB, peak 1, mean over RGB",
+            params.mask.threshold
+        ),
+        timing: Timing {
+            layers_ms_per_frame: layer_ms / frames.len().max(1) as f64,
+            render_ms_per_view: render_ms / renders.max(1) as f64,
+            total_s: start.elapsed().as_secs_f64(),
+        },
+        frames,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn auto_rule_stops_when_gain_is_small() {
+        assert_eq!(choose_layers(&[30.0, 31.0, 31.02, 31.5], 0.05), 2);
+        assert_eq!(choose_layers(&[30.0, 31.0, 32.0], 0.05), 3);
+        assert_eq!(choose_layers(&[30.0, 29.0], 0.05), 1);
+        assert_eq!(choose_layers(&[], 0.05), 1);
+    }
+
+    #[test]
+    fn frame_lists() {
+        assert_eq!(frame_list(10, 3, None), vec![0, 3, 6, 9]);
+        assert_eq!(frame_list(10, 0, Some(2)), vec![0, 1]);
+    }
+}

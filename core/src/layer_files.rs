@@ -1,0 +1,235 @@
+//! Layer stacks on disk: `<dir>/layers.json` describes the set, and
+//! `<dir>/frame_NNNN/layer_K.png` holds layer K of frame NNNN as an RGBA8
+//! PNG (sRGB colour, camera map in alpha: 0 = no data, else the index + 1
+//! of the camera in `layers.json`'s `cameras`). PNG keeps the camera map
+//! exact, which lossy texture codecs would not.
+
+use std::path::{Path, PathBuf};
+
+use image::RgbaImage;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::layers::LayerStack;
+
+/// The format name in `layers.json`.
+pub const FORMAT: &str = "fvv-layers";
+/// The newest version this build writes and reads.
+pub const VERSION: u32 = 1;
+
+/// Why layer files could not be read or written.
+#[derive(Debug, Error)]
+pub enum LayerFileError {
+    /// File system error.
+    #[error("{path}: {cause}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        cause: std::io::Error,
+    },
+    /// `layers.json` is malformed.
+    #[error("{path}: {message}")]
+    Manifest {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// A layer image is unreadable or inconsistent.
+    #[error("{path}: {message}")]
+    Image {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// `layers.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LayersManifest {
+    /// Always `"fvv-layers"`.
+    pub format: String,
+    /// Format version.
+    pub version: u32,
+    /// The scene the layers were built from, as given on the command line.
+    pub scene: String,
+    /// λ: layers per frame.
+    pub layers: usize,
+    /// Texture size (square).
+    pub uv_size: u32,
+    /// Capture cameras in camera-map order (alpha k names `cameras[k-1]`).
+    pub cameras: Vec<String>,
+    /// Frames present.
+    pub frames: Vec<usize>,
+}
+
+/// Folder of one frame's layers.
+#[must_use]
+pub fn frame_dir(dir: &Path, frame: usize) -> PathBuf {
+    dir.join(format!("frame_{frame:04}"))
+}
+
+/// Path of layer `k` of `frame`.
+#[must_use]
+pub fn layer_path(dir: &Path, frame: usize, k: usize) -> PathBuf {
+    frame_dir(dir, frame).join(format!("layer_{k}.png"))
+}
+
+/// Writes `layers.json` atomically (temporary file, then rename).
+pub fn write_manifest(dir: &Path, m: &LayersManifest) -> Result<(), LayerFileError> {
+    let path = dir.join("layers.json");
+    let io = |cause| LayerFileError::Io {
+        path: path.clone(),
+        cause,
+    };
+    std::fs::create_dir_all(dir).map_err(io)?;
+    let tmp = dir.join("layers.json.tmp");
+    let text = serde_json::to_string_pretty(m).map_err(|e| LayerFileError::Manifest {
+        path: path.clone(),
+        message: e.to_string(),
+    })?;
+    std::fs::write(&tmp, text).map_err(io)?;
+    std::fs::rename(&tmp, &path).map_err(io)
+}
+
+/// Reads and checks `layers.json`.
+pub fn read_manifest(dir: &Path) -> Result<LayersManifest, LayerFileError> {
+    let path = dir.join("layers.json");
+    let bytes = std::fs::read(&path).map_err(|cause| LayerFileError::Io {
+        path: path.clone(),
+        cause,
+    })?;
+    let bad = |message: String| LayerFileError::Manifest {
+        path: path.clone(),
+        message,
+    };
+    let m: LayersManifest = serde_json::from_slice(&bytes).map_err(|e| bad(e.to_string()))?;
+    if m.format != FORMAT {
+        return Err(bad(format!(
+            "`format` is {:?}, expected \"{FORMAT}\"",
+            m.format
+        )));
+    }
+    if m.version != VERSION {
+        return Err(bad(format!(
+            "version {} is not supported (this build reads {VERSION})",
+            m.version
+        )));
+    }
+    if m.layers == 0 || m.cameras.is_empty() || m.cameras.len() > 254 {
+        return Err(bad(format!(
+            "{} layers of {} cameras",
+            m.layers,
+            m.cameras.len()
+        )));
+    }
+    Ok(m)
+}
+
+/// Writes one frame's stack as PNGs.
+pub fn write_stack(dir: &Path, frame: usize, stack: &LayerStack) -> Result<(), LayerFileError> {
+    let fd = frame_dir(dir, frame);
+    std::fs::create_dir_all(&fd).map_err(|cause| LayerFileError::Io {
+        path: fd.clone(),
+        cause,
+    })?;
+    for (k, layer) in stack.layers.iter().enumerate() {
+        let path = layer_path(dir, frame, k);
+        layer.save(&path).map_err(|e| LayerFileError::Image {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
+    }
+    Ok(())
+}
+
+/// Reads one frame's stack, checking sizes and camera maps against the manifest.
+pub fn read_stack(
+    dir: &Path,
+    frame: usize,
+    m: &LayersManifest,
+) -> Result<LayerStack, LayerFileError> {
+    let mut layers: Vec<RgbaImage> = Vec::with_capacity(m.layers);
+    for k in 0..m.layers {
+        let path = layer_path(dir, frame, k);
+        let bad = |message: String| LayerFileError::Image {
+            path: path.clone(),
+            message,
+        };
+        let img = image::open(&path).map_err(|e| bad(e.to_string()))?;
+        if img.width() != m.uv_size || img.height() != m.uv_size {
+            return Err(bad(format!(
+                "{}x{}, expected {}²",
+                img.width(),
+                img.height(),
+                m.uv_size
+            )));
+        }
+        let img = img.to_rgba8();
+        if let Some(px) = img.pixels().find(|p| p.0[3] as usize > m.cameras.len()) {
+            return Err(bad(format!(
+                "camera map value {} but only {} cameras",
+                px.0[3],
+                m.cameras.len()
+            )));
+        }
+        layers.push(img);
+    }
+    Ok(LayerStack {
+        size: m.uv_size,
+        cameras: m.cameras.len(),
+        layers,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stack_round_trips() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let mut a = RgbaImage::new(4, 4);
+        a.put_pixel(1, 2, image::Rgba([10, 20, 30, 2]));
+        let stack = LayerStack {
+            size: 4,
+            cameras: 2,
+            layers: vec![a.clone(), RgbaImage::new(4, 4)],
+        };
+        let m = LayersManifest {
+            format: FORMAT.into(),
+            version: VERSION,
+            scene: "s".into(),
+            layers: 2,
+            uv_size: 4,
+            cameras: vec!["a".into(), "b".into()],
+            frames: vec![3],
+        };
+        write_manifest(dir.path(), &m).expect("manifest");
+        write_stack(dir.path(), 3, &stack).expect("stack");
+        let back = read_manifest(dir.path()).expect("read");
+        assert_eq!(back, m);
+        assert_eq!(read_stack(dir.path(), 3, &back).expect("read"), stack);
+        // One camera fewer than the maps name: rejected with the file named.
+        let short = LayersManifest {
+            cameras: vec!["a".into()],
+            ..m
+        };
+        let e = read_stack(dir.path(), 3, &short).expect_err("camera map out of range");
+        assert!(e.to_string().contains("layer_0.png"), "{e}");
+    }
+
+    #[test]
+    fn newer_version_is_refused() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        std::fs::write(
+            dir.path().join("layers.json"),
+            r#"{"format":"fvv-layers","version":9,"scene":"","layers":1,"uv_size":4,"cameras":["a"],"frames":[]}"#,
+        )
+        .expect("write");
+        let e = read_manifest(dir.path()).expect_err("newer");
+        assert!(e.to_string().contains("version 9"), "{e}");
+    }
+}

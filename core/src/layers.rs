@@ -1,0 +1,594 @@
+//! Layered view-dependent texture maps (LFVVR): per frame, λ texture layers
+//! in UV space where layer i holds, per texel, the colour seen by the i-th
+//! best capture camera, with that camera in the alpha channel (the camera
+//! map: 0 = no data, else capture-camera index + 1).
+//!
+//! Cameras are scored per texel by `v_c · (N·D_c)`: visibility from a depth
+//! test against the camera's own depth map, times the cosine between the
+//! surface normal and the direction to the camera.
+//!
+//! The UV rasterisation ([`UvAtlas`]) depends only on the topology, so it is
+//! built once per sequence and reused for every frame.
+
+use glam::{Vec3, Vec4};
+use image::RgbaImage;
+use rayon::prelude::*;
+use thiserror::Error;
+
+use crate::camera::Camera;
+use crate::color;
+use crate::mesh::{Topology, vertex_normals};
+use crate::raster::{NO_TRI, VisBuffer, rasterize_camera, rasterize_uv};
+use crate::texture::{LinearImage, taps};
+
+/// Largest number of layers a stack may hold.
+pub const MAX_LAYERS: usize = 8;
+/// Largest number of capture cameras a camera map can name (alpha 1..=255).
+pub const MAX_CAMERAS: usize = 254;
+
+/// Why layers could not be built.
+#[derive(Debug, Error, PartialEq)]
+pub enum LayerError {
+    /// λ outside 1..=MAX_LAYERS.
+    #[error("layer count {0} must be between 1 and {MAX_LAYERS}")]
+    BadLayerCount(usize),
+    /// Too many or no cameras.
+    #[error("{0} capture cameras: need between 1 and {MAX_CAMERAS}")]
+    BadCameraCount(usize),
+    /// Images and cameras disagree.
+    #[error("camera `{name}` is {cw}x{ch} but its image is {iw}x{ih}")]
+    ImageSize {
+        /// Camera name.
+        name: String,
+        /// Camera width.
+        cw: u32,
+        /// Camera height.
+        ch: u32,
+        /// Image width.
+        iw: u32,
+        /// Image height.
+        ih: u32,
+    },
+    /// Positions do not match the topology.
+    #[error("{got} vertex positions for a topology of {want}")]
+    VertexCount {
+        /// Positions given.
+        got: usize,
+        /// Positions expected.
+        want: usize,
+    },
+    /// The atlas was built for another size or topology.
+    #[error("UV atlas does not match this topology")]
+    AtlasMismatch,
+    /// Texture size zero or too large.
+    #[error("UV size {0} must be between 1 and 16384")]
+    BadUvSize(u32),
+}
+
+/// Parameters of [`build_layers`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct LayerParams {
+    /// Number of layers λ to keep (the method uses 4 for 8 cameras).
+    pub layers: usize,
+    /// Depth-test tolerance as a fraction of the distance to the camera:
+    /// absorbs depth-map quantisation without letting the back of a thin
+    /// part (an arm, a few cm thick) pass as visible.
+    pub depth_bias_rel: f32,
+    /// Depth-test tolerance in pixel footprints times the tangent of the
+    /// viewing angle: a tilted surface changes depth by that much between
+    /// the texel's point and the neighbouring pixel centres it is tested at.
+    pub depth_bias_slope: f32,
+    /// Largest tangent of the viewing angle used in the slope term, so
+    /// grazing views do not get an unbounded tolerance.
+    pub max_slope: f32,
+    /// Smallest `N·D` for a camera to count: grazing views smear texture.
+    pub min_cos: f32,
+    /// Smallest share of the bilinear footprint that must pass the depth
+    /// test and lie on the figure (image alpha) for a sample to count.
+    pub min_coverage: f32,
+    /// Score cameras by |N·D| instead of N·D, so a camera seeing an open
+    /// sheet (a wing, a cloak) from behind still textures it. On a closed
+    /// surface the depth test already rejects cameras behind it.
+    pub two_sided: bool,
+}
+
+impl Default for LayerParams {
+    fn default() -> Self {
+        Self {
+            layers: 4,
+            depth_bias_rel: 0.004,
+            depth_bias_slope: 1.5,
+            max_slope: 4.0,
+            min_cos: 0.05,
+            min_coverage: 0.5,
+            two_sided: true,
+        }
+    }
+}
+
+/// Texel-to-surface map of a topology at one texture size, with the gutter
+/// plan that fills texels around the charts.
+#[derive(Debug, Clone)]
+pub struct UvAtlas {
+    /// Texture width and height in texels.
+    pub size: u32,
+    /// Texels whose centre lies in a triangle.
+    pub texels: VisBuffer,
+    /// Indices of covered texels, in row order.
+    pub covered: Vec<u32>,
+    /// Gutter fill: (destination texel, source covered texel), nearest first.
+    pub gutter: Vec<(u32, u32)>,
+    tri_count: usize,
+}
+
+impl UvAtlas {
+    /// Rasterises the charts at `size`² and plans a gutter of `gutter_width`
+    /// texels (8-connected distance) around them.
+    pub fn new(topo: &Topology, size: u32, gutter_width: u32) -> Result<Self, LayerError> {
+        if size == 0 || size > 16384 {
+            return Err(LayerError::BadUvSize(size));
+        }
+        let texels = rasterize_uv(&topo.uvs, &topo.tri_uvs, size, size);
+        let covered: Vec<u32> = (0..texels.tri.len() as u32)
+            .filter(|&i| texels.tri[i as usize] != NO_TRI)
+            .collect();
+        let gutter = plan_gutter(&texels.tri, size, gutter_width);
+        Ok(Self {
+            size,
+            texels,
+            covered,
+            gutter,
+            tri_count: topo.tris.len(),
+        })
+    }
+}
+
+/// Breadth-first rings around covered texels: each gutter texel copies the
+/// source of the neighbour that reached it first.
+fn plan_gutter(tri: &[u32], size: u32, width: u32) -> Vec<(u32, u32)> {
+    let n = size as usize;
+    let mut src: Vec<u32> = (0..tri.len() as u32)
+        .map(|i| {
+            if tri[i as usize] != NO_TRI {
+                i
+            } else {
+                u32::MAX
+            }
+        })
+        .collect();
+    let mut frontier: Vec<u32> = (0..tri.len() as u32)
+        .filter(|&i| tri[i as usize] != NO_TRI)
+        .collect();
+    let mut out = Vec::new();
+    for _ in 0..width {
+        let mut next = Vec::new();
+        for &i in &frontier {
+            let (x, y) = ((i as usize % n) as i64, (i as usize / n) as i64);
+            for (dx, dy) in [
+                (1, 0),
+                (-1, 0),
+                (0, 1),
+                (0, -1),
+                (1, 1),
+                (1, -1),
+                (-1, 1),
+                (-1, -1),
+            ] {
+                let (nx, ny) = (x + dx, y + dy);
+                if nx < 0 || ny < 0 || nx >= n as i64 || ny >= n as i64 {
+                    continue;
+                }
+                let j = ny as usize * n + nx as usize;
+                if src[j] == u32::MAX {
+                    src[j] = src[i as usize];
+                    out.push((j as u32, src[j]));
+                    next.push(j as u32);
+                }
+            }
+        }
+        if next.is_empty() {
+            break;
+        }
+        frontier = next;
+    }
+    out
+}
+
+/// λ texture layers of one frame: RGBA8, sRGB colour, camera map in alpha.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LayerStack {
+    /// Texture size in texels (square).
+    pub size: u32,
+    /// Number of capture cameras the camera maps refer to.
+    pub cameras: usize,
+    /// Layer 0 holds the best camera per texel, layer 1 the second best, …
+    pub layers: Vec<RgbaImage>,
+}
+
+impl LayerStack {
+    /// Share of covered-or-gutter texels that hold data in each layer.
+    #[must_use]
+    pub fn fill_ratio(&self) -> Vec<f32> {
+        let base = self
+            .layers
+            .first()
+            .map(|l| l.pixels().filter(|p| p.0[3] != 0).count())
+            .unwrap_or(0);
+        self.layers
+            .iter()
+            .map(|l| {
+                let n = l.pixels().filter(|p| p.0[3] != 0).count();
+                if base == 0 {
+                    0.0
+                } else {
+                    n as f32 / base as f32
+                }
+            })
+            .collect()
+    }
+
+    /// The first `n` layers (all of them if `n` is larger).
+    #[must_use]
+    pub fn truncated(&self, n: usize) -> LayerStack {
+        LayerStack {
+            size: self.size,
+            cameras: self.cameras,
+            layers: self.layers.iter().take(n.max(1)).cloned().collect(),
+        }
+    }
+}
+
+/// One camera's sample at a texel.
+#[derive(Clone, Copy)]
+struct Candidate {
+    score: f32,
+    camera: u8,
+    rgb: Vec3,
+}
+
+struct CamCtx<'a> {
+    cam: &'a Camera,
+    centre: Vec3,
+    depth: Vec<f32>,
+    image: &'a LinearImage,
+}
+
+/// Builds λ layers for one frame. `cameras` and `images` are the capture
+/// cameras in camera-map order; `positions` the frame's vertices.
+pub fn build_layers(
+    atlas: &UvAtlas,
+    topo: &Topology,
+    positions: &[Vec3],
+    cameras: &[Camera],
+    images: &[LinearImage],
+    params: &LayerParams,
+) -> Result<LayerStack, LayerError> {
+    if params.layers == 0 || params.layers > MAX_LAYERS {
+        return Err(LayerError::BadLayerCount(params.layers));
+    }
+    if cameras.is_empty() || cameras.len() > MAX_CAMERAS || images.len() != cameras.len() {
+        return Err(LayerError::BadCameraCount(cameras.len()));
+    }
+    if positions.len() != topo.vertex_count {
+        return Err(LayerError::VertexCount {
+            got: positions.len(),
+            want: topo.vertex_count,
+        });
+    }
+    if atlas.tri_count != topo.tris.len() {
+        return Err(LayerError::AtlasMismatch);
+    }
+    for (c, img) in cameras.iter().zip(images) {
+        if c.width != img.width || c.height != img.height {
+            return Err(LayerError::ImageSize {
+                name: c.name.clone(),
+                cw: c.width,
+                ch: c.height,
+                iw: img.width,
+                ih: img.height,
+            });
+        }
+    }
+    let normals = vertex_normals(positions, &topo.tris);
+    let ctx: Vec<CamCtx> = cameras
+        .par_iter()
+        .zip(images)
+        .map(|(cam, image)| CamCtx {
+            cam,
+            centre: cam.centre(),
+            depth: rasterize_camera(cam, positions, &topo.tris).depth,
+            image,
+        })
+        .collect();
+
+    let size = atlas.size as usize;
+    let nl = params.layers;
+    // Layer-major output: texel i of layer l at out[l][i].
+    let mut out: Vec<Vec<[u8; 4]>> = vec![vec![[0; 4]; size * size]; nl];
+    // Work in row chunks so each thread writes its own rows of every layer.
+    let rows_per_chunk = 16usize;
+    let chunk = rows_per_chunk * size;
+    let mut results: Vec<Vec<(u32, [[u8; 4]; MAX_LAYERS])>> = atlas
+        .covered
+        .par_chunks(chunk)
+        .map(|texels| {
+            let mut cands: Vec<Candidate> = Vec::with_capacity(ctx.len());
+            texels
+                .iter()
+                .map(|&ti| {
+                    let i = ti as usize;
+                    let t = atlas.texels.tri[i] as usize;
+                    let b = atlas.texels.bary3(i);
+                    let tri = topo.tris[t];
+                    let p = positions[tri[0] as usize] * b[0]
+                        + positions[tri[1] as usize] * b[1]
+                        + positions[tri[2] as usize] * b[2];
+                    let n = (normals[tri[0] as usize] * b[0]
+                        + normals[tri[1] as usize] * b[1]
+                        + normals[tri[2] as usize] * b[2])
+                        .normalize_or_zero();
+                    cands.clear();
+                    for (ci, c) in ctx.iter().enumerate() {
+                        if let Some(rgb) =
+                            sample_camera(c, p, n, params).map(|(s, rgb)| Candidate {
+                                score: s,
+                                camera: ci as u8 + 1,
+                                rgb,
+                            })
+                        {
+                            cands.push(rgb);
+                        }
+                    }
+                    // Best score first; ties go to the lower camera index so output is deterministic.
+                    cands.sort_by(|a, b| b.score.total_cmp(&a.score).then(a.camera.cmp(&b.camera)));
+                    let mut px = [[0u8; 4]; MAX_LAYERS];
+                    for (l, c) in cands.iter().take(nl).enumerate() {
+                        px[l] = [
+                            color::encode_u8(c.rgb.x),
+                            color::encode_u8(c.rgb.y),
+                            color::encode_u8(c.rgb.z),
+                            c.camera,
+                        ];
+                    }
+                    (ti, px)
+                })
+                .collect()
+        })
+        .collect();
+    for part in results.drain(..) {
+        for (ti, px) in part {
+            for (l, layer) in out.iter_mut().enumerate() {
+                layer[ti as usize] = px[l];
+            }
+        }
+    }
+    for layer in &mut out {
+        for &(dst, src) in &atlas.gutter {
+            layer[dst as usize] = layer[src as usize];
+        }
+    }
+    let layers = out
+        .into_iter()
+        .map(|l| {
+            let raw: Vec<u8> = l.into_iter().flatten().collect();
+            RgbaImage::from_raw(atlas.size, atlas.size, raw)
+                .unwrap_or_else(|| RgbaImage::new(atlas.size, atlas.size))
+        })
+        .collect();
+    Ok(LayerStack {
+        size: atlas.size,
+        cameras: cameras.len(),
+        layers,
+    })
+}
+
+/// Score and linear colour of camera `c` at surface point `p` with normal
+/// `n`, or `None` if it does not see the point well enough.
+#[inline]
+fn sample_camera(c: &CamCtx, p: Vec3, n: Vec3, params: &LayerParams) -> Option<(f32, Vec3)> {
+    let d = (c.centre - p).normalize_or_zero();
+    let cos = if params.two_sided {
+        n.dot(d).abs()
+    } else {
+        n.dot(d)
+    };
+    if cos.is_nan() || cos <= params.min_cos {
+        return None;
+    }
+    let (u, v, depth) = c.cam.project(p)?;
+    let tp = taps(c.cam.width, c.cam.height, u, v)?;
+    let tan = ((1.0 - cos * cos).max(0.0).sqrt() / cos).min(params.max_slope);
+    let footprint = depth / c.cam.fx;
+    let bias = params.depth_bias_rel * depth + params.depth_bias_slope * footprint * tan;
+    let mut acc = Vec4::ZERO;
+    let mut pass = 0.0;
+    for (idx, w) in tp {
+        // An occluder is a surface nearer than this point by more than the bias.
+        if c.depth[idx] >= depth - bias {
+            acc += c.image.data[idx] * w;
+            pass += w;
+        }
+    }
+    if pass < params.min_coverage || acc.w < params.min_coverage * pass || acc.w <= 0.0 {
+        return None;
+    }
+    Some((cos, acc.truncate() / acc.w))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::parse_obj;
+    use proptest::prelude::*;
+
+    /// A unit quad in the z=0 plane facing +Z, UV mapped onto the middle of the atlas.
+    fn quad() -> (Topology, Vec<Vec3>) {
+        let obj = parse_obj(
+            "v -0.5 -0.5 0\nv 0.5 -0.5 0\nv 0.5 0.5 0\nv -0.5 0.5 0\n\
+             vt 0.25 0.25\nvt 0.75 0.25\nvt 0.75 0.75\nvt 0.25 0.75\n\
+             f 1/1 2/2 3/3\nf 1/1 3/3 4/4\n",
+        )
+        .expect("valid");
+        (obj.topology, obj.positions)
+    }
+
+    fn flat_image(cam: &Camera, rgb: Vec3) -> LinearImage {
+        let mut img = LinearImage::new(cam.width, cam.height);
+        img.data.fill(rgb.extend(1.0));
+        img
+    }
+
+    #[test]
+    fn best_camera_first_and_back_cameras_excluded() {
+        let (topo, pos) = quad();
+        let front = Camera::look_at("front", 64, 64, 0.9, Vec3::new(0.0, 0.0, 2.0), Vec3::ZERO)
+            .expect("cam");
+        let oblique =
+            Camera::look_at("obl", 64, 64, 0.9, Vec3::new(1.6, 0.0, 1.2), Vec3::ZERO).expect("cam");
+        let back = Camera::look_at("back", 64, 64, 0.9, Vec3::new(0.0, 0.0, -2.0), Vec3::ZERO)
+            .expect("cam");
+        let cams = vec![oblique.clone(), back.clone(), front.clone()];
+        let imgs = vec![
+            flat_image(&oblique, Vec3::new(0.0, 1.0, 0.0)),
+            flat_image(&back, Vec3::new(0.0, 0.0, 1.0)),
+            flat_image(&front, Vec3::new(1.0, 0.0, 0.0)),
+        ];
+        let atlas = UvAtlas::new(&topo, 32, 4).expect("atlas");
+        let one_sided = LayerParams {
+            layers: 3,
+            two_sided: false,
+            ..Default::default()
+        };
+        let stack = build_layers(&atlas, &topo, &pos, &cams, &imgs, &one_sided).expect("layers");
+        let centre = stack.layers[0].get_pixel(16, 16).0;
+        assert_eq!(centre, [255, 0, 0, 3], "front camera (index 2) is best");
+        assert_eq!(stack.layers[1].get_pixel(16, 16).0, [0, 255, 0, 1]);
+        assert_eq!(
+            stack.layers[2].get_pixel(16, 16).0[3],
+            0,
+            "back camera sees nothing"
+        );
+        // Outside the charts and the gutter: no data.
+        assert_eq!(stack.layers[0].get_pixel(0, 0).0[3], 0);
+        // Gutter: just outside the chart edge, copied from inside.
+        assert_eq!(stack.layers[0].get_pixel(16, 7).0, [255, 0, 0, 3]);
+        // Two-sided: the back camera textures the sheet too, ranked by |N·D|.
+        let two = build_layers(&atlas, &topo, &pos, &cams, &imgs, &LayerParams::default())
+            .expect("layers");
+        assert_eq!(
+            two.layers[0].get_pixel(16, 16).0[3],
+            2,
+            "front and back cameras tie; lower index first"
+        );
+        assert_eq!(two.layers[1].get_pixel(16, 16).0[3], 3);
+        assert_eq!(two.layers[2].get_pixel(16, 16).0[3], 1);
+    }
+
+    #[test]
+    fn occluded_texels_are_not_visible() {
+        // A second, smaller quad in front of the first hides its centre from the front camera.
+        let obj = parse_obj(
+            "v -0.5 -0.5 0\nv 0.5 -0.5 0\nv 0.5 0.5 0\nv -0.5 0.5 0\n\
+             v -0.2 -0.2 0.05\nv 0.2 -0.2 0.05\nv 0.2 0.2 0.05\nv -0.2 0.2 0.05\n\
+             vt 0.0 0.0\nvt 0.5 0.0\nvt 0.5 0.5\nvt 0.0 0.5\nvt 0.5 0.5\nvt 1 0.5\nvt 1 1\nvt 0.5 1\n\
+             f 1/1 2/2 3/3\nf 1/1 3/3 4/4\nf 5/5 6/6 7/7\nf 5/5 7/7 8/8\n",
+        )
+        .expect("valid");
+        let front = Camera::look_at("front", 128, 128, 0.9, Vec3::new(0.0, 0.0, 2.0), Vec3::ZERO)
+            .expect("cam");
+        let img = flat_image(&front, Vec3::ONE);
+        let atlas = UvAtlas::new(&obj.topology, 64, 2).expect("atlas");
+        let stack = build_layers(
+            &atlas,
+            &obj.topology,
+            &obj.positions,
+            &[front],
+            &[img],
+            &LayerParams::default(),
+        )
+        .expect("layers");
+        let l0 = &stack.layers[0];
+        // Big quad's chart is the lower-left quarter (rows 32..64, cols 0..32); its centre is hidden,
+        // a 5 cm gap is far above the depth bias, so it must not leak through.
+        assert_eq!(l0.get_pixel(16, 48).0[3], 0, "hidden centre");
+        assert_eq!(l0.get_pixel(2, 62).0[3], 1, "visible corner");
+        // The occluder itself (upper-right quarter) is visible, not self-shadowed.
+        assert_eq!(l0.get_pixel(48, 16).0[3], 1);
+    }
+
+    #[test]
+    fn rejects_bad_input() {
+        let (topo, pos) = quad();
+        let cam = Camera::look_at("c", 8, 8, 0.9, Vec3::Z * 2.0, Vec3::ZERO).expect("cam");
+        let atlas = UvAtlas::new(&topo, 8, 1).expect("atlas");
+        let img = LinearImage::new(4, 4);
+        let e = build_layers(
+            &atlas,
+            &topo,
+            &pos,
+            std::slice::from_ref(&cam),
+            &[img],
+            &LayerParams::default(),
+        );
+        assert!(matches!(e, Err(LayerError::ImageSize { .. })));
+        let e = build_layers(&atlas, &topo, &pos[..3], &[], &[], &LayerParams::default());
+        assert!(matches!(e, Err(LayerError::BadCameraCount(0))));
+        let e = build_layers(
+            &atlas,
+            &topo,
+            &pos,
+            &[],
+            &[],
+            &LayerParams {
+                layers: 0,
+                ..Default::default()
+            },
+        );
+        assert_eq!(e, Err(LayerError::BadLayerCount(0)));
+        assert!(UvAtlas::new(&topo, 0, 1).is_err());
+    }
+
+    proptest! {
+        /// Cameras anywhere (behind, grazing, inside the surface) and any
+        /// vertex positions, degenerate ones included: no panic, and every
+        /// camera map entry names an existing camera.
+        #[test]
+        fn any_cameras_give_valid_camera_maps(
+            eyes in prop::collection::vec(prop::array::uniform3(-3.0f32..3.0), 1..5),
+            jitter in prop::array::uniform12(-0.5f32..0.5),
+            collapse in any::<bool>(),
+        ) {
+            let (topo, mut pos) = quad();
+            for (k, p) in pos.iter_mut().enumerate() {
+                *p += Vec3::new(jitter[3 * k], jitter[3 * k + 1], jitter[3 * k + 2]);
+            }
+            if collapse {
+                pos[1] = pos[0];
+            }
+            let cams: Vec<Camera> = eyes
+                .iter()
+                .filter_map(|e| Camera::look_at("c", 16, 16, 1.0, Vec3::from_array(*e), Vec3::ZERO).ok())
+                .collect();
+            prop_assume!(!cams.is_empty());
+            let imgs: Vec<LinearImage> = cams.iter().map(|c| flat_image(c, Vec3::splat(0.5))).collect();
+            let atlas = UvAtlas::new(&topo, 16, 2).expect("atlas");
+            let stack = build_layers(&atlas, &topo, &pos, &cams, &imgs, &LayerParams::default()).expect("layers");
+            for layer in &stack.layers {
+                for px in layer.pixels() {
+                    prop_assert!(px.0[3] as usize <= cams.len());
+                    if px.0[3] != 0 {
+                        prop_assert!((px.0[0] as i32 - 188).abs() <= 1, "{:?}", px);
+                    }
+                }
+            }
+            // A camera never appears twice at one texel.
+            for i in 0..(16 * 16) {
+                let ids: Vec<u8> = stack.layers.iter().map(|l| l.as_raw()[4 * i + 3]).filter(|&a| a != 0).collect();
+                let mut d = ids.clone();
+                d.sort_unstable();
+                d.dedup();
+                prop_assert_eq!(d.len(), ids.len());
+            }
+        }
+    }
+}

@@ -1,0 +1,156 @@
+//! Image quality measures.
+//!
+//! PSNR compares what a viewer sees: both images composited over black and
+//! encoded to 8-bit sRGB, each channel in [0, 1] (peak 1). It is measured
+//! over the foreground only, as in the method's comparisons of the figure:
+//! the pixels where the reference's alpha or the render's coverage is at
+//! least [`MaskParams::threshold`]. A figure pixel the render misses, or a
+//! background pixel it covers, therefore counts as an error.
+
+use thiserror::Error;
+
+use crate::color;
+use crate::texture::LinearImage;
+
+/// Why two images could not be compared.
+#[derive(Debug, Error, PartialEq)]
+pub enum MetricError {
+    /// The images differ in size.
+    #[error("image sizes differ: {0}x{1} vs {2}x{3}")]
+    SizeMismatch(u32, u32, u32, u32),
+}
+
+/// Which pixels are compared.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MaskParams {
+    /// Alpha at or above which a pixel is foreground.
+    pub threshold: f32,
+}
+
+impl Default for MaskParams {
+    fn default() -> Self {
+        Self { threshold: 0.5 }
+    }
+}
+
+/// Sum of squared errors and the number of channel values compared.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ErrorSum {
+    /// Σ (a − b)² over compared channel values in [0, 1].
+    pub sse: f64,
+    /// Number of channel values compared (3 per pixel).
+    pub count: u64,
+}
+
+impl ErrorSum {
+    /// Adds another sum (pooling views or frames).
+    pub fn add(&mut self, o: ErrorSum) {
+        self.sse += o.sse;
+        self.count += o.count;
+    }
+
+    /// Mean squared error, `None` when nothing was compared.
+    #[must_use]
+    pub fn mse(&self) -> Option<f64> {
+        (self.count > 0).then(|| self.sse / self.count as f64)
+    }
+
+    /// PSNR in dB for peak 1; `None` when nothing was compared. Identical
+    /// images are capped at 100 dB so reports stay finite.
+    #[must_use]
+    pub fn psnr(&self) -> Option<f64> {
+        self.mse()
+            .map(|m| if m <= 1e-10 { 100.0 } else { -10.0 * m.log10() })
+    }
+}
+
+/// Squared error between a reference and a render over the foreground mask.
+pub fn masked_error(
+    reference: &LinearImage,
+    render: &LinearImage,
+    mask: &MaskParams,
+) -> Result<ErrorSum, MetricError> {
+    if reference.width != render.width || reference.height != render.height {
+        return Err(MetricError::SizeMismatch(
+            reference.width,
+            reference.height,
+            render.width,
+            render.height,
+        ));
+    }
+    let mut e = ErrorSum::default();
+    for (a, b) in reference.data.iter().zip(&render.data) {
+        if a.w < mask.threshold && b.w < mask.threshold {
+            continue;
+        }
+        // Premultiplied linear is the colour over black.
+        for k in 0..3 {
+            let x = f64::from(color::encode_u8(a[k])) / 255.0;
+            let y = f64::from(color::encode_u8(b[k])) / 255.0;
+            e.sse += (x - y) * (x - y);
+        }
+        e.count += 3;
+    }
+    Ok(e)
+}
+
+/// PSNR over the foreground mask; `None` when the mask is empty.
+pub fn psnr(
+    reference: &LinearImage,
+    render: &LinearImage,
+    mask: &MaskParams,
+) -> Result<Option<f64>, MetricError> {
+    Ok(masked_error(reference, render, mask)?.psnr())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::Vec4;
+    use proptest::prelude::*;
+
+    #[test]
+    fn known_error_gives_known_psnr() {
+        let mut a = LinearImage::new(2, 1);
+        let mut b = LinearImage::new(2, 1);
+        a.data[0] = Vec4::new(1.0, 1.0, 1.0, 1.0);
+        b.data[0] = Vec4::new(0.0, 1.0, 1.0, 1.0);
+        // One channel of three wrong by 1 on the one foreground pixel: MSE 1/3.
+        let p = psnr(&a, &b, &MaskParams::default())
+            .expect("same size")
+            .expect("mask");
+        assert!((p - 10.0 * 3f64.log10()).abs() < 1e-9, "{p}");
+        // Background pixels on both sides are ignored; empty mask is None.
+        let e = LinearImage::new(2, 1);
+        assert_eq!(psnr(&e, &e, &MaskParams::default()), Ok(None));
+        assert_eq!(psnr(&a, &a, &MaskParams::default()), Ok(Some(100.0)));
+        assert!(psnr(&a, &LinearImage::new(1, 1), &MaskParams::default()).is_err());
+    }
+
+    #[test]
+    fn missed_foreground_counts_as_error() {
+        let mut a = LinearImage::new(1, 1);
+        a.data[0] = Vec4::new(0.5, 0.5, 0.5, 1.0);
+        let b = LinearImage::new(1, 1);
+        let p = psnr(&a, &b, &MaskParams::default())
+            .expect("size")
+            .expect("mask");
+        assert!(p < 10.0, "{p}");
+    }
+
+    proptest! {
+        #[test]
+        fn psnr_is_symmetric_and_finite(v in prop::collection::vec(0.0f32..1.0, 8), w in prop::collection::vec(0.0f32..1.0, 8)) {
+            let mut a = LinearImage::new(2, 1);
+            let mut b = LinearImage::new(2, 1);
+            a.data = vec![Vec4::new(v[0], v[1], v[2], v[3]), Vec4::new(v[4], v[5], v[6], v[7])];
+            b.data = vec![Vec4::new(w[0], w[1], w[2], w[3]), Vec4::new(w[4], w[5], w[6], w[7])];
+            let m = MaskParams::default();
+            let p = psnr(&a, &b, &m).expect("size");
+            prop_assert_eq!(p, psnr(&b, &a, &m).expect("size"));
+            if let Some(p) = p {
+                prop_assert!(p.is_finite() && p > 0.0);
+            }
+        }
+    }
+}

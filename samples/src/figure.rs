@@ -1,0 +1,939 @@
+//! The animated mannequin: 13 rigid capsule-like parts on a bone hierarchy,
+//! its mesh with a packed UV atlas, its motion, and the sliding "tracked
+//! proxy" used by the `--proxy` variant.
+//!
+//! Every part is a closed parametric surface over (s, t) ∈ [0, 1]²: s goes
+//! around the bone, t along it. The UV chart of a part maps (s, t) linearly,
+//! so any point of the mesh knows its exact surface parameters, which is what
+//! makes the label maps exact ground truth.
+
+use std::f32::consts::{PI, TAU};
+use std::sync::OnceLock;
+
+use glam::{Affine3A, Quat, Vec2, Vec3};
+
+use fvv_core::mesh::Topology;
+
+/// What a part is; decides its materials.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Kind {
+    Torso,
+    Neck,
+    Head,
+    UpperArm,
+    Forearm,
+    Thigh,
+    Shin,
+    Foot,
+}
+
+/// The rest-pose description of one part (world coordinates, metres).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct PartDef {
+    pub(crate) name: &'static str,
+    pub(crate) kind: Kind,
+    /// Index of the parent part; parents come before children.
+    pub(crate) parent: Option<usize>,
+    /// The end at t = 0, where the profile closes.
+    pub(crate) p0: [f32; 3],
+    /// The end at t = 1.
+    pub(crate) p1: [f32; 3],
+    /// Direction the cross-section's first axis should point to (s = 0).
+    pub(crate) u_hint: [f32; 3],
+    /// Cross-section half-axis along u at t = 0 and t = 1 (before the profile).
+    pub(crate) ra: [f32; 2],
+    /// Cross-section half-axis along w at t = 0 and t = 1.
+    pub(crate) rb: [f32; 2],
+    /// Extra half-axis (along u, along w) at mid-length, fading to 0 at the ends.
+    pub(crate) bulge: [f32; 2],
+    /// Superellipse exponent of the end profile: 2 is an ellipsoid, larger is flatter.
+    pub(crate) q: f32,
+    /// The joint the part rotates about.
+    pub(crate) pivot: [f32; 3],
+    /// Vertices around.
+    pub(crate) ns: u32,
+    /// Vertex rings along (the two poles come on top).
+    pub(crate) nt: u32,
+}
+
+/// The figure's left side is +X (it faces +Z); the right side mirrors it.
+const fn mirror(d: PartDef, name: &'static str, parent: Option<usize>) -> PartDef {
+    PartDef {
+        name,
+        parent,
+        p0: [-d.p0[0], d.p0[1], d.p0[2]],
+        p1: [-d.p1[0], d.p1[1], d.p1[2]],
+        pivot: [-d.pivot[0], d.pivot[1], d.pivot[2]],
+        ..d
+    }
+}
+
+const UPPER_ARM_L: PartDef = PartDef {
+    name: "upper_arm_l",
+    kind: Kind::UpperArm,
+    parent: Some(0),
+    p0: [0.205, 1.475, 0.0],
+    p1: [0.225, 1.095, 0.0],
+    u_hint: [1.0, 0.0, 0.0],
+    ra: [0.050, 0.039],
+    rb: [0.046, 0.037],
+    bulge: [0.004, 0.004],
+    q: 3.5,
+    pivot: [0.205, 1.42, 0.0],
+    ns: 24,
+    nt: 14,
+};
+
+const FOREARM_L: PartDef = PartDef {
+    name: "forearm_l",
+    kind: Kind::Forearm,
+    parent: Some(3),
+    p0: [0.225, 1.16, 0.0],
+    p1: [0.246, 0.705, 0.0],
+    u_hint: [1.0, 0.0, 0.0],
+    // Narrows towards the wrist, then the hand is flat across X.
+    ra: [0.039, 0.022],
+    rb: [0.037, 0.036],
+    bulge: [0.002, 0.0],
+    q: 3.0,
+    pivot: [0.225, 1.13, 0.0],
+    ns: 24,
+    nt: 16,
+};
+
+const THIGH_L: PartDef = PartDef {
+    name: "thigh_l",
+    kind: Kind::Thigh,
+    parent: Some(0),
+    p0: [0.095, 0.975, 0.0],
+    p1: [0.10, 0.465, 0.0],
+    u_hint: [1.0, 0.0, 0.0],
+    ra: [0.083, 0.055],
+    rb: [0.085, 0.057],
+    bulge: [0.004, 0.004],
+    q: 3.5,
+    pivot: [0.095, 0.92, 0.0],
+    ns: 24,
+    nt: 16,
+};
+
+const SHIN_L: PartDef = PartDef {
+    name: "shin_l",
+    kind: Kind::Shin,
+    parent: Some(7),
+    p0: [0.10, 0.535, 0.0],
+    p1: [0.10, 0.055, 0.0],
+    u_hint: [1.0, 0.0, 0.0],
+    ra: [0.054, 0.038],
+    rb: [0.057, 0.040],
+    // The calf.
+    bulge: [0.006, 0.011],
+    q: 3.5,
+    pivot: [0.10, 0.50, 0.0],
+    ns: 24,
+    nt: 16,
+};
+
+const FOOT_L: PartDef = PartDef {
+    name: "foot_l",
+    kind: Kind::Foot,
+    parent: Some(9),
+    p0: [0.10, 0.045, -0.07],
+    p1: [0.105, 0.040, 0.195],
+    u_hint: [1.0, 0.0, 0.0],
+    // Width (x) and height (y, w points down for the feet): a flat, forward capsule.
+    ra: [0.043, 0.047],
+    rb: [0.045, 0.030],
+    bulge: [0.004, 0.0],
+    q: 3.0,
+    pivot: [0.10, 0.085, 0.0],
+    ns: 24,
+    nt: 12,
+};
+
+/// The 13 parts, parents first.
+pub(crate) const PARTS: [PartDef; 13] = [
+    PartDef {
+        name: "torso",
+        kind: Kind::Torso,
+        parent: None,
+        p0: [0.0, 0.84, 0.0],
+        p1: [0.0, 1.53, 0.0],
+        u_hint: [1.0, 0.0, 0.0],
+        ra: [0.150, 0.178],
+        rb: [0.100, 0.102],
+        bulge: [0.0, 0.012],
+        q: 4.0,
+        pivot: [0.0, 0.95, 0.0],
+        ns: 40,
+        nt: 22,
+    },
+    PartDef {
+        name: "neck",
+        kind: Kind::Neck,
+        parent: Some(0),
+        p0: [0.0, 1.44, 0.0],
+        p1: [0.0, 1.62, 0.0],
+        u_hint: [1.0, 0.0, 0.0],
+        ra: [0.053, 0.046],
+        rb: [0.053, 0.046],
+        bulge: [0.0, 0.0],
+        q: 3.0,
+        pivot: [0.0, 1.50, 0.0],
+        ns: 20,
+        nt: 8,
+    },
+    PartDef {
+        name: "head",
+        kind: Kind::Head,
+        parent: Some(1),
+        p0: [0.0, 1.535, 0.01],
+        p1: [0.0, 1.755, 0.0],
+        u_hint: [1.0, 0.0, 0.0],
+        ra: [0.070, 0.080],
+        rb: [0.088, 0.097],
+        bulge: [0.004, 0.004],
+        q: 2.3,
+        pivot: [0.0, 1.58, 0.0],
+        ns: 32,
+        nt: 20,
+    },
+    UPPER_ARM_L,
+    mirror(UPPER_ARM_L, "upper_arm_r", Some(0)),
+    FOREARM_L,
+    mirror(FOREARM_L, "forearm_r", Some(4)),
+    THIGH_L,
+    mirror(THIGH_L, "thigh_r", Some(0)),
+    SHIN_L,
+    mirror(SHIN_L, "shin_r", Some(8)),
+    FOOT_L,
+    mirror(FOOT_L, "foot_r", Some(10)),
+];
+
+/// Ring spacing: rings crowd towards the ends, where the profile bends fastest.
+const RING_CLUSTERING: f32 = 0.6;
+
+/// Approximate perimeter of an ellipse (Ramanujan's first formula).
+fn ellipse_perimeter(a: f32, b: f32) -> f32 {
+    PI * (3.0 * (a + b) - ((3.0 * a + b) * (a + 3.0 * b)).max(0.0).sqrt())
+}
+
+/// A part's rest-pose frame, derived from its [`PartDef`].
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Part {
+    pub(crate) def: &'static PartDef,
+    /// The t = 0 end.
+    pub(crate) origin: Vec3,
+    /// Unit bone direction (t grows along it).
+    pub(crate) d: Vec3,
+    /// Cross-section axis at s = 0.
+    pub(crate) u: Vec3,
+    /// Cross-section axis at s = 1/4 (`u × d`).
+    pub(crate) w: Vec3,
+    /// Distance between the two ends.
+    pub(crate) len: f32,
+}
+
+impl Part {
+    fn new(def: &'static PartDef) -> Self {
+        let p0 = Vec3::from_array(def.p0);
+        let p1 = Vec3::from_array(def.p1);
+        let d = (p1 - p0).normalize_or_zero();
+        let hint = Vec3::from_array(def.u_hint);
+        let u = (hint - d * d.dot(hint)).normalize_or_zero();
+        Self {
+            def,
+            origin: p0,
+            d,
+            u,
+            w: u.cross(d),
+            len: (p1 - p0).length(),
+        }
+    }
+
+    /// Half-axes (along u, along w) at t, before the end profile.
+    fn radii(&self, t: f32) -> (f32, f32) {
+        let def = self.def;
+        let bump = (PI * t).sin();
+        (
+            def.ra[0] + (def.ra[1] - def.ra[0]) * t + def.bulge[0] * bump,
+            def.rb[0] + (def.rb[1] - def.rb[0]) * t + def.bulge[1] * bump,
+        )
+    }
+
+    /// Superellipse end profile: 1 in the middle, closing to 0 at both ends.
+    fn profile(&self, t: f32) -> f32 {
+        let x = (2.0 * t - 1.0).abs().min(1.0);
+        (1.0 - x.powf(self.def.q)).max(0.0).powf(1.0 / self.def.q)
+    }
+
+    /// Rest-pose point at surface parameters (s, t); periodic in s.
+    pub(crate) fn point(&self, s: f32, t: f32) -> Vec3 {
+        let (a, b) = self.radii(t);
+        let p = self.profile(t);
+        let (sin, cos) = (TAU * s).sin_cos();
+        self.origin + self.d * (t * self.len) + self.u * (a * p * cos) + self.w * (b * p * sin)
+    }
+
+    /// Outward normal of the cross-section ellipse at angle s (ignores the
+    /// taper, which is enough to push the proxy off the surface).
+    fn section_normal(&self, s: f32, t: f32) -> Vec3 {
+        let (a, b) = self.radii(t);
+        let (sin, cos) = (TAU * s).sin_cos();
+        (self.u * (cos / a.max(1e-4)) + self.w * (sin / b.max(1e-4))).normalize_or_zero()
+    }
+
+    /// Closest point on the bone's axis line.
+    pub(crate) fn axis_point(&self, p: Vec3) -> Vec3 {
+        self.origin + self.d * (p - self.origin).dot(self.d)
+    }
+
+    /// Circumference at mid-length: the metric scale of s for patterns.
+    pub(crate) fn circumference(&self) -> f32 {
+        let (a, b) = self.radii(0.5);
+        ellipse_perimeter(a, b)
+    }
+
+    /// (meridian length, surface area), integrated numerically.
+    fn extent(&self) -> (f32, f32) {
+        const STEPS: usize = 256;
+        let mut meridian = 0.0;
+        let mut area = 0.0;
+        let mut prev = Vec2::new(0.0, 0.0);
+        for k in 1..=STEPS {
+            let t = k as f32 / STEPS as f32;
+            let (a, b) = self.radii(t);
+            let p = self.profile(t);
+            let cur = Vec2::new(t * self.len, 0.5 * (a + b) * p);
+            let dl = (cur - prev).length();
+            let tm = (k as f32 - 0.5) / STEPS as f32;
+            let (am, bm) = self.radii(tm);
+            let pm = self.profile(tm);
+            meridian += dl;
+            area += dl * ellipse_perimeter(am * pm, bm * pm);
+            prev = cur;
+        }
+        (meridian, area)
+    }
+}
+
+/// The parts of the figure, in [`PARTS`] order.
+pub(crate) fn parts() -> [Part; 13] {
+    std::array::from_fn(|i| Part::new(&PARTS[i]))
+}
+
+/// The frame of part `i`, computed once.
+pub(crate) fn part_geom(i: usize) -> Option<&'static Part> {
+    static GEOM: OnceLock<[Part; 13]> = OnceLock::new();
+    GEOM.get_or_init(parts).get(i)
+}
+
+/// t of ring `j` of `nt` interior rings.
+fn ring_t(j: u32, nt: u32) -> f32 {
+    let tau = j as f32 / (nt + 1) as f32;
+    tau - RING_CLUSTERING * (TAU * tau).sin() / TAU
+}
+
+/// One part's rectangle in the UV atlas (OBJ convention, v up).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Chart {
+    pub(crate) x0: f32,
+    pub(crate) y0: f32,
+    pub(crate) w: f32,
+    pub(crate) h: f32,
+}
+
+impl Chart {
+    /// UV of surface parameters (s, t).
+    pub(crate) fn uv(&self, st: Vec2) -> Vec2 {
+        Vec2::new(self.x0 + st.x * self.w, self.y0 + st.y * self.h)
+    }
+}
+
+/// Gap between charts and around the atlas, in UV units (6 texels at 1024²).
+pub(crate) const CHART_MARGIN: f32 = 6.0 / 1024.0;
+
+/// Shelf-packs rectangles of `sizes` (w, h) scaled by `k`; `None` if they do not fit.
+fn shelf_pack(sizes: &[(f32, f32)], order: &[usize], k: f32) -> Option<Vec<Chart>> {
+    let m = CHART_MARGIN;
+    let mut out = vec![
+        Chart {
+            x0: 0.0,
+            y0: 0.0,
+            w: 0.0,
+            h: 0.0
+        };
+        sizes.len()
+    ];
+    let (mut x, mut y, mut shelf) = (m, m, 0.0f32);
+    for &i in order {
+        let (w, h) = (sizes[i].0 * k, sizes[i].1 * k);
+        if w + 2.0 * m > 1.0 {
+            return None;
+        }
+        if x + w + m > 1.0 {
+            y += shelf + m;
+            x = m;
+            shelf = 0.0;
+        }
+        out[i] = Chart { x0: x, y0: y, w, h };
+        x += w + m;
+        shelf = shelf.max(h);
+    }
+    (y + shelf + m <= 1.0).then_some(out)
+}
+
+/// Charts sized by mean circumference × meridian length, so texel density
+/// is about the same on every part, scaled as large as the atlas allows.
+fn pack_atlas(parts: &[Part]) -> Vec<Chart> {
+    let sizes: Vec<(f32, f32)> = parts
+        .iter()
+        .map(|p| {
+            let (meridian, area) = p.extent();
+            (area / meridian.max(1e-6), meridian)
+        })
+        .collect();
+    let mut order: Vec<usize> = (0..parts.len()).collect();
+    // Tallest first; ties by index keep the packing deterministic.
+    order.sort_by(|&a, &b| sizes[b].1.total_cmp(&sizes[a].1).then(a.cmp(&b)));
+    let (mut lo, mut hi) = (0.0f32, 10.0f32);
+    for _ in 0..50 {
+        let mid = 0.5 * (lo + hi);
+        if shelf_pack(&sizes, &order, mid).is_some() {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    // `lo` always packs: it starts at 0 and only moves to scales that did.
+    shelf_pack(&sizes, &order, lo).unwrap_or_default()
+}
+
+/// Time-varying tracking error of the proxy: how far it has slid, in
+/// surface parameters, by frame `frame`.
+pub(crate) mod drift {
+    use super::*;
+
+    /// Drift speed in chart fractions per frame: about 0.03 after 60 frames.
+    pub(crate) const RATE: f32 = 0.0005;
+    /// The s drift saturates here, so very long sequences never fold the proxy.
+    pub(crate) const MAX_S: f32 = 0.08;
+    /// The t drift saturates here (and vanishes at the poles).
+    pub(crate) const MAX_T: f32 = 0.05;
+    /// Peak offset along the normal, metres.
+    pub(crate) const NOISE: f32 = 0.003;
+
+    /// Grows linearly with the frame index, then saturates smoothly at `max`.
+    fn amplitude(frame: usize, max: f32) -> f32 {
+        max * (RATE * frame as f32 / max).tanh()
+    }
+
+    /// Parameter offset (δs, δt) of the proxy at surface point (s, t) of `part`.
+    pub(crate) fn offset(part: usize, st: Vec2, frame: usize) -> Vec2 {
+        if frame == 0 {
+            return Vec2::ZERO;
+        }
+        let p = part as f32;
+        let th = TAU * st.x;
+        let t = st.y;
+        // Low frequencies only: the drift must stay a smooth, fold-free warp.
+        let gs = 0.65 * (th + 1.3 * p).sin() * (1.2 * PI * t + 0.7 * p).cos()
+            + 0.35 * (2.0 * th + 0.5 + 2.1 * p).cos();
+        let gt = (0.6 * (th + 2.3 * p).cos() + 0.4 * (TAU * t + p).sin()) * (PI * t).sin();
+        Vec2::new(amplitude(frame, MAX_S) * gs, amplitude(frame, MAX_T) * gt)
+    }
+
+    /// Offset along the normal, smooth in (s, t) and time, zero at frame 0.
+    pub(crate) fn noise(part: usize, st: Vec2, frame: usize) -> f32 {
+        let p = part as f32;
+        let phase = TAU * 2.0 * st.x + 3.0 * PI * st.y + 1.9 * p;
+        let h = |f: usize| (phase + 0.13 * f as f32).sin();
+        NOISE * (PI * st.y).sin() * 0.5 * (h(frame) - h(0))
+    }
+}
+
+/// The animated humanoid of the built-in sample.
+#[derive(Debug, Clone)]
+pub struct Figure {
+    parts: [Part; 13],
+    #[cfg(test)]
+    charts: Vec<Chart>,
+    topology: Topology,
+    rest: Vec<Vec3>,
+    vert_part: Vec<u8>,
+    vert_st: Vec<Vec2>,
+    uv_part: Vec<u8>,
+    uv_st: Vec<Vec2>,
+    tri_part: Vec<u8>,
+}
+
+impl Default for Figure {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// Mesh under construction.
+struct Builder<'a> {
+    parts: &'a [Part; 13],
+    rest: Vec<Vec3>,
+    vert_part: Vec<u8>,
+    vert_st: Vec<Vec2>,
+    uv_part: Vec<u8>,
+    uv_st: Vec<Vec2>,
+    tris: Vec<[u32; 3]>,
+    tri_uvs: Vec<[u32; 3]>,
+    tri_part: Vec<u8>,
+}
+
+impl Builder<'_> {
+    fn vertex(&mut self, part: usize, st: Vec2) -> u32 {
+        self.rest.push(self.parts[part].point(st.x, st.y));
+        self.vert_part.push(part as u8);
+        self.vert_st.push(st);
+        (self.rest.len() - 1) as u32
+    }
+
+    fn uv(&mut self, part: usize, st: Vec2) -> u32 {
+        self.uv_part.push(part as u8);
+        self.uv_st.push(st);
+        (self.uv_st.len() - 1) as u32
+    }
+
+    /// Adds a triangle, wound counter-clockwise seen from outside whatever
+    /// order the corners came in.
+    fn tri(&mut self, part: usize, mut v: [u32; 3], mut t: [u32; 3]) {
+        let [a, b, c] = v.map(|i| self.rest[i as usize]);
+        let n = (b - a).cross(c - a);
+        let centroid = (a + b + c) / 3.0;
+        let outward = centroid - self.parts[part].axis_point(centroid);
+        if n.dot(outward) < 0.0 {
+            v.swap(1, 2);
+            t.swap(1, 2);
+        }
+        self.tris.push(v);
+        self.tri_uvs.push(t);
+        self.tri_part.push(part as u8);
+    }
+
+    fn add_part(&mut self, pi: usize) {
+        let def = self.parts[pi].def;
+        let (ns, nt) = (def.ns, def.nt);
+        let ts: Vec<f32> = (1..=nt).map(|j| ring_t(j, nt)).collect();
+        let v0 = self.rest.len() as u32;
+        for &t in &ts {
+            for i in 0..ns {
+                self.vertex(pi, Vec2::new(i as f32 / ns as f32, t));
+            }
+        }
+        let pole0 = self.vertex(pi, Vec2::new(0.0, 0.0));
+        let pole1 = self.vertex(pi, Vec2::new(0.0, 1.0));
+        let u0 = self.uv_st.len() as u32;
+        for &t in &ts {
+            // ns + 1 per ring: the seam's positions are shared, its uvs are not.
+            for i in 0..=ns {
+                self.uv(pi, Vec2::new(i as f32 / ns as f32, t));
+            }
+        }
+        // One pole uv per fan triangle, at the middle of its s-range, so the
+        // chart's end is not pinched into one texel.
+        let pu0 = self.uv_st.len() as u32;
+        for i in 0..ns {
+            self.uv(pi, Vec2::new((i as f32 + 0.5) / ns as f32, 0.0));
+        }
+        let pu1 = self.uv_st.len() as u32;
+        for i in 0..ns {
+            self.uv(pi, Vec2::new((i as f32 + 0.5) / ns as f32, 1.0));
+        }
+        let vi = |j: u32, i: u32| v0 + j * ns + (i % ns);
+        let ui = |j: u32, i: u32| u0 + j * (ns + 1) + i;
+        for j in 0..nt - 1 {
+            for i in 0..ns {
+                let (a, b, c, d) = (vi(j, i), vi(j, i + 1), vi(j + 1, i + 1), vi(j + 1, i));
+                let (ta, tb, tc, td) = (ui(j, i), ui(j, i + 1), ui(j + 1, i + 1), ui(j + 1, i));
+                self.tri(pi, [a, b, c], [ta, tb, tc]);
+                self.tri(pi, [a, c, d], [ta, tc, td]);
+            }
+        }
+        for i in 0..ns {
+            self.tri(
+                pi,
+                [pole0, vi(0, i + 1), vi(0, i)],
+                [pu0 + i, ui(0, i + 1), ui(0, i)],
+            );
+            let l = nt - 1;
+            self.tri(
+                pi,
+                [pole1, vi(l, i), vi(l, i + 1)],
+                [pu1 + i, ui(l, i), ui(l, i + 1)],
+            );
+        }
+    }
+}
+
+impl Figure {
+    /// Builds the mesh and UV atlas (deterministic; a few milliseconds).
+    #[must_use]
+    pub fn new() -> Self {
+        let parts = parts();
+        let charts = pack_atlas(&parts);
+        let mut b = Builder {
+            parts: &parts,
+            rest: Vec::new(),
+            vert_part: Vec::new(),
+            vert_st: Vec::new(),
+            uv_part: Vec::new(),
+            uv_st: Vec::new(),
+            tris: Vec::new(),
+            tri_uvs: Vec::new(),
+            tri_part: Vec::new(),
+        };
+        for pi in 0..parts.len() {
+            b.add_part(pi);
+        }
+        let uvs = b
+            .uv_st
+            .iter()
+            .zip(&b.uv_part)
+            .map(|(&st, &p)| charts[p as usize].uv(st))
+            .collect();
+        let topology = Topology {
+            vertex_count: b.rest.len(),
+            tris: b.tris,
+            uvs,
+            tri_uvs: b.tri_uvs,
+        };
+        Self {
+            parts,
+            #[cfg(test)]
+            charts,
+            topology,
+            rest: b.rest,
+            vert_part: b.vert_part,
+            vert_st: b.vert_st,
+            uv_part: b.uv_part,
+            uv_st: b.uv_st,
+            tri_part: b.tri_part,
+        }
+    }
+
+    /// Faces and texture coordinates, the same in every frame.
+    #[must_use]
+    pub fn topology(&self) -> &Topology {
+        &self.topology
+    }
+
+    /// Surface parameters (s, t) of each texture coordinate; seam copies
+    /// have s = 1, so interpolating them over a triangle never wraps.
+    pub(crate) fn uv_st(&self) -> &[Vec2] {
+        &self.uv_st
+    }
+
+    /// The derived part frames.
+    #[cfg(test)]
+    pub(crate) fn parts(&self) -> &[Part; 13] {
+        &self.parts
+    }
+
+    /// The UV chart of each part.
+    #[cfg(test)]
+    pub(crate) fn charts(&self) -> &[Chart] {
+        &self.charts
+    }
+
+    /// Name of part `part` (an index into [`Figure::triangle_parts`]):
+    /// `torso`, `neck`, `head`, `upper_arm_l`, … `foot_r`.
+    #[must_use]
+    pub fn part_name(part: usize) -> Option<&'static str> {
+        PARTS.get(part).map(|p| p.name)
+    }
+
+    /// The rigid part each triangle belongs to.
+    #[must_use]
+    pub fn triangle_parts(&self) -> &[u8] {
+        &self.tri_part
+    }
+
+    /// Rigid transform of each part at `frame` of a `frames`-long loop.
+    pub(crate) fn pose(&self, frame: usize, frames: usize) -> [Affine3A; 13] {
+        // One period over the whole sequence: the last frame flows into the first.
+        let phi = TAU * frame as f32 / frames.max(1) as f32;
+        let (sp, cp) = phi.sin_cos();
+        let deg = f32::to_radians;
+        // Per part: rotation about its pivot (in the parent's frame) and an extra translation.
+        let mut local = [(Quat::IDENTITY, Vec3::ZERO); 13];
+        local[0] = (
+            Quat::from_rotation_y(deg(25.0) * sp),
+            Vec3::new(0.0, 0.012 * (2.0 * phi).sin(), 0.0),
+        );
+        local[1] = (
+            Quat::from_rotation_x(deg(5.0) * (phi + 0.5).sin()),
+            Vec3::ZERO,
+        );
+        local[2] = (
+            Quat::from_rotation_y(deg(20.0) * (phi + 1.0).sin())
+                * Quat::from_rotation_x(deg(6.0) * cp),
+            Vec3::ZERO,
+        );
+        // Arms swing opposite to the legs of the same side; a slight abduction
+        // keeps the hands off the hips. Rotation about +X by a negative angle
+        // swings a hanging limb forward (+Z).
+        for (side, sign) in [(0usize, 1.0f32), (1, -1.0)] {
+            let swing = -sign * deg(35.0) * sp;
+            local[3 + side] = (
+                Quat::from_rotation_z(sign * deg(6.0)) * Quat::from_rotation_x(swing),
+                Vec3::ZERO,
+            );
+            let elbow = deg(30.0 + 20.0 * (phi + 0.6 + side as f32 * PI).sin());
+            local[5 + side] = (Quat::from_rotation_x(-elbow), Vec3::ZERO);
+            let hip = sign * deg(20.0) * sp;
+            local[7 + side] = (Quat::from_rotation_x(hip), Vec3::ZERO);
+            // Bends most while the leg swings forward; nearly straight when planted.
+            let knee = deg(3.0 + 22.0 * (0.5 - 0.5 * sign * sp).powi(2));
+            local[9 + side] = (Quat::from_rotation_x(knee), Vec3::ZERO);
+            // Keep the feet roughly level.
+            local[11 + side] = (Quat::from_rotation_x(-0.7 * (hip + knee)), Vec3::ZERO);
+        }
+        let mut global = [Affine3A::IDENTITY; 13];
+        for (i, part) in self.parts.iter().enumerate() {
+            let pivot = Vec3::from_array(part.def.pivot);
+            let (rot, shift) = local[i];
+            let l = Affine3A::from_translation(pivot + shift)
+                * Affine3A::from_quat(rot)
+                * Affine3A::from_translation(-pivot);
+            global[i] = match part.def.parent {
+                Some(p) => global[p] * l,
+                None => l,
+            };
+        }
+        global
+    }
+
+    /// Vertex positions of the true surface at `frame` of a `frames`-long loop.
+    #[must_use]
+    pub fn positions(&self, frame: usize, frames: usize) -> Vec<Vec3> {
+        let pose = self.pose(frame, frames);
+        self.rest
+            .iter()
+            .zip(&self.vert_part)
+            .map(|(&p, &part)| pose[part as usize].transform_point3(p))
+            .collect()
+    }
+
+    /// Vertex positions of the imperfectly tracked proxy: each vertex sits
+    /// on the true surface, but at slid parameters, plus a little normal noise.
+    #[must_use]
+    pub fn proxy_positions(&self, frame: usize, frames: usize) -> Vec<Vec3> {
+        let pose = self.pose(frame, frames);
+        self.vert_st
+            .iter()
+            .zip(&self.vert_part)
+            .map(|(&st, &part)| {
+                let pi = part as usize;
+                let p = &self.parts[pi];
+                let slid = st + drift::offset(pi, st, frame);
+                let n = drift::noise(pi, st, frame);
+                let q = p.point(slid.x, slid.y) + p.section_normal(slid.x, slid.y) * n;
+                pose[pi].transform_point3(q)
+            })
+            .collect()
+    }
+
+    /// Surface parameters the proxy's texture coordinates really land on at
+    /// `frame` (unwrapped in s, like [`Figure::uv_st`]).
+    pub(crate) fn proxy_uv_st(&self, frame: usize) -> Vec<Vec2> {
+        self.uv_st
+            .iter()
+            .zip(&self.uv_part)
+            .map(|(&st, &part)| {
+                // The seam copy at s = 1 drifts like its vertex at s = 0: the field is periodic.
+                st + drift::offset(part as usize, st, frame)
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::HashMap;
+
+    #[test]
+    fn parts_are_named_and_ordered() {
+        for (i, p) in PARTS.iter().enumerate() {
+            if let Some(parent) = p.parent {
+                assert!(parent < i, "{} comes before its parent", p.name);
+            }
+        }
+        let names: Vec<&str> = (0..13).filter_map(Figure::part_name).collect();
+        assert_eq!(names.len(), 13);
+        assert_eq!(Figure::part_name(13), None);
+        assert_eq!(names[4], "upper_arm_r");
+        assert_eq!(names[12], "foot_r");
+        assert!(PARTS[12].p0[0] < 0.0 && PARTS[11].p0[0] > 0.0);
+    }
+
+    #[test]
+    fn topology_is_valid_closed_and_outward() {
+        let fig = Figure::new();
+        let topo = fig.topology();
+        let nv = topo.vertex_count as u32;
+        let nu = topo.uvs.len() as u32;
+        assert_eq!(fig.positions(0, 60).len(), nv as usize);
+        assert!(
+            (3000..=12000).contains(&topo.tris.len()),
+            "{} triangles",
+            topo.tris.len()
+        );
+        let mut edges: HashMap<(u32, u32), i32> = HashMap::new();
+        let mut directed: HashMap<(u32, u32), u32> = HashMap::new();
+        for (ti, (t, tu)) in topo.tris.iter().zip(&topo.tri_uvs).enumerate() {
+            assert!(t.iter().all(|&i| i < nv) && tu.iter().all(|&i| i < nu));
+            let [a, b, c] = t.map(|i| fig.rest[i as usize]);
+            let n = (b - a).cross(c - a);
+            assert!(n.length() > 1e-9, "triangle {ti} is degenerate");
+            let centroid = (a + b + c) / 3.0;
+            let part = &fig.parts[fig.tri_part[ti] as usize];
+            let out = centroid - part.axis_point(centroid);
+            assert!(n.dot(out) > 0.0, "triangle {ti} faces inwards");
+            for k in 0..3 {
+                let (i, j) = (t[k], t[(k + 1) % 3]);
+                *edges.entry((i.min(j), i.max(j))).or_default() += 1;
+                *directed.entry((i, j)).or_default() += 1;
+            }
+        }
+        assert!(
+            edges.values().all(|&c| c == 2),
+            "every edge must join exactly two triangles"
+        );
+        // Consistent orientation: each edge is walked once each way.
+        assert!(directed.values().all(|&c| c == 1));
+        assert!(
+            directed
+                .keys()
+                .all(|&(i, j)| directed.contains_key(&(j, i)))
+        );
+    }
+
+    #[test]
+    fn seams_duplicate_uvs_but_share_positions() {
+        let fig = Figure::new();
+        let topo = fig.topology();
+        let mut uvs_of: HashMap<u32, Vec<u32>> = HashMap::new();
+        for (t, tu) in topo.tris.iter().zip(&topo.tri_uvs) {
+            for k in 0..3 {
+                let e = uvs_of.entry(t[k]).or_default();
+                if !e.contains(&tu[k]) {
+                    e.push(tu[k]);
+                }
+            }
+        }
+        let mut seam_vertices = 0;
+        for (v, list) in &uvs_of {
+            let st = fig.vert_st[*v as usize];
+            if st.x == 0.0 && st.y > 0.0 && st.y < 1.0 {
+                seam_vertices += 1;
+                let us: Vec<f32> = list.iter().map(|&u| topo.uvs[u as usize].x).collect();
+                let spread = us.iter().copied().fold(f32::MIN, f32::max)
+                    - us.iter().copied().fold(f32::MAX, f32::min);
+                assert_eq!(list.len(), 2, "seam vertex {v} has uvs {list:?}");
+                // The two copies sit at the chart's left and right edges.
+                let chart = fig.charts[fig.vert_part[*v as usize] as usize];
+                assert!((spread - chart.w).abs() < 1e-5, "{spread} vs {}", chart.w);
+            } else if st.y > 0.0 && st.y < 1.0 {
+                assert_eq!(list.len(), 1, "interior vertex {v} has uvs {list:?}");
+            }
+        }
+        let rings: u32 = PARTS.iter().map(|p| p.nt).sum();
+        assert_eq!(seam_vertices, rings as usize);
+    }
+
+    #[test]
+    fn charts_are_inside_and_apart() {
+        let fig = Figure::new();
+        let m = 4.0 / 1024.0;
+        let charts = fig.charts();
+        let mut used = 0.0;
+        for (i, a) in charts.iter().enumerate() {
+            assert!(a.w > 0.05 && a.h > 0.05, "chart {i} {a:?}");
+            assert!(a.x0 >= m && a.y0 >= m && a.x0 + a.w <= 1.0 - m && a.y0 + a.h <= 1.0 - m);
+            used += a.w * a.h;
+            for b in &charts[..i] {
+                let apart = a.x0 >= b.x0 + b.w + m
+                    || b.x0 >= a.x0 + a.w + m
+                    || a.y0 >= b.y0 + b.h + m
+                    || b.y0 >= a.y0 + a.h + m;
+                assert!(apart, "{a:?} and {b:?} closer than 4 texels");
+            }
+        }
+        assert!(used > 0.5, "atlas use {used}");
+        // Texel density within a factor of two between parts.
+        let dens: Vec<f32> = fig
+            .parts()
+            .iter()
+            .zip(charts)
+            .map(|(p, c)| c.w * c.h / p.extent().1)
+            .collect();
+        let (lo, hi) = dens
+            .iter()
+            .fold((f32::MAX, f32::MIN), |(l, h), &d| (l.min(d), h.max(d)));
+        assert!(hi / lo < 1.05, "{dens:?}");
+    }
+
+    #[test]
+    fn figure_has_human_proportions_and_moves() {
+        let fig = Figure::new();
+        let p = fig.positions(0, 60);
+        let (min, max) = p
+            .iter()
+            .fold((Vec3::MAX, Vec3::MIN), |(a, b), &q| (a.min(q), b.max(q)));
+        assert!((max.y - 1.75).abs() < 0.03, "height {}", max.y);
+        assert!(min.y.abs() < 0.015, "feet at {}", min.y);
+        let q = fig.positions(15, 60);
+        let moved = p
+            .iter()
+            .zip(&q)
+            .map(|(a, b)| (*a - *b).length())
+            .fold(0.0f32, f32::max);
+        assert!(moved > 0.2, "hands and feet swing ({moved})");
+        // The loop closes: frame 60 of 60 is frame 0.
+        let r = fig.positions(60, 60);
+        assert!(p.iter().zip(&r).all(|(a, b)| (*a - *b).length() < 1e-4));
+    }
+
+    #[test]
+    fn proxy_slides_on_the_surface() {
+        let fig = Figure::new();
+        let truth = fig.positions(0, 60);
+        assert_eq!(fig.proxy_positions(0, 60), truth, "no drift at frame 0");
+        assert_eq!(fig.proxy_uv_st(0), fig.uv_st);
+        let f = 59;
+        let truth = fig.positions(f, 60);
+        let proxy = fig.proxy_positions(f, 60);
+        let d: Vec<f32> = truth
+            .iter()
+            .zip(&proxy)
+            .map(|(a, b)| (*a - *b).length())
+            .collect();
+        let max = d.iter().copied().fold(0.0, f32::max);
+        let mean = d.iter().sum::<f32>() / d.len() as f32;
+        assert!(max > 0.005 && max < 0.06, "max slide {max}");
+        assert!(mean > 0.002, "mean slide {mean}");
+        let slid = fig.proxy_uv_st(f);
+        let ds = slid
+            .iter()
+            .zip(&fig.uv_st)
+            .map(|(a, b)| (a.x - b.x).abs())
+            .fold(0.0, f32::max);
+        assert!(ds > 0.02 && ds < 0.04, "s drift {ds}");
+        assert!(slid.iter().all(|st| st.y >= 0.0 && st.y <= 1.0));
+        // Longer sequences drift further.
+        let later = fig.proxy_uv_st(200);
+        let ds2 = later
+            .iter()
+            .zip(&fig.uv_st)
+            .map(|(a, b)| (a.x - b.x).abs())
+            .fold(0.0, f32::max);
+        assert!(ds2 > 2.0 * ds, "{ds2} vs {ds}");
+    }
+}
