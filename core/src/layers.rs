@@ -17,7 +17,7 @@ use thiserror::Error;
 
 use crate::camera::Camera;
 use crate::color;
-use crate::mesh::{Topology, vertex_normals};
+use crate::mesh::{Topology, open_triangles, vertex_normals};
 use crate::raster::{NO_TRI, VisBuffer, rasterize_camera, rasterize_uv};
 use crate::texture::{LinearImage, taps};
 
@@ -86,9 +86,10 @@ pub struct LayerParams {
     /// Smallest share of the bilinear footprint that must pass the depth
     /// test and lie on the figure (image alpha) for a sample to count.
     pub min_coverage: f32,
-    /// Score cameras by |N·D| instead of N·D, so a camera seeing an open
-    /// sheet (a wing, a cloak) from behind still textures it. On a closed
-    /// surface the depth test already rejects cameras behind it.
+    /// On open pieces of surface (see [`crate::mesh::open_triangles`]: a
+    /// wing, a cloak) score cameras by |N·D| instead of N·D, so a camera
+    /// seeing the sheet from behind still textures it. Closed pieces are
+    /// one-sided: a camera behind them is rejected before any lookup.
     pub two_sided: bool,
 }
 
@@ -118,6 +119,8 @@ pub struct UvAtlas {
     pub covered: Vec<u32>,
     /// Gutter fill: (destination texel, source covered texel), nearest first.
     pub gutter: Vec<(u32, u32)>,
+    /// Per triangle: part of an open piece of surface, seen from both sides.
+    pub open: Vec<bool>,
     tri_count: usize,
 }
 
@@ -138,6 +141,7 @@ impl UvAtlas {
             texels,
             covered,
             gutter,
+            open: open_triangles(&topo.tris),
             tri_count: topo.tris.len(),
         })
     }
@@ -303,74 +307,72 @@ pub fn build_layers(
 
     let size = atlas.size as usize;
     let nl = params.layers;
-    // Layer-major output: texel i of layer l at out[l][i].
-    let mut out: Vec<Vec<[u8; 4]>> = vec![vec![[0; 4]; size * size]; nl];
-    // Work in row chunks so each thread writes its own rows of every layer.
-    let rows_per_chunk = 16usize;
-    let chunk = rows_per_chunk * size;
-    let mut results: Vec<Vec<(u32, [[u8; 4]; MAX_LAYERS])>> = atlas
-        .covered
-        .par_chunks(chunk)
-        .map(|texels| {
+    // Each layer is one RGBA8 buffer. Split every layer into the same row
+    // bands, so each parallel task owns one band of every layer and writes
+    // its texels in place.
+    let band_rows = 16usize;
+    let band_bytes = band_rows * size * 4;
+    let mut bufs: Vec<Vec<u8>> = vec![vec![0u8; size * size * 4]; nl];
+    let bands = size.div_ceil(band_rows);
+    let mut per_band: Vec<Vec<&mut [u8]>> = (0..bands).map(|_| Vec::with_capacity(nl)).collect();
+    for buf in &mut bufs {
+        for (b, slice) in buf.chunks_mut(band_bytes).enumerate() {
+            per_band[b].push(slice);
+        }
+    }
+    per_band
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(band, mut slices)| {
             let mut cands: Vec<Candidate> = Vec::with_capacity(ctx.len());
-            texels
-                .iter()
-                .map(|&ti| {
-                    let i = ti as usize;
-                    let t = atlas.texels.tri[i] as usize;
-                    let b = atlas.texels.bary3(i);
-                    let tri = topo.tris[t];
-                    let p = positions[tri[0] as usize] * b[0]
-                        + positions[tri[1] as usize] * b[1]
-                        + positions[tri[2] as usize] * b[2];
-                    let n = (normals[tri[0] as usize] * b[0]
-                        + normals[tri[1] as usize] * b[1]
-                        + normals[tri[2] as usize] * b[2])
-                        .normalize_or_zero();
-                    cands.clear();
-                    for (ci, c) in ctx.iter().enumerate() {
-                        if let Some(rgb) =
-                            sample_camera(c, p, n, params).map(|(s, rgb)| Candidate {
-                                score: s,
-                                camera: ci as u8 + 1,
-                                rgb,
-                            })
-                        {
-                            cands.push(rgb);
-                        }
+            let first = band * band_rows * size;
+            let last = ((band + 1) * band_rows * size).min(size * size);
+            for i in first..last {
+                let t = atlas.texels.tri[i];
+                if t == NO_TRI {
+                    continue;
+                }
+                let b = atlas.texels.bary3(i);
+                let tri = topo.tris[t as usize].map(|v| v as usize);
+                let p =
+                    positions[tri[0]] * b[0] + positions[tri[1]] * b[1] + positions[tri[2]] * b[2];
+                let n = (normals[tri[0]] * b[0] + normals[tri[1]] * b[1] + normals[tri[2]] * b[2])
+                    .normalize_or_zero();
+                let two_sided = params.two_sided && atlas.open[t as usize];
+                cands.clear();
+                for (ci, c) in ctx.iter().enumerate() {
+                    if let Some((score, rgb)) = sample_camera(c, p, n, two_sided, params) {
+                        cands.push(Candidate {
+                            score,
+                            camera: ci as u8 + 1,
+                            rgb,
+                        });
                     }
-                    // Best score first; ties go to the lower camera index so output is deterministic.
-                    cands.sort_by(|a, b| b.score.total_cmp(&a.score).then(a.camera.cmp(&b.camera)));
-                    let mut px = [[0u8; 4]; MAX_LAYERS];
-                    for (l, c) in cands.iter().take(nl).enumerate() {
-                        px[l] = [
-                            color::encode_u8(c.rgb.x),
-                            color::encode_u8(c.rgb.y),
-                            color::encode_u8(c.rgb.z),
-                            c.camera,
-                        ];
-                    }
-                    (ti, px)
-                })
-                .collect()
-        })
-        .collect();
-    for part in results.drain(..) {
-        for (ti, px) in part {
-            for (l, layer) in out.iter_mut().enumerate() {
-                layer[ti as usize] = px[l];
+                }
+                // Best score first; ties go to the lower camera index so output is deterministic.
+                cands.sort_unstable_by(|a, b| {
+                    b.score.total_cmp(&a.score).then(a.camera.cmp(&b.camera))
+                });
+                let off = (i - first) * 4;
+                for (slice, c) in slices.iter_mut().zip(&cands) {
+                    slice[off..off + 4].copy_from_slice(&[
+                        color::encode_u8(c.rgb.x),
+                        color::encode_u8(c.rgb.y),
+                        color::encode_u8(c.rgb.z),
+                        c.camera,
+                    ]);
+                }
             }
-        }
-    }
-    for layer in &mut out {
+        });
+    bufs.par_iter_mut().for_each(|buf| {
         for &(dst, src) in &atlas.gutter {
-            layer[dst as usize] = layer[src as usize];
+            let (d, s) = (dst as usize * 4, src as usize * 4);
+            buf.copy_within(s..s + 4, d);
         }
-    }
-    let layers = out
+    });
+    let layers = bufs
         .into_iter()
-        .map(|l| {
-            let raw: Vec<u8> = l.into_iter().flatten().collect();
+        .map(|raw| {
             RgbaImage::from_raw(atlas.size, atlas.size, raw)
                 .unwrap_or_else(|| RgbaImage::new(atlas.size, atlas.size))
         })
@@ -385,13 +387,15 @@ pub fn build_layers(
 /// Score and linear colour of camera `c` at surface point `p` with normal
 /// `n`, or `None` if it does not see the point well enough.
 #[inline]
-fn sample_camera(c: &CamCtx, p: Vec3, n: Vec3, params: &LayerParams) -> Option<(f32, Vec3)> {
+fn sample_camera(
+    c: &CamCtx,
+    p: Vec3,
+    n: Vec3,
+    two_sided: bool,
+    params: &LayerParams,
+) -> Option<(f32, Vec3)> {
     let d = (c.centre - p).normalize_or_zero();
-    let cos = if params.two_sided {
-        n.dot(d).abs()
-    } else {
-        n.dot(d)
-    };
+    let cos = if two_sided { n.dot(d).abs() } else { n.dot(d) };
     if cos.is_nan() || cos <= params.min_cos {
         return None;
     }

@@ -267,6 +267,44 @@ pub fn vertex_normals(positions: &[Vec3], tris: &[[u32; 3]]) -> Vec<Vec3> {
     acc.into_iter().map(Vec3::normalize_or_zero).collect()
 }
 
+/// Per triangle: does it belong to an open piece of surface? A connected
+/// component (triangles joined by shared edges) is open when some edge of it
+/// is used by one triangle only, or by more than two. Open pieces (a wing,
+/// a cloak) can be seen from both sides; closed ones only from outside.
+#[must_use]
+pub fn open_triangles(tris: &[[u32; 3]]) -> Vec<bool> {
+    use std::collections::HashMap;
+    let mut parent: Vec<usize> = (0..tris.len()).collect();
+    fn find(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
+    }
+    let mut edges: HashMap<(u32, u32), (usize, u32)> = HashMap::with_capacity(tris.len() * 3 / 2);
+    for (t, tri) in tris.iter().enumerate() {
+        for k in 0..3 {
+            let (a, b) = (tri[k], tri[(k + 1) % 3]);
+            let key = (a.min(b), a.max(b));
+            let e = edges.entry(key).or_insert((t, 0));
+            e.1 += 1;
+            let (ra, rb) = (find(&mut parent, e.0), find(&mut parent, t));
+            parent[ra] = rb;
+        }
+    }
+    let mut open_root = vec![false; tris.len()];
+    for &(t, count) in edges.values() {
+        if count != 2 {
+            let r = find(&mut parent, t);
+            open_root[r] = true;
+        }
+    }
+    (0..tris.len())
+        .map(|t| open_root[find(&mut parent, t)])
+        .collect()
+}
+
 /// Centroid of the positions (zero for an empty slice).
 #[must_use]
 pub fn centroid(positions: &[Vec3]) -> Vec3 {
@@ -349,6 +387,19 @@ mod tests {
         write_obj(&mut buf, "test", &m.positions, &m.topology).expect("write");
         let back = parse_obj(std::str::from_utf8(&buf).expect("utf8")).expect("parse");
         assert_eq!(back, m);
+    }
+
+    #[test]
+    fn open_and_closed_components() {
+        // A tetrahedron (closed) and a separate single triangle (open).
+        let tris = [[0, 1, 2], [0, 3, 1], [1, 3, 2], [2, 3, 0], [4, 5, 6]];
+        assert_eq!(
+            open_triangles(&tris),
+            vec![false, false, false, false, true]
+        );
+        // The quad is open: its outer edges are used once.
+        let quad = parse_obj(QUAD).expect("valid");
+        assert_eq!(open_triangles(&quad.topology.tris), vec![true, true]);
     }
 
     #[test]

@@ -96,6 +96,14 @@ impl LinearImage {
     }
 }
 
+/// `f32::floor` without the libm call that baseline x86-64 compiles it to
+/// (no SSE4.1 `roundss`); exact for |x| < 2³¹.
+#[inline]
+fn floor(x: f32) -> f32 {
+    let t = x as i32 as f32;
+    if t > x { t - 1.0 } else { t }
+}
+
 /// Bilinear taps in a `width`×`height` grid; see [`LinearImage::taps`].
 #[inline]
 #[must_use]
@@ -106,8 +114,8 @@ pub fn taps(width: u32, height: u32, x: f32, y: f32) -> Option<Taps> {
     }
     let fx = x - 0.5;
     let fy = y - 0.5;
-    let x0 = fx.floor();
-    let y0 = fy.floor();
+    let x0 = floor(fx);
+    let y0 = floor(fy);
     let tx = fx - x0;
     let ty = fy - y0;
     let xmax = width as i64 - 1;
@@ -157,6 +165,15 @@ mod tests {
         assert!((t.iter().map(|t| t.1).sum::<f32>() - 1.0).abs() < 1e-6);
         assert!(img.taps(f32::NAN, 1.0).is_none());
         assert!(img.taps(-3.0, 1.0).is_none());
+    }
+
+    #[test]
+    fn fast_floor_matches_std() {
+        for x in [
+            -1.0f32, -0.75, -0.5, -0.0, 0.0, 0.3, 1.0, 1.5, 511.999, 1e6, -3.2,
+        ] {
+            assert_eq!(floor(x), x.floor(), "{x}");
+        }
     }
 
     #[test]
