@@ -394,8 +394,14 @@ fn sample_camera(
     two_sided: bool,
     params: &LayerParams,
 ) -> Option<(f32, Vec3)> {
-    let d = (c.centre - p).normalize_or_zero();
-    let cos = if two_sided { n.dot(d).abs() } else { n.dot(d) };
+    let to_cam = c.centre - p;
+    let facing = n.dot(to_cam);
+    // Most rejections are cameras behind a closed surface: decide those
+    // before paying for the normalisation.
+    if !two_sided && facing <= 0.0 {
+        return None;
+    }
+    let cos = facing.abs() * to_cam.length_recip();
     if cos.is_nan() || cos <= params.min_cos {
         return None;
     }

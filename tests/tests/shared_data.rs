@@ -1,6 +1,7 @@
 //! The pipeline on the path-traced sequences under `../shared/data/`, when
 //! present: the scene reader accepts them and the renders reach a quality
-//! floor. The reported numbers come from `fvv eval`; these bounds only
+//! floor (about 2 dB under what was measured on frames 0 and 8 at UV
+//! 512²). The reported numbers come from `fvv eval`; these bounds only
 //! catch regressions.
 
 use std::path::PathBuf;
@@ -35,18 +36,15 @@ fn check(name: &str, capture_floor: f64, heldout_floor: f64) {
         "{name}: capture {cap:.2} dB, held-out {held:.2} dB, λ {}",
         r.layers
     );
-    for row in &r.per_layers {
-        eprintln!(
-            "  λ {}: {:?} {:?}",
-            row.layers,
-            row.scores.capture.as_ref().map(|g| g.psnr_avg),
-            row.scores.heldout.as_ref().map(|g| g.psnr_avg)
-        );
-    }
-    eprintln!(
-        "  best: {:?} {:?}",
-        r.best_camera.capture.as_ref().map(|g| g.psnr_avg),
-        r.best_camera.heldout.as_ref().map(|g| g.psnr_avg)
+    // More layers must not hurt the capture views (each adds a camera's own data).
+    let table: Vec<f64> = r
+        .per_layers
+        .iter()
+        .filter_map(|l| l.scores.capture.as_ref().map(|g| g.psnr_avg))
+        .collect();
+    assert!(
+        table.windows(2).all(|w| w[1] >= w[0] - 0.05),
+        "{name}: {table:?}"
     );
     assert!(cap > capture_floor, "{name} capture {cap}");
     assert!(held > heldout_floor, "{name} held-out {held}");
@@ -54,10 +52,10 @@ fn check(name: &str, capture_floor: f64, heldout_floor: f64) {
 
 #[test]
 fn faerie_renders_above_floor() {
-    check("faerie", 20.0, 20.0);
+    check("faerie", 26.0, 23.0);
 }
 
 #[test]
 fn faerie_proxy_renders_above_floor() {
-    check("faerie-proxy", 15.0, 15.0);
+    check("faerie-proxy", 20.0, 18.5);
 }

@@ -1,0 +1,142 @@
+//! Criterion benchmarks of the hot paths on the built-in sample: layer
+//! building, rendering and camera rasterisation, each with a baseline in
+//! the same run (one thread; the best-camera render path).
+
+#![allow(
+    missing_docs,
+    reason = "criterion's macros generate undocumented items"
+)]
+
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use glam::Vec3;
+
+use fvv_core::camera::Camera;
+use fvv_core::layers::{LayerParams, UvAtlas, build_layers};
+use fvv_core::raster::rasterize_camera;
+use fvv_core::render::{BlendMode, RenderParams, ViewGeometry, render_view};
+use fvv_core::scene::Scene;
+use fvv_core::texture::LinearImage;
+
+struct Frame {
+    scene: Scene,
+    positions: Vec<Vec3>,
+    cams: Vec<Camera>,
+    images: Vec<LinearImage>,
+    _dir: tempfile::TempDir,
+}
+
+fn frame() -> Frame {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let params = fvv_samples::SampleParams {
+        frames: 1,
+        image_size: 512,
+        uv_size: 256,
+        ..Default::default()
+    };
+    fvv_samples::write_sample(dir.path(), &params, &|_, _| {}).expect("sample");
+    let scene = Scene::open(dir.path()).expect("scene");
+    let positions = scene.load_positions(0).expect("mesh");
+    let cams = scene
+        .capture
+        .iter()
+        .map(|&i| scene.cameras[i].clone())
+        .collect();
+    let images = scene
+        .capture
+        .iter()
+        .map(|&i| scene.load_image(i, 0).expect("image"))
+        .collect();
+    Frame {
+        scene,
+        positions,
+        cams,
+        images,
+        _dir: dir,
+    }
+}
+
+fn layers(c: &mut Criterion) {
+    let f = frame();
+    let topo = &f.scene.topology;
+    let lp = LayerParams::default();
+    let mut g = c.benchmark_group("layers");
+    g.sample_size(10);
+    let single = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("pool");
+    for size in [512u32, 1024] {
+        let atlas = UvAtlas::new(topo, size, 8).expect("atlas");
+        g.throughput(Throughput::Elements(atlas.covered.len() as u64));
+        g.bench_with_input(BenchmarkId::new("8x512", size), &size, |b, _| {
+            b.iter(|| {
+                build_layers(&atlas, topo, &f.positions, &f.cams, &f.images, &lp).expect("layers")
+            })
+        });
+        g.bench_with_input(BenchmarkId::new("8x512_1thread", size), &size, |b, _| {
+            b.iter(|| {
+                single.install(|| {
+                    build_layers(&atlas, topo, &f.positions, &f.cams, &f.images, &lp)
+                        .expect("layers")
+                })
+            })
+        });
+    }
+    g.finish();
+}
+
+fn render(c: &mut Criterion) {
+    let f = frame();
+    let topo = &f.scene.topology;
+    let atlas = UvAtlas::new(topo, 1024, 8).expect("atlas");
+    let stack = build_layers(
+        &atlas,
+        topo,
+        &f.positions,
+        &f.cams,
+        &f.images,
+        &LayerParams::default(),
+    )
+    .expect("layers");
+    let cam = Camera::look_at(
+        "bench",
+        800,
+        600,
+        40f32.to_radians(),
+        Vec3::new(2.2, 1.6, 2.4),
+        Vec3::new(0.0, 0.95, 0.0),
+    )
+    .expect("camera");
+    let geom = ViewGeometry::new(&cam, topo, &f.positions).expect("geometry");
+    let mut g = c.benchmark_group("render_800x600");
+    g.throughput(Throughput::Elements(geom.pixels.len() as u64));
+    g.bench_function("rasterise", |b| {
+        b.iter(|| ViewGeometry::new(&cam, topo, &f.positions).expect("geometry"))
+    });
+    for (name, mode) in [
+        ("blend_k3", BlendMode::Blend),
+        ("best_camera", BlendMode::BestCamera),
+    ] {
+        let p = RenderParams {
+            mode,
+            ..Default::default()
+        };
+        g.bench_function(name, |b| {
+            b.iter(|| render_view(&geom, &stack, &f.cams, &p).expect("render"))
+        });
+    }
+    g.finish();
+}
+
+fn raster(c: &mut Criterion) {
+    let f = frame();
+    let mut g = c.benchmark_group("rasterize_camera");
+    g.throughput(Throughput::Elements(f.scene.topology.tris.len() as u64));
+    g.bench_function("512x512", |b| {
+        b.iter(|| rasterize_camera(&f.cams[0], &f.positions, &f.scene.topology.tris))
+    });
+    g.finish();
+}
+
+criterion_group!(benches, layers, render, raster);
+criterion_main!(benches);
