@@ -46,6 +46,8 @@ pub enum Command {
     Bench(BenchArgs),
     /// The main job on the built-in sample: generate it, build layers, render, report PSNR.
     Demo(DemoArgs),
+    /// Open the material segmentation editor on a scene or project (the built-in sample if none).
+    Studio(StudioArgs),
 }
 
 /// `fvv sample`.
@@ -262,6 +264,16 @@ pub struct DemoArgs {
     pub proxy: bool,
 }
 
+/// `fvv studio`.
+#[derive(Debug, Args)]
+pub struct StudioArgs {
+    /// A scene folder or a project folder; the built-in sample if absent.
+    pub path: Option<PathBuf>,
+    /// Where the built-in sample is written when no path is given.
+    #[arg(long, default_value = "out/studio/sample")]
+    pub sample_dir: PathBuf,
+}
+
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
@@ -271,6 +283,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Eval(a) => eval(&a),
         Command::Bench(a) => crate::bench::run(&a),
         Command::Demo(a) => demo(&a),
+        Command::Studio(a) => studio(&a),
     }
 }
 
@@ -604,6 +617,20 @@ fn eval(a: &EvalArgs) -> Result<()> {
         print_report(&a.scene.display().to_string(), &report);
     }
     Ok(())
+}
+
+fn studio(a: &StudioArgs) -> Result<()> {
+    let path = match &a.path {
+        Some(p) => p.clone(),
+        None => {
+            if !a.sample_dir.join("scene.json").exists() {
+                println!("writing the built-in sample to {}", a.sample_dir.display());
+                write_sample(&a.sample_dir, 60, 512, 1024, false)?;
+            }
+            a.sample_dir.clone()
+        }
+    };
+    crate::studio::run(Some(path))
 }
 
 fn demo(a: &DemoArgs) -> Result<()> {

@@ -1,4 +1,4 @@
-//! The `fvv` application: the command line now, the studio editor later.
+//! The `fvv` application: the command line and the studio editor.
 //!
 //! Rule: this crate may depend on every other crate of the workspace; no
 //! crate depends on it. Algorithms live in `fvv-core`; this crate parses
@@ -6,3 +6,4 @@
 
 pub mod bench;
 pub mod cli;
+pub mod studio;

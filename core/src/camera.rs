@@ -199,6 +199,38 @@ impl Camera {
     }
 }
 
+impl Camera {
+    /// World-to-clip matrix for a GPU with clip depth in [0, 1] (wgpu):
+    /// the same pinhole as [`Camera::project`], with `near` mapped to depth
+    /// 0 and `far` to 1. NDC x runs right, y up; pixel (u, v) has
+    /// `ndc = (2u/W − 1, 1 − 2v/H)`.
+    #[must_use]
+    pub fn clip_from_world(&self, near: f32, far: f32) -> Mat4 {
+        let (w, h) = (self.width as f32, self.height as f32);
+        let a = far / (near - far);
+        let b = near * far / (near - far);
+        // Columns of the camera-to-clip matrix (column-major, like glam).
+        let proj = Mat4::from_cols(
+            Vec4::new(2.0 * self.fx / w, 0.0, 0.0, 0.0),
+            Vec4::new(0.0, 2.0 * self.fy / h, 0.0, 0.0),
+            Vec4::new(1.0 - 2.0 * self.cx / w, 2.0 * self.cy / h - 1.0, a, -1.0),
+            Vec4::new(0.0, 0.0, b, 0.0),
+        );
+        proj * self.world_to_camera
+    }
+
+    /// World-space ray through pixel position (x, y): origin and unit direction.
+    #[must_use]
+    pub fn pixel_ray(&self, x: f32, y: f32) -> (Vec3, Vec3) {
+        let d_cam = Vec3::new((x - self.cx) / self.fx, -(y - self.cy) / self.fy, -1.0);
+        let d = self
+            .camera_to_world
+            .transform_vector3(d_cam)
+            .normalize_or_zero();
+        (self.centre(), d)
+    }
+}
+
 /// Angle in radians between two viewpoints as seen from `target`.
 #[must_use]
 pub fn view_angle(a: Vec3, b: Vec3, target: Vec3) -> f32 {
@@ -269,6 +301,44 @@ mod tests {
             Camera::new("c", 8, 8, -1.0, 1.0, 4.0, 4.0, Mat4::IDENTITY),
             Err(CameraError::BadIntrinsics { .. })
         ));
+    }
+
+    #[test]
+    fn clip_matrix_agrees_with_projection() {
+        let cam = Camera::look_at(
+            "c",
+            640,
+            480,
+            0.8,
+            Vec3::new(1.0, 1.5, 3.0),
+            Vec3::new(0.0, 1.0, 0.0),
+        )
+        .expect("valid");
+        let m = cam.clip_from_world(0.1, 20.0);
+        for p in [
+            Vec3::new(0.0, 1.0, 0.0),
+            Vec3::new(0.3, 0.7, -0.2),
+            Vec3::new(-0.5, 1.4, 0.6),
+        ] {
+            let (u, v, d) = cam.project(p).expect("in front");
+            let c = m * p.extend(1.0);
+            let ndc = c.truncate() / c.w;
+            assert!((ndc.x - (2.0 * u / 640.0 - 1.0)).abs() < 1e-4, "{ndc} {u}");
+            assert!((ndc.y - (1.0 - 2.0 * v / 480.0)).abs() < 1e-4, "{ndc} {v}");
+            let want = (20.0 / (20.0 - 0.1)) * (1.0 - 0.1 / d);
+            assert!((ndc.z - want).abs() < 1e-4 && ndc.z > 0.0 && ndc.z < 1.0);
+        }
+        // The pixel ray through a projected point passes through it.
+        let p = Vec3::new(0.3, 0.7, -0.2);
+        let (u, v, d) = cam.project(p).expect("in front");
+        let (o, dir) = cam.pixel_ray(u, v);
+        let t = (p - o).dot(dir);
+        assert!(
+            (o + dir * t - p).length() < 1e-4
+                && t > 0.0
+                && (t - (p - o).length()).abs() < 1e-4
+                && d > 0.0
+        );
     }
 
     #[test]

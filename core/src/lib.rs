@@ -16,6 +16,8 @@ pub mod layer_files;
 pub mod layers;
 pub mod mesh;
 pub mod metrics;
+pub mod paint;
+pub mod project;
 pub mod raster;
 pub mod render;
 pub mod scene;

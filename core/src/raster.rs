@@ -143,10 +143,13 @@ fn clip_near(tri: [ClipVert; 3]) -> Vec<ClipVert> {
             out.push(a);
         }
         if inside(&a) != inside(&b) {
-            let t = (-NEAR_PLANE - a.pc.z) / (b.pc.z - a.pc.z);
+            // Interpolate from the inside corner whichever way the edge is
+            // walked, so both walks of one edge give the same bits.
+            let (p, q) = if inside(&a) { (a, b) } else { (b, a) };
+            let t = (-NEAR_PLANE - p.pc.z) / (q.pc.z - p.pc.z);
             out.push(ClipVert {
-                pc: a.pc.lerp(b.pc, t),
-                bary: a.bary.lerp(b.bary, t),
+                pc: p.pc.lerp(q.pc, t),
+                bary: p.bary.lerp(q.bary, t),
             });
         }
     }
@@ -167,6 +170,10 @@ pub fn rasterize_camera(cam: &Camera, positions: &[Vec3], tris: &[[u32; 3]]) -> 
             continue;
         };
         if v.iter().all(|p| p.z > -NEAR_PLANE) || !v.iter().all(|p| p.is_finite()) {
+            continue;
+        }
+        // Zero-area triangles cover nothing; clipping could turn rounding into a sliver.
+        if (v[1] - v[0]).cross(v[2] - v[0]) == Vec3::ZERO {
             continue;
         }
         let corners = [
@@ -250,6 +257,58 @@ pub fn rasterize_uv(uvs: &[Vec2], tri_uvs: &[[u32; 3]], width: u32, height: u32)
         });
     }
     buf
+}
+
+/// The nearest triangle hit by the ray through pixel position (x, y) of
+/// `cam` (both sides count): triangle index, barycentrics, distance.
+/// For picking in an interactive view, where one ray is cheaper than a
+/// visibility buffer.
+#[must_use]
+pub fn pick(
+    cam: &Camera,
+    positions: &[Vec3],
+    tris: &[[u32; 3]],
+    x: f32,
+    y: f32,
+) -> Option<(u32, [f32; 3], f32)> {
+    let (o, d) = cam.pixel_ray(x, y);
+    if d == Vec3::ZERO {
+        return None;
+    }
+    let mut best: Option<(u32, [f32; 3], f32)> = None;
+    for (ti, t) in tris.iter().enumerate() {
+        let (Some(&a), Some(&b), Some(&c)) = (
+            positions.get(t[0] as usize),
+            positions.get(t[1] as usize),
+            positions.get(t[2] as usize),
+        ) else {
+            continue;
+        };
+        // Möller–Trumbore.
+        let e1 = b - a;
+        let e2 = c - a;
+        let pv = d.cross(e2);
+        let det = e1.dot(pv);
+        if det.abs() < 1e-12 || !det.is_finite() {
+            continue;
+        }
+        let inv = 1.0 / det;
+        let tv = o - a;
+        let u = tv.dot(pv) * inv;
+        if !(0.0..=1.0).contains(&u) {
+            continue;
+        }
+        let qv = tv.cross(e1);
+        let v = d.dot(qv) * inv;
+        if v < 0.0 || u + v > 1.0 {
+            continue;
+        }
+        let dist = e2.dot(qv) * inv;
+        if dist > NEAR_PLANE && best.is_none_or(|b| dist < b.2) {
+            best = Some((ti as u32, [1.0 - u - v, u, v], dist));
+        }
+    }
+    best
 }
 
 #[cfg(test)]
@@ -354,6 +413,41 @@ mod tests {
         // Fully behind: nothing.
         let behind: Vec<Vec3> = pos.iter().map(|p| Vec3::new(p.x, p.y, 5.0)).collect();
         assert_eq!(rasterize_camera(&cam, &behind, &[[0, 1, 2]]).covered(), 0);
+    }
+
+    #[test]
+    fn pick_agrees_with_the_visibility_buffer() {
+        let cam = camera();
+        let pos = vec![
+            Vec3::new(-1.0, -1.0, 0.0),
+            Vec3::new(1.0, -1.0, -1.0),
+            Vec3::new(0.0, 1.0, 0.5),
+            Vec3::new(-0.5, -0.5, 1.0),
+            Vec3::new(0.5, -0.5, 1.0),
+            Vec3::new(0.0, 0.5, 1.0),
+        ];
+        let tris = [[0, 1, 2], [3, 4, 5]];
+        let vb = rasterize_camera(&cam, &pos, &tris);
+        for i in 0..vb.tri.len() {
+            let (x, y) = ((i % 32) as f32 + 0.5, (i / 32) as f32 + 0.5);
+            let hit = pick(&cam, &pos, &tris, x, y);
+            // Pixels exactly on an edge may go either way; compare the interior.
+            if let Some((t, b, d)) = hit
+                && b.iter().all(|v| *v > 0.02)
+            {
+                assert_eq!(t, vb.tri[i], "pixel {i}");
+                let (o, dir) = cam.pixel_ray(x, y);
+                let (_, _, depth) = cam.project(o + dir * d).expect("in front");
+                assert!(
+                    (depth - vb.depth[i]).abs() < 1e-3,
+                    "{depth} vs {}",
+                    vb.depth[i]
+                );
+            }
+            if vb.tri[i] == NO_TRI {
+                assert!(hit.is_none() || hit.is_some_and(|h| h.1.iter().any(|v| *v < 0.02)));
+            }
+        }
     }
 
     #[test]

@@ -1,0 +1,728 @@
+//! The studio's document: materials, per-frame label maps and settings,
+//! with an undo stack. Panels never change it directly: they push
+//! [`Command`]s, and [`Document::apply`] is the one place that changes
+//! state, so undo, redo, dirty tracking and autosave all live here.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use glam::Vec2;
+use image::RgbaImage;
+
+use fvv_core::labels::{LabelMap, palette_colour};
+use fvv_core::paint::{
+    BrushMode, BrushParams, LabelEdit, Locks, Rect, Stroke, fill_polygon, flood_fill,
+};
+use fvv_core::project::{MaterialEntry, ProjectData, Settings, ViewState};
+
+/// Painting tools.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Tool {
+    /// Paint the selected material.
+    Brush,
+    /// Clear labels.
+    Eraser,
+    /// Brush that stops at colour edges of the texture.
+    Snap,
+    /// Flood fill by colour similarity.
+    Fill,
+    /// Click points, close to fill the polygon (lasso).
+    Polygon,
+}
+
+/// Everything that changes the document.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Command {
+    /// Add a material with a fresh id and select it.
+    AddMaterial,
+    /// Rename a material.
+    Rename(u8, String),
+    /// Change a material's colour (consecutive changes of one material merge into one undo step).
+    Recolour(u8, [u8; 3]),
+    /// Move a material up (-1) or down (+1) in the list.
+    Move(u8, i32),
+    /// Show or hide a material's overlay.
+    SetVisible(u8, bool),
+    /// Lock or unlock a material against painting.
+    SetLocked(u8, bool),
+    /// Delete a material and clear its texels in every frame.
+    Delete(u8),
+    /// Select the material painted with.
+    Select(u8),
+    /// Start a brush, eraser or snap stroke at a texel position.
+    StrokeBegin(Tool, Vec2),
+    /// Continue the stroke.
+    StrokeTo(Vec2),
+    /// End the stroke (one undo step).
+    StrokeEnd,
+    /// Flood fill from a texel position.
+    Fill(Vec2),
+    /// Fill a polygon given in texel positions.
+    Polygon(Vec<Vec2>),
+    /// Undo the last step.
+    Undo,
+    /// Redo the last undone step.
+    Redo,
+    /// Show another frame.
+    SetFrame(usize),
+    /// Change editor settings (not an undo step: preferences of the view).
+    Settings(Settings),
+}
+
+/// One undo step.
+#[derive(Debug, Clone, PartialEq)]
+enum Edit {
+    Labels {
+        frame: usize,
+        edit: LabelEdit,
+        /// The frame had no label map before this edit.
+        created: bool,
+    },
+    Materials {
+        before: Vec<MaterialEntry>,
+        after: Vec<MaterialEntry>,
+        /// Texels cleared by a delete, per frame.
+        cleared: Vec<(usize, LabelEdit)>,
+    },
+}
+
+/// What changed, so the views redraw only that.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Changes {
+    /// Texels of the current frame that changed.
+    pub texels: Rect,
+    /// Materials changed (colours, visibility): redraw everything.
+    pub all: bool,
+    /// The current frame changed.
+    pub frame: bool,
+}
+
+/// The open document.
+pub struct Document {
+    /// The project folder (saved there).
+    pub project_dir: PathBuf,
+    /// The scene, as stored in the project (relative to `project_dir`).
+    pub scene: String,
+    /// Label map size.
+    pub uv_size: u32,
+    /// Materials in display order.
+    pub materials: Vec<MaterialEntry>,
+    /// Label maps of the frames that have them, with their keyframe flag.
+    pub labels: BTreeMap<usize, (LabelMap, bool)>,
+    /// Editor settings.
+    pub settings: Settings,
+    /// The view (frame, zoom, orbit).
+    pub view: ViewState,
+    /// The material painted with.
+    pub selected: Option<u8>,
+    undo: Vec<Edit>,
+    redo: Vec<Edit>,
+    stroke: Option<(usize, Stroke, bool)>,
+    /// The material whose recolouring the top undo step still absorbs.
+    merging_recolour: Option<u8>,
+    /// Edits since the last save.
+    revision: u64,
+    saved_revision: u64,
+    autosaved_revision: u64,
+}
+
+impl Document {
+    /// A document from loaded project data.
+    #[must_use]
+    pub fn new(project_dir: PathBuf, data: ProjectData) -> Self {
+        let selected = data.materials.first().map(|m| m.id);
+        Self {
+            project_dir,
+            scene: data.scene,
+            uv_size: data.uv_size,
+            materials: data.materials,
+            labels: data.labels,
+            settings: data.settings,
+            view: data.view,
+            selected,
+            undo: Vec::new(),
+            redo: Vec::new(),
+            stroke: None,
+            merging_recolour: None,
+            revision: 0,
+            saved_revision: 0,
+            autosaved_revision: 0,
+        }
+    }
+
+    /// The data a save writes.
+    #[must_use]
+    pub fn to_data(&self) -> ProjectData {
+        ProjectData {
+            scene: self.scene.clone(),
+            uv_size: self.uv_size,
+            materials: self.materials.clone(),
+            labels: self.labels.clone(),
+            settings: self.settings.clone(),
+            view: self.view.clone(),
+        }
+    }
+
+    /// Unsaved changes exist.
+    #[must_use]
+    pub fn is_dirty(&self) -> bool {
+        self.revision != self.saved_revision
+    }
+
+    /// Changes exist that the recovery file does not hold.
+    #[must_use]
+    pub fn needs_autosave(&self) -> bool {
+        self.revision != self.autosaved_revision && self.is_dirty()
+    }
+
+    /// Records that everything up to now is saved.
+    pub fn mark_saved(&mut self) {
+        self.saved_revision = self.revision;
+        self.autosaved_revision = self.revision;
+    }
+
+    /// Marks the document as changed without an edit (restored work that
+    /// is not saved yet).
+    pub fn force_dirty(&mut self) {
+        self.revision += 1;
+    }
+
+    /// Records that the recovery file holds revision `rev`.
+    pub fn mark_autosaved(&mut self, rev: u64) {
+        self.autosaved_revision = rev;
+    }
+
+    /// The current revision (increases with every change).
+    #[must_use]
+    pub fn revision(&self) -> u64 {
+        self.revision
+    }
+
+    /// Undo steps available.
+    #[must_use]
+    pub fn can_undo(&self) -> bool {
+        !self.undo.is_empty()
+    }
+
+    /// Redo steps available.
+    #[must_use]
+    pub fn can_redo(&self) -> bool {
+        !self.redo.is_empty()
+    }
+
+    /// A stroke is in progress.
+    #[must_use]
+    pub fn stroking(&self) -> bool {
+        self.stroke.is_some()
+    }
+
+    /// The label map of the current frame, if it has one.
+    #[must_use]
+    pub fn current_labels(&self) -> Option<&LabelMap> {
+        self.labels.get(&self.view.frame).map(|(m, _)| m)
+    }
+
+    /// Per-id lock flags.
+    #[must_use]
+    pub fn locks(&self) -> Locks {
+        let mut l = [false; 256];
+        for m in &self.materials {
+            l[m.id as usize] = m.locked;
+        }
+        l
+    }
+
+    /// Per-id colours and visibility of the overlay.
+    #[must_use]
+    pub fn palette(&self) -> ([[u8; 3]; 256], [bool; 256]) {
+        let mut c = [[0u8; 3]; 256];
+        let mut v = [false; 256];
+        for m in &self.materials {
+            c[m.id as usize] = m.colour;
+            v[m.id as usize] = m.visible;
+        }
+        (c, v)
+    }
+
+    fn material(&self, id: u8) -> Option<&MaterialEntry> {
+        self.materials.iter().find(|m| m.id == id)
+    }
+
+    fn push(&mut self, e: Edit) {
+        self.undo.push(e);
+        self.redo.clear();
+        self.revision += 1;
+        self.merging_recolour = None;
+    }
+
+    /// The current frame's map, created (as a keyframe) if missing:
+    /// starting from the nearest earlier labelled frame, so correcting a
+    /// later frame starts from what is known.
+    fn map_for_edit(&mut self) -> (usize, bool) {
+        let f = self.view.frame;
+        if self.labels.contains_key(&f) {
+            return (f, false);
+        }
+        let start = self
+            .labels
+            .range(..f)
+            .next_back()
+            .map(|(_, (m, _))| m.clone())
+            .unwrap_or_else(|| LabelMap::new(self.uv_size, self.uv_size));
+        self.labels.insert(f, (start, true));
+        (f, true)
+    }
+
+    fn material_edit(&mut self, change: impl FnOnce(&mut Vec<MaterialEntry>)) {
+        let before = self.materials.clone();
+        change(&mut self.materials);
+        if self.materials != before {
+            let after = self.materials.clone();
+            self.push(Edit::Materials {
+                before,
+                after,
+                cleared: Vec::new(),
+            });
+        }
+    }
+
+    /// Applies one command. `guide` is the current frame's top layer, when
+    /// built. Errors are messages for the artist; the document is unchanged.
+    pub fn apply(&mut self, cmd: Command, guide: Option<&RgbaImage>) -> Result<Changes, String> {
+        let mut ch = Changes::default();
+        match cmd {
+            Command::AddMaterial => {
+                let Some(id) = (1..=255u8).find(|i| self.material(*i).is_none()) else {
+                    return Err("all 255 material ids are in use".into());
+                };
+                let name = format!("material {id}");
+                self.material_edit(|m| {
+                    m.push(MaterialEntry {
+                        id,
+                        name,
+                        colour: palette_colour(id),
+                        visible: true,
+                        locked: false,
+                    });
+                });
+                self.selected = Some(id);
+            }
+            Command::Rename(id, name) => {
+                let name = name.trim().to_string();
+                if name.is_empty() {
+                    return Err("a material needs a name".into());
+                }
+                self.material_edit(|ms| {
+                    if let Some(m) = ms.iter_mut().find(|m| m.id == id) {
+                        m.name = name;
+                    }
+                });
+            }
+            Command::Recolour(id, colour) => {
+                // A colour picker drag sends many changes: they are one step.
+                if self.merging_recolour == Some(id)
+                    && let Some(Edit::Materials { after, .. }) = self.undo.last_mut()
+                {
+                    for m in self.materials.iter_mut().chain(after.iter_mut()) {
+                        if m.id == id {
+                            m.colour = colour;
+                        }
+                    }
+                    self.revision += 1;
+                } else {
+                    self.material_edit(|ms| {
+                        if let Some(m) = ms.iter_mut().find(|m| m.id == id) {
+                            m.colour = colour;
+                        }
+                    });
+                    self.merging_recolour = Some(id);
+                }
+                ch.all = true;
+            }
+            Command::Move(id, dir) => {
+                self.material_edit(|ms| {
+                    if let Some(i) = ms.iter().position(|m| m.id == id) {
+                        let j = (i as i64 + i64::from(dir)).clamp(0, ms.len() as i64 - 1) as usize;
+                        ms.swap(i, j);
+                    }
+                });
+            }
+            Command::SetVisible(id, v) => {
+                self.material_edit(|ms| {
+                    if let Some(m) = ms.iter_mut().find(|m| m.id == id) {
+                        m.visible = v;
+                    }
+                });
+                ch.all = true;
+            }
+            Command::SetLocked(id, v) => {
+                self.material_edit(|ms| {
+                    if let Some(m) = ms.iter_mut().find(|m| m.id == id) {
+                        m.locked = v;
+                    }
+                });
+            }
+            Command::Delete(id) => {
+                if self.material(id).is_some_and(|m| m.locked) {
+                    return Err("unlock the material before deleting it".into());
+                }
+                let before = self.materials.clone();
+                self.materials.retain(|m| m.id != id);
+                let mut cleared = Vec::new();
+                for (&f, (map, _)) in &mut self.labels {
+                    let Some(first) = map.ids.iter().position(|&v| v == id) else {
+                        continue;
+                    };
+                    let snapshot = map.clone();
+                    for v in &mut map.ids[first..] {
+                        if *v == id {
+                            *v = 0;
+                        }
+                    }
+                    cleared.push((f, edit_between(&snapshot, map)));
+                }
+                let after = self.materials.clone();
+                self.push(Edit::Materials {
+                    before,
+                    after,
+                    cleared,
+                });
+                if self.selected == Some(id) {
+                    self.selected = self.materials.first().map(|m| m.id);
+                }
+                ch.all = true;
+            }
+            Command::Select(id) => {
+                if self.material(id).is_some() {
+                    self.selected = Some(id);
+                }
+            }
+            Command::StrokeBegin(tool, p) => {
+                let (material, mode) = match tool {
+                    Tool::Eraser => (0, BrushMode::Erase),
+                    Tool::Brush | Tool::Snap => {
+                        let Some(id) = self.selected else {
+                            return Err("add a material before painting".into());
+                        };
+                        if self.material(id).is_some_and(|m| m.locked) {
+                            return Err("the selected material is locked".into());
+                        }
+                        let mode = if tool == Tool::Snap {
+                            if guide.is_none() {
+                                return Err("the edge-snapping brush needs the texture layer, which is still being built".into());
+                            }
+                            BrushMode::Snap {
+                                tolerance: self.settings.snap_tolerance,
+                            }
+                        } else {
+                            BrushMode::Paint
+                        };
+                        (id, mode)
+                    }
+                    Tool::Fill | Tool::Polygon => return Err("not a brush tool".into()),
+                };
+                let params = BrushParams {
+                    radius: self.settings.brush_radius,
+                    hardness: self.settings.brush_hardness,
+                    ..BrushParams::default()
+                };
+                let locks = self.locks();
+                let (f, created) = self.map_for_edit();
+                let Some((map, _)) = self.labels.get_mut(&f) else {
+                    return Err("no label map".into());
+                };
+                let mut stroke =
+                    Stroke::begin(map, material, params, mode).map_err(|e| e.to_string())?;
+                ch.texels = stroke
+                    .add_point(map, &locks, guide, p)
+                    .map_err(|e| e.to_string())?;
+                self.stroke = Some((f, stroke, created));
+            }
+            Command::StrokeTo(p) => {
+                let locks = self.locks();
+                if let Some((f, stroke, _)) = &mut self.stroke
+                    && let Some((map, _)) = self.labels.get_mut(f)
+                {
+                    ch.texels = stroke
+                        .add_point(map, &locks, guide, p)
+                        .map_err(|e| e.to_string())?;
+                }
+            }
+            Command::StrokeEnd => {
+                if let Some((f, stroke, created)) = self.stroke.take()
+                    && let Some((map, _)) = self.labels.get(&f)
+                {
+                    let edit = stroke.finish(map);
+                    if edit.is_empty() && created {
+                        self.labels.remove(&f);
+                    } else if !edit.is_empty() {
+                        self.push(Edit::Labels {
+                            frame: f,
+                            edit,
+                            created,
+                        });
+                    }
+                }
+            }
+            Command::Fill(p) => {
+                let Some(id) = self.selected else {
+                    return Err("add a material before filling".into());
+                };
+                let Some(guide) = guide else {
+                    return Err(
+                        "flood fill needs the texture layer, which is still being built".into(),
+                    );
+                };
+                if p.x < 0.0
+                    || p.y < 0.0
+                    || p.x >= self.uv_size as f32
+                    || p.y >= self.uv_size as f32
+                {
+                    return Ok(ch);
+                }
+                let locks = self.locks();
+                let tolerance = self.settings.fill_tolerance;
+                let (f, created) = self.map_for_edit();
+                let Some((map, _)) = self.labels.get_mut(&f) else {
+                    return Err("no label map".into());
+                };
+                let edit = flood_fill(map, guide, (p.x as u32, p.y as u32), tolerance, id, &locks)
+                    .map_err(|e| e.to_string())?;
+                ch.texels = edit.rect;
+                self.finish_edit(f, edit, created);
+            }
+            Command::Polygon(points) => {
+                let Some(id) = self.selected else {
+                    return Err("add a material before filling".into());
+                };
+                let locks = self.locks();
+                let (f, created) = self.map_for_edit();
+                let Some((map, _)) = self.labels.get_mut(&f) else {
+                    return Err("no label map".into());
+                };
+                let edit = fill_polygon(map, &points, id, &locks).map_err(|e| e.to_string())?;
+                ch.texels = edit.rect;
+                self.finish_edit(f, edit, created);
+            }
+            Command::Undo => {
+                if self.stroke.is_some() {
+                    return Ok(ch);
+                }
+                self.merging_recolour = None;
+                if let Some(e) = self.undo.pop() {
+                    ch = self.revert(&e, true);
+                    self.redo.push(e);
+                    self.revision += 1;
+                }
+            }
+            Command::Redo => {
+                if self.stroke.is_some() {
+                    return Ok(ch);
+                }
+                if let Some(e) = self.redo.pop() {
+                    ch = self.revert(&e, false);
+                    self.undo.push(e);
+                    self.revision += 1;
+                }
+            }
+            Command::SetFrame(f) => {
+                if self.stroke.is_none() && f != self.view.frame {
+                    self.view.frame = f;
+                    ch.frame = true;
+                }
+            }
+            Command::Settings(s) => {
+                if s.overlay_opacity != self.settings.overlay_opacity {
+                    ch.all = true;
+                }
+                self.settings = s;
+            }
+        }
+        Ok(ch)
+    }
+
+    fn finish_edit(&mut self, f: usize, edit: LabelEdit, created: bool) {
+        if edit.is_empty() {
+            if created {
+                self.labels.remove(&f);
+            }
+        } else {
+            self.push(Edit::Labels {
+                frame: f,
+                edit,
+                created,
+            });
+        }
+    }
+
+    /// Undoes (`back`) or redoes an edit; returns what to redraw.
+    fn revert(&mut self, e: &Edit, back: bool) -> Changes {
+        let mut ch = Changes::default();
+        match e {
+            Edit::Labels {
+                frame,
+                edit,
+                created,
+            } => {
+                if back && *created {
+                    self.labels.remove(frame);
+                } else {
+                    let entry = self
+                        .labels
+                        .entry(*frame)
+                        .or_insert_with(|| (LabelMap::new(self.uv_size, self.uv_size), true));
+                    if back {
+                        edit.undo(&mut entry.0);
+                    } else {
+                        edit.redo(&mut entry.0);
+                    }
+                }
+                if *frame == self.view.frame {
+                    ch.all = true;
+                }
+            }
+            Edit::Materials {
+                before,
+                after,
+                cleared,
+            } => {
+                self.materials = if back { before.clone() } else { after.clone() };
+                for (f, edit) in cleared {
+                    if let Some((map, _)) = self.labels.get_mut(f) {
+                        if back {
+                            edit.undo(map);
+                        } else {
+                            edit.redo(map);
+                        }
+                    }
+                }
+                if self.selected.is_some_and(|id| self.material(id).is_none()) {
+                    self.selected = self.materials.first().map(|m| m.id);
+                }
+                ch.all = true;
+            }
+        }
+        ch
+    }
+}
+
+/// The edit that turns `before` into `after` (same size), over the tight
+/// rectangle of the texels that differ.
+fn edit_between(before: &LabelMap, after: &LabelMap) -> LabelEdit {
+    let w = before.width as usize;
+    let mut rect = Rect::empty();
+    for (i, (a, b)) in before.ids.iter().zip(&after.ids).enumerate() {
+        if a != b {
+            let (x, y) = ((i % w) as u32, (i / w) as u32);
+            rect = rect.union(Rect {
+                x0: x,
+                y0: y,
+                x1: x + 1,
+                y1: y + 1,
+            });
+        }
+    }
+    let grab = |m: &LabelMap| -> Vec<u8> {
+        (rect.y0..rect.y1)
+            .flat_map(|y| {
+                let row = y as usize * w;
+                m.ids[row + rect.x0 as usize..row + rect.x1 as usize]
+                    .iter()
+                    .copied()
+            })
+            .collect()
+    };
+    LabelEdit {
+        rect,
+        before: grab(before),
+        after: grab(after),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn doc() -> Document {
+        Document::new(
+            PathBuf::from("p"),
+            ProjectData {
+                scene: "s".into(),
+                uv_size: 32,
+                materials: Vec::new(),
+                labels: BTreeMap::new(),
+                settings: Settings::default(),
+                view: ViewState::default(),
+            },
+        )
+    }
+
+    #[test]
+    fn stroke_is_one_undo_step_and_restores_bytes() {
+        let mut d = doc();
+        d.apply(Command::AddMaterial, None).expect("add");
+        d.apply(Command::StrokeBegin(Tool::Brush, Vec2::new(5.0, 5.0)), None)
+            .expect("begin");
+        d.apply(Command::StrokeTo(Vec2::new(20.0, 5.0)), None)
+            .expect("to");
+        d.apply(Command::StrokeEnd, None).expect("end");
+        let painted = d.current_labels().expect("map").clone();
+        assert!(painted.ids.iter().filter(|&&v| v == 1).count() > 50);
+        d.apply(Command::Undo, None).expect("undo");
+        assert!(
+            d.current_labels().is_none(),
+            "the map the stroke created is gone again"
+        );
+        d.apply(Command::Redo, None).expect("redo");
+        assert_eq!(d.current_labels(), Some(&painted));
+        assert!(d.is_dirty());
+    }
+
+    #[test]
+    fn delete_clears_texels_and_undo_restores_them() {
+        let mut d = doc();
+        d.apply(Command::AddMaterial, None).expect("add");
+        d.apply(
+            Command::Polygon(vec![
+                Vec2::new(1.0, 1.0),
+                Vec2::new(10.0, 1.0),
+                Vec2::new(10.0, 10.0),
+            ]),
+            None,
+        )
+        .expect("poly");
+        let before = d.current_labels().expect("map").clone();
+        d.apply(Command::Delete(1), None).expect("delete");
+        assert!(d.materials.is_empty());
+        assert!(d.current_labels().expect("map").ids.iter().all(|&v| v == 0));
+        d.apply(Command::Undo, None).expect("undo");
+        assert_eq!(d.current_labels(), Some(&before));
+        assert_eq!(d.materials.len(), 1);
+    }
+
+    #[test]
+    fn recolour_drags_merge_into_one_step() {
+        let mut d = doc();
+        d.apply(Command::AddMaterial, None).expect("add");
+        let original = d.materials[0].colour;
+        for c in 0..10u8 {
+            d.apply(Command::Recolour(1, [c, 0, 0]), None)
+                .expect("recolour");
+        }
+        assert_eq!(d.materials[0].colour, [9, 0, 0]);
+        d.apply(Command::Undo, None).expect("undo");
+        assert_eq!(d.materials[0].colour, original);
+    }
+
+    #[test]
+    fn locked_material_refuses_painting() {
+        let mut d = doc();
+        d.apply(Command::AddMaterial, None).expect("add");
+        d.apply(Command::SetLocked(1, true), None).expect("lock");
+        assert!(
+            d.apply(Command::StrokeBegin(Tool::Brush, Vec2::new(5.0, 5.0)), None)
+                .is_err()
+        );
+        assert!(d.apply(Command::Delete(1), None).is_err());
+    }
+}

@@ -1,0 +1,521 @@
+//! The 3D view: the current frame's mesh textured with the label overlay,
+//! drawn with wgpu through `egui_wgpu::CallbackTrait`. Pipelines and GPU
+//! buffers are built once into the renderer's `callback_resources`; each
+//! frame sends a small uniform block plus whatever geometry or texels
+//! changed. The mesh is drawn into an offscreen target with its own depth
+//! buffer, then copied into egui's pass, so it does not depend on how
+//! egui's render pass is configured.
+
+use std::sync::{Arc, Mutex};
+
+use bytemuck::{Pod, Zeroable};
+use glam::{Mat4, Vec3};
+use image::RgbaImage;
+
+use fvv_core::camera::Camera;
+use fvv_core::mesh::{Topology, vertex_normals};
+use fvv_core::paint::Rect;
+
+/// One corner of the expanded triangle list.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+pub struct Vertex {
+    /// World position.
+    pub position: [f32; 3],
+    /// Texture coordinate (OBJ convention).
+    pub uv: [f32; 2],
+    /// Smooth normal.
+    pub normal: [f32; 3],
+}
+
+/// Mirrors `Uniforms` in `shaders/studio_mesh.wgsl`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+pub struct Uniforms {
+    /// World to clip (wgpu depth range).
+    pub clip_from_world: [[f32; 4]; 4],
+    /// xyz: unit direction to the viewer; w: shading amount.
+    pub eye_dir: [f32; 4],
+    /// Colour of texels without data.
+    pub empty: [f32; 4],
+}
+
+/// Orbit camera around the figure.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Orbit {
+    /// Azimuth, radians.
+    pub yaw: f32,
+    /// Elevation, radians.
+    pub pitch: f32,
+    /// Distance from the target, metres.
+    pub distance: f32,
+    /// Point orbited.
+    pub target: Vec3,
+}
+
+impl Orbit {
+    /// The camera for a view of `width`×`height` pixels.
+    #[must_use]
+    pub fn camera(&self, width: u32, height: u32) -> Option<Camera> {
+        let dir = Vec3::new(
+            self.yaw.sin() * self.pitch.cos(),
+            self.pitch.sin(),
+            self.yaw.cos() * self.pitch.cos(),
+        );
+        Camera::look_at(
+            "orbit",
+            width.max(1),
+            height.max(1),
+            40f32.to_radians(),
+            self.target + dir * self.distance,
+            self.target,
+        )
+        .ok()
+    }
+}
+
+/// Expands a frame's mesh into a triangle list with smooth normals.
+#[must_use]
+pub fn vertices(topo: &Topology, positions: &[Vec3]) -> Vec<Vertex> {
+    let normals = vertex_normals(positions, &topo.tris);
+    topo.tris
+        .iter()
+        .zip(&topo.tri_uvs)
+        .flat_map(|(t, tu)| (0..3).map(move |k| (t[k] as usize, tu[k] as usize)))
+        .map(|(v, u)| Vertex {
+            position: positions.get(v).copied().unwrap_or(Vec3::ZERO).to_array(),
+            uv: topo.uvs.get(u).map_or([0.0; 2], |t| t.to_array()),
+            normal: normals.get(v).copied().unwrap_or(Vec3::ZERO).to_array(),
+        })
+        .collect()
+}
+
+/// What the UI hands the GPU side between frames.
+#[derive(Default)]
+pub struct Pending {
+    /// New geometry (frame changed).
+    pub vertices: Option<Arc<Vec<Vertex>>>,
+    /// A whole new overlay (frame or size changed).
+    pub overlay: Option<Arc<RgbaImage>>,
+    /// Changed texel rectangles of the overlay, with their RGBA bytes.
+    pub patches: Vec<(Rect, Vec<u8>)>,
+}
+
+/// Shared between the app and the paint callbacks.
+pub type SharedPending = Arc<Mutex<Pending>>;
+
+struct Offscreen {
+    size: [u32; 2],
+    color_view: wgpu::TextureView,
+    depth_view: wgpu::TextureView,
+    blit_group: wgpu::BindGroup,
+}
+
+/// GPU resources, built once and kept in `callback_resources`.
+pub struct MeshResources {
+    pipeline: wgpu::RenderPipeline,
+    blit: wgpu::RenderPipeline,
+    mesh_layout: wgpu::BindGroupLayout,
+    blit_layout: wgpu::BindGroupLayout,
+    uniforms: wgpu::Buffer,
+    sampler: wgpu::Sampler,
+    texture: Option<(wgpu::Texture, [u32; 2])>,
+    mesh_group: Option<wgpu::BindGroup>,
+    vertex_buffer: Option<(wgpu::Buffer, u32)>,
+    offscreen: Option<Offscreen>,
+}
+
+const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
+const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
+
+impl MeshResources {
+    /// Builds the pipelines for egui's output format.
+    #[must_use]
+    pub fn new(device: &wgpu::Device, target_format: wgpu::TextureFormat) -> Self {
+        let mesh_module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("studio_mesh"),
+            source: wgpu::ShaderSource::Wgsl(
+                include_str!("../../../shaders/studio_mesh.wgsl").into(),
+            ),
+        });
+        let blit_module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("blit"),
+            source: wgpu::ShaderSource::Wgsl(include_str!("../../../shaders/blit.wgsl").into()),
+        });
+        let tex_entry = |binding| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: wgpu::ShaderStages::FRAGMENT,
+            ty: wgpu::BindingType::Texture {
+                multisampled: false,
+                sample_type: wgpu::TextureSampleType::Float { filterable: true },
+                view_dimension: wgpu::TextureViewDimension::D2,
+            },
+            count: None,
+        };
+        let sampler_entry = |binding| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: wgpu::ShaderStages::FRAGMENT,
+            ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Filtering),
+            count: None,
+        };
+        let mesh_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("studio_mesh"),
+            entries: &[
+                wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: wgpu::ShaderStages::VERTEX | wgpu::ShaderStages::FRAGMENT,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                    count: None,
+                },
+                tex_entry(1),
+                sampler_entry(2),
+            ],
+        });
+        let blit_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("blit"),
+            entries: &[tex_entry(0), sampler_entry(1)],
+        });
+        let layout = |l: &wgpu::BindGroupLayout| {
+            device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: None,
+                bind_group_layouts: &[Some(l)],
+                immediate_size: 0,
+            })
+        };
+        let mesh_pl = layout(&mesh_layout);
+        let blit_pl = layout(&blit_layout);
+        let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("studio_mesh"),
+            layout: Some(&mesh_pl),
+            vertex: wgpu::VertexState {
+                module: &mesh_module,
+                entry_point: Some("vs_main"),
+                compilation_options: wgpu::PipelineCompilationOptions::default(),
+                buffers: &[Some(wgpu::VertexBufferLayout {
+                    array_stride: std::mem::size_of::<Vertex>() as u64,
+                    step_mode: wgpu::VertexStepMode::Vertex,
+                    attributes: &wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x2, 2 => Float32x3],
+                })],
+            },
+            primitive: wgpu::PrimitiveState::default(),
+            depth_stencil: Some(wgpu::DepthStencilState {
+                format: DEPTH_FORMAT,
+                depth_write_enabled: Some(true),
+                depth_compare: Some(wgpu::CompareFunction::Less),
+                stencil: wgpu::StencilState::default(),
+                bias: wgpu::DepthBiasState::default(),
+            }),
+            multisample: wgpu::MultisampleState::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: &mesh_module,
+                entry_point: Some("fs_main"),
+                compilation_options: wgpu::PipelineCompilationOptions::default(),
+                targets: &[Some(wgpu::ColorTargetState {
+                    format: COLOR_FORMAT,
+                    blend: None,
+                    write_mask: wgpu::ColorWrites::ALL,
+                })],
+            }),
+            multiview_mask: None,
+            cache: None,
+        });
+        let blit = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("blit"),
+            layout: Some(&blit_pl),
+            vertex: wgpu::VertexState {
+                module: &blit_module,
+                entry_point: Some("vs_main"),
+                compilation_options: wgpu::PipelineCompilationOptions::default(),
+                buffers: &[],
+            },
+            primitive: wgpu::PrimitiveState::default(),
+            depth_stencil: None,
+            multisample: wgpu::MultisampleState::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: &blit_module,
+                entry_point: Some("fs_main"),
+                compilation_options: wgpu::PipelineCompilationOptions::default(),
+                targets: &[Some(wgpu::ColorTargetState {
+                    format: target_format,
+                    blend: None,
+                    write_mask: wgpu::ColorWrites::ALL,
+                })],
+            }),
+            multiview_mask: None,
+            cache: None,
+        });
+        let uniforms = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("studio_mesh_uniforms"),
+            size: std::mem::size_of::<Uniforms>() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let sampler = device.create_sampler(&wgpu::SamplerDescriptor {
+            label: Some("studio_linear"),
+            mag_filter: wgpu::FilterMode::Linear,
+            min_filter: wgpu::FilterMode::Linear,
+            ..Default::default()
+        });
+        Self {
+            pipeline,
+            blit,
+            mesh_layout,
+            blit_layout,
+            uniforms,
+            sampler,
+            texture: None,
+            mesh_group: None,
+            vertex_buffer: None,
+            offscreen: None,
+        }
+    }
+
+    fn upload(&mut self, device: &wgpu::Device, queue: &wgpu::Queue, pending: &mut Pending) {
+        if let Some(v) = pending.vertices.take() {
+            let buffer = device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("studio_mesh_vertices"),
+                size: (v.len().max(1) * std::mem::size_of::<Vertex>()) as u64,
+                usage: wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            queue.write_buffer(&buffer, 0, bytemuck::cast_slice(&v));
+            self.vertex_buffer = Some((buffer, v.len() as u32));
+        }
+        if let Some(img) = pending.overlay.take() {
+            let size = [img.width(), img.height()];
+            if self.texture.as_ref().is_none_or(|t| t.1 != size) {
+                let texture = device.create_texture(&wgpu::TextureDescriptor {
+                    label: Some("studio_overlay"),
+                    size: wgpu::Extent3d {
+                        width: size[0],
+                        height: size[1],
+                        depth_or_array_layers: 1,
+                    },
+                    mip_level_count: 1,
+                    sample_count: 1,
+                    dimension: wgpu::TextureDimension::D2,
+                    format: COLOR_FORMAT,
+                    usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+                    view_formats: &[],
+                });
+                let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
+                self.mesh_group = Some(device.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some("studio_mesh"),
+                    layout: &self.mesh_layout,
+                    entries: &[
+                        wgpu::BindGroupEntry {
+                            binding: 0,
+                            resource: self.uniforms.as_entire_binding(),
+                        },
+                        wgpu::BindGroupEntry {
+                            binding: 1,
+                            resource: wgpu::BindingResource::TextureView(&view),
+                        },
+                        wgpu::BindGroupEntry {
+                            binding: 2,
+                            resource: wgpu::BindingResource::Sampler(&self.sampler),
+                        },
+                    ],
+                }));
+                self.texture = Some((texture, size));
+            }
+            pending.patches.clear();
+            let full = Rect {
+                x0: 0,
+                y0: 0,
+                x1: size[0],
+                y1: size[1],
+            };
+            self.write_rect(queue, full, img.as_raw());
+        }
+        for (rect, bytes) in std::mem::take(&mut pending.patches) {
+            self.write_rect(queue, rect, &bytes);
+        }
+    }
+
+    fn write_rect(&self, queue: &wgpu::Queue, rect: Rect, bytes: &[u8]) {
+        let Some((texture, size)) = &self.texture else {
+            return;
+        };
+        if rect.is_empty()
+            || rect.x1 > size[0]
+            || rect.y1 > size[1]
+            || bytes.len() != (rect.width() * rect.height() * 4) as usize
+        {
+            return;
+        }
+        queue.write_texture(
+            wgpu::TexelCopyTextureInfo {
+                texture,
+                mip_level: 0,
+                origin: wgpu::Origin3d {
+                    x: rect.x0,
+                    y: rect.y0,
+                    z: 0,
+                },
+                aspect: wgpu::TextureAspect::All,
+            },
+            bytes,
+            wgpu::TexelCopyBufferLayout {
+                offset: 0,
+                bytes_per_row: Some(4 * rect.width()),
+                rows_per_image: Some(rect.height()),
+            },
+            wgpu::Extent3d {
+                width: rect.width(),
+                height: rect.height(),
+                depth_or_array_layers: 1,
+            },
+        );
+    }
+
+    fn ensure_offscreen(&mut self, device: &wgpu::Device, size: [u32; 2]) {
+        if self.offscreen.as_ref().is_some_and(|o| o.size == size) {
+            return;
+        }
+        let make = |format, usage| {
+            device
+                .create_texture(&wgpu::TextureDescriptor {
+                    label: Some("studio_offscreen"),
+                    size: wgpu::Extent3d {
+                        width: size[0],
+                        height: size[1],
+                        depth_or_array_layers: 1,
+                    },
+                    mip_level_count: 1,
+                    sample_count: 1,
+                    dimension: wgpu::TextureDimension::D2,
+                    format,
+                    usage,
+                    view_formats: &[],
+                })
+                .create_view(&wgpu::TextureViewDescriptor::default())
+        };
+        let color_view = make(
+            COLOR_FORMAT,
+            wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING,
+        );
+        let depth_view = make(DEPTH_FORMAT, wgpu::TextureUsages::RENDER_ATTACHMENT);
+        let blit_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("blit"),
+            layout: &self.blit_layout,
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: wgpu::BindingResource::TextureView(&color_view),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: wgpu::BindingResource::Sampler(&self.sampler),
+                },
+            ],
+        });
+        self.offscreen = Some(Offscreen {
+            size,
+            color_view,
+            depth_view,
+            blit_group,
+        });
+    }
+}
+
+/// One frame's draw of the 3D view.
+pub struct MeshCallback {
+    /// Uniforms for this frame.
+    pub uniforms: Uniforms,
+    /// Target size in physical pixels.
+    pub size: [u32; 2],
+    /// Geometry and texels changed since the last draw.
+    pub pending: SharedPending,
+}
+
+impl egui_wgpu::CallbackTrait for MeshCallback {
+    fn prepare(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        _screen: &egui_wgpu::ScreenDescriptor,
+        encoder: &mut wgpu::CommandEncoder,
+        resources: &mut egui_wgpu::CallbackResources,
+    ) -> Vec<wgpu::CommandBuffer> {
+        let Some(res) = resources.get_mut::<MeshResources>() else {
+            return Vec::new();
+        };
+        if let Ok(mut p) = self.pending.lock() {
+            res.upload(device, queue, &mut p);
+        }
+        res.ensure_offscreen(device, self.size);
+        queue.write_buffer(&res.uniforms, 0, bytemuck::bytes_of(&self.uniforms));
+        let Some(off) = &res.offscreen else {
+            return Vec::new();
+        };
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("studio_mesh"),
+            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                view: &off.color_view,
+                resolve_target: None,
+                ops: wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(wgpu::Color {
+                        r: 0.12,
+                        g: 0.12,
+                        b: 0.13,
+                        a: 1.0,
+                    }),
+                    store: wgpu::StoreOp::Store,
+                },
+                depth_slice: None,
+            })],
+            depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                view: &off.depth_view,
+                depth_ops: Some(wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(1.0),
+                    store: wgpu::StoreOp::Discard,
+                }),
+                stencil_ops: None,
+            }),
+            occlusion_query_set: None,
+            timestamp_writes: None,
+            multiview_mask: None,
+        });
+        if let (Some(group), Some((vb, n))) = (&res.mesh_group, &res.vertex_buffer) {
+            pass.set_pipeline(&res.pipeline);
+            pass.set_bind_group(0, group, &[]);
+            pass.set_vertex_buffer(0, vb.slice(..));
+            pass.draw(0..*n, 0..1);
+        }
+        Vec::new()
+    }
+
+    fn paint(
+        &self,
+        _info: egui::PaintCallbackInfo,
+        pass: &mut wgpu::RenderPass<'static>,
+        resources: &egui_wgpu::CallbackResources,
+    ) {
+        let Some(res) = resources.get::<MeshResources>() else {
+            return;
+        };
+        let Some(off) = &res.offscreen else {
+            return;
+        };
+        pass.set_pipeline(&res.blit);
+        pass.set_bind_group(0, &off.blit_group, &[]);
+        pass.draw(0..3, 0..1);
+    }
+}
+
+/// Uniforms for a camera.
+#[must_use]
+pub fn uniforms_for(cam: &Camera, target: Vec3) -> Uniforms {
+    let m: Mat4 = cam.clip_from_world(0.05, 50.0);
+    let eye = (cam.centre() - target).normalize_or_zero();
+    Uniforms {
+        clip_from_world: m.to_cols_array_2d(),
+        eye_dir: [eye.x, eye.y, eye.z, 0.6],
+        empty: [0.35, 0.35, 0.38, 1.0],
+    }
+}

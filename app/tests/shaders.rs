@@ -1,0 +1,69 @@
+//! Every WGSL file in `shaders/` parses and validates with naga, and the
+//! uniform blocks mirrored in Rust have the size the shader expects.
+
+use std::path::PathBuf;
+
+fn shaders() -> Vec<(PathBuf, naga::Module)> {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shaders");
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir(&dir).expect("shaders/ exists") {
+        let path = entry.expect("entry").path();
+        if path.extension().is_some_and(|e| e == "wgsl") {
+            let src = std::fs::read_to_string(&path).expect("readable");
+            let module = naga::front::wgsl::parse_str(&src)
+                .unwrap_or_else(|e| panic!("{}: {}", path.display(), e.emit_to_string(&src)));
+            naga::valid::Validator::new(
+                naga::valid::ValidationFlags::all(),
+                naga::valid::Capabilities::default(),
+            )
+            .validate(&module)
+            .unwrap_or_else(|e| panic!("{}: {e:?}", path.display()));
+            out.push((path, module));
+        }
+    }
+    out
+}
+
+#[test]
+fn all_shaders_validate() {
+    let names: Vec<String> = shaders()
+        .iter()
+        .filter_map(|(p, _)| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+        .collect();
+    assert!(
+        names.contains(&"studio_mesh.wgsl".to_string()) && names.contains(&"blit.wgsl".to_string()),
+        "{names:?}"
+    );
+}
+
+#[test]
+fn uniform_structs_match_their_rust_mirrors() {
+    let (_, module) = shaders()
+        .into_iter()
+        .find(|(p, _)| p.ends_with("studio_mesh.wgsl"))
+        .expect("mesh shader");
+    let mut layouter = naga::proc::Layouter::default();
+    layouter.update(module.to_ctx()).expect("layout");
+    let (handle, _) = module
+        .types
+        .iter()
+        .find(|(_, t)| t.name.as_deref() == Some("Uniforms"))
+        .expect("Uniforms struct");
+    assert_eq!(
+        layouter[handle].size as usize,
+        std::mem::size_of::<fvv_app::studio::view3d::Uniforms>()
+    );
+    let (vh, _) = module
+        .types
+        .iter()
+        .find(|(_, t)| t.name.as_deref() == Some("VertexIn"))
+        .expect("VertexIn");
+    let naga::TypeInner::Struct { members, .. } = &module.types[vh].inner else {
+        panic!("VertexIn is a struct");
+    };
+    assert_eq!(
+        members.len(),
+        3,
+        "position, uv, normal as in view3d::Vertex"
+    );
+}

@@ -1,0 +1,1311 @@
+//! Project files of the material-segmentation editor ("studio").
+//!
+//! A project is a folder:
+//!
+//! ```text
+//! <project>/project.json                 the project (format "fvv-project", version 1)
+//! <project>/labels/frame_NNNN.gG.png     label map of frame NNNN written by save generation G
+//! <project>/recovery.json                autosave (same schema), present only when there are
+//!                                        unsaved changes newer than project.json
+//! <project>/recovery/frame_NNNN.gG.png   label maps of the autosave
+//! ```
+//!
+//! `NNNN` is the frame number, zero-padded to at least four digits; `G` is
+//! the `generation` of the JSON file that references it. Label maps are
+//! 8-bit indexed PNGs whose palette index is the material id
+//! ([`crate::labels::write_label_png`]); the palette is only a preview.
+//!
+//! `project.json` (and `recovery.json`) is a JSON object:
+//!
+//! | field | meaning |
+//! |---|---|
+//! | `format` | always `"fvv-project"` |
+//! | `version` | format version, 1; a newer version is refused, never guessed at |
+//! | `scene` | the scene folder, relative to the project folder, `/` separators (absolute when no relative path exists, e.g. another drive) |
+//! | `uv_size` | side of every (square) label map, in texels |
+//! | `generation` | counts saves; names this save's label files |
+//! | `materials` | `[{ "id": 1..=255, "name", "colour": [r, g, b], "visible", "locked" }]` in display order; ids unique |
+//! | `frames` | `[{ "frame", "keyframe", "labels": path relative to the project folder }]` sorted by frame |
+//! | `settings` | editor settings (optional; missing fields take their defaults) |
+//! | `view` | last view (optional) |
+//! | `saved_at_unix_ms` | when it was written (milliseconds since 1970) |
+//!
+//! Every label id in a map is 0 (none) or one of `materials`' ids.
+//!
+//! Saving is atomic: a crash or kill at any point leaves the previous save
+//! intact and loadable. A save writes every label map under a new
+//! generation's names (each through a `.tmp` file, fsynced, then renamed),
+//! then the JSON the same way; renaming the JSON over the old one is the
+//! commit point. Only then are the previous generation's label files
+//! deleted, and a main save also removes the autosave, which it supersedes.
+//! The autosave slot uses the same scheme under `recovery.json` and
+//! `recovery/` and never touches `project.json` or `labels/`.
+//!
+//! This module depends on [`crate::labels`] and serde only; it knows
+//! nothing of egui.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::Write;
+use std::path::{Component, Path, PathBuf};
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::labels::{LabelError, LabelMap, read_label_png, write_label_png};
+
+/// The format name in `project.json`.
+pub const FORMAT: &str = "fvv-project";
+/// The newest format version this build writes and reads.
+pub const VERSION: u32 = 1;
+
+/// One material of the project.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MaterialEntry {
+    /// Label id, 1..=255 (0 means "no material" and is never listed).
+    pub id: u8,
+    /// Name shown to the artist.
+    pub name: String,
+    /// Overlay colour (sRGB).
+    pub colour: [u8; 3],
+    /// Shown in the overlay.
+    pub visible: bool,
+    /// Protected from every edit.
+    pub locked: bool,
+}
+
+/// One frame's label map in the JSON file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FrameEntry {
+    /// Frame number.
+    pub frame: usize,
+    /// Painted by the artist (true) rather than propagated.
+    pub keyframe: bool,
+    /// The label PNG, relative to the project folder, `/` separators.
+    pub labels: String,
+}
+
+/// Where the artist last looked.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default)]
+pub struct ViewState {
+    /// Current frame.
+    pub frame: usize,
+    /// UV canvas zoom.
+    pub zoom: f32,
+    /// UV canvas pan, texels.
+    pub pan: [f32; 2],
+    /// 3D view orbit yaw, radians.
+    pub orbit_yaw: f32,
+    /// 3D view orbit pitch, radians.
+    pub orbit_pitch: f32,
+    /// 3D view orbit distance, scene units.
+    pub orbit_distance: f32,
+}
+
+/// Editor settings stored with the project.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Settings {
+    /// Overlay opacity, 0..=1. Default 0.5.
+    pub overlay_opacity: f32,
+    /// Brush radius, texels. Default 12.
+    pub brush_radius: f32,
+    /// Brush hardness, 0..=1. Default 0.8.
+    pub brush_hardness: f32,
+    /// Flood fill colour tolerance, 0..=1. Default 0.08.
+    pub fill_tolerance: f32,
+    /// Edge-snapping brush colour tolerance, 0..=1. Default 0.1.
+    pub snap_tolerance: f32,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Self {
+            overlay_opacity: 0.5,
+            brush_radius: 12.0,
+            brush_hardness: 0.8,
+            fill_tolerance: 0.08,
+            snap_tolerance: 0.1,
+        }
+    }
+}
+
+/// The JSON file (`project.json` or `recovery.json`), as stored.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ProjectFile {
+    /// Always [`FORMAT`].
+    pub format: String,
+    /// Format version.
+    pub version: u32,
+    /// Scene folder relative to the project folder, `/` separators.
+    pub scene: String,
+    /// Side of every label map.
+    pub uv_size: u32,
+    /// Save generation; names the label files.
+    pub generation: u64,
+    /// Materials in display order.
+    pub materials: Vec<MaterialEntry>,
+    /// Frames with a label map, sorted by frame.
+    pub frames: Vec<FrameEntry>,
+    /// Editor settings.
+    #[serde(default)]
+    pub settings: Settings,
+    /// Last view.
+    #[serde(default)]
+    pub view: ViewState,
+    /// Milliseconds since the Unix epoch when written.
+    pub saved_at_unix_ms: u64,
+}
+
+/// A project in memory: what a save writes and a load returns.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProjectData {
+    /// Scene folder relative to the project folder, `/` separators.
+    pub scene: String,
+    /// Side of every label map.
+    pub uv_size: u32,
+    /// Materials in display order.
+    pub materials: Vec<MaterialEntry>,
+    /// Label map and keyframe flag per frame.
+    pub labels: BTreeMap<usize, (LabelMap, bool)>,
+    /// Editor settings.
+    pub settings: Settings,
+    /// Last view.
+    pub view: ViewState,
+}
+
+/// Why a project could not be saved or loaded.
+#[derive(Debug, Error)]
+pub enum ProjectError {
+    /// File system error.
+    #[error("{path}: {cause}")]
+    Io {
+        /// The file or folder.
+        path: PathBuf,
+        /// The cause.
+        cause: std::io::Error,
+    },
+    /// The JSON is malformed or does not follow the schema.
+    #[error("{path}: not a readable project file: {message}")]
+    Json {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message.
+        message: String,
+    },
+    /// The JSON is some other kind of file.
+    #[error("{path}: not an fvv project (format is {found_format}, expected \"{FORMAT}\")")]
+    NotAProject {
+        /// The file.
+        path: PathBuf,
+        /// The `format` found, as JSON text (`none` when missing).
+        found_format: String,
+    },
+    /// Written by a newer build.
+    #[error(
+        "{path}: project format version {version} was written by a newer fvv; \
+         this build reads versions up to {supported}, so open it with a newer fvv"
+    )]
+    NewerVersion {
+        /// The file.
+        path: PathBuf,
+        /// The version found.
+        version: u64,
+        /// The newest version this build reads.
+        supported: u32,
+    },
+    /// The project is inconsistent: duplicate material ids, id 0 used, a
+    /// label map of the wrong size, a missing label file, a label id that is
+    /// no material, a non-finite setting.
+    #[error("{path}: {message}")]
+    Invalid {
+        /// The file at fault (the JSON, or the label map).
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// A label map could not be read or written.
+    #[error(transparent)]
+    Labels(#[from] LabelError),
+}
+
+/// Which of a project's two saves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Slot {
+    /// `project.json` and `labels/`: the artist's explicit save.
+    Main,
+    /// `recovery.json` and `recovery/`: the autosave.
+    Recovery,
+}
+
+impl Slot {
+    fn json(self) -> &'static str {
+        match self {
+            Slot::Main => "project.json",
+            Slot::Recovery => "recovery.json",
+        }
+    }
+
+    fn folder(self) -> &'static str {
+        match self {
+            Slot::Main => "labels",
+            Slot::Recovery => "recovery",
+        }
+    }
+}
+
+/// Saves `data` into the project folder `dir` (created when missing).
+///
+/// Refuses (with [`ProjectError::Invalid`]) what a load would refuse, so a
+/// save never writes a project that cannot be opened again. A main save
+/// over a `project.json` of another format or a newer version is refused
+/// too, rather than destroying it.
+///
+/// Saves (and [`discard_recovery`]) within one process run one at a time, so
+/// an autosave on a worker thread and an explicit save cannot interleave
+/// their steps. Call it from an ordinary thread, not from inside a rayon
+/// task: it uses rayon while holding that lock.
+pub fn save(dir: &Path, data: &ProjectData, slot: Slot) -> Result<(), ProjectError> {
+    let _one_at_a_time = save_lock();
+    save_steps(dir, data, slot, None).map(|_| ())
+}
+
+/// Serialises saves: a main save removes `recovery/`, which an autosave
+/// running at the same moment would be writing into.
+fn save_lock() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    // The lock guards no data, so a panic while it was held leaves nothing
+    // inconsistent behind.
+    LOCK.lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// Loads a project's main save or autosave.
+pub fn load(dir: &Path, slot: Slot) -> Result<ProjectData, ProjectError> {
+    let path = dir.join(slot.json());
+    let bytes = std::fs::read(&path).map_err(|cause| ProjectError::Io {
+        path: path.clone(),
+        cause,
+    })?;
+    let file = parse(&path, &bytes)?;
+    check_header(&path, &file)?;
+    let mut seen = BTreeSet::new();
+    for f in &file.frames {
+        if !seen.insert(f.frame) {
+            return Err(invalid(&path, format!("frame {} is listed twice", f.frame)));
+        }
+    }
+    let ids = material_ids(&file.materials);
+    let maps: Vec<(usize, (LabelMap, bool))> = file
+        .frames
+        .par_iter()
+        .map(|f| {
+            let full = label_path(dir, &path, &f.labels)?;
+            if !full.is_file() {
+                return Err(invalid(
+                    &full,
+                    format!(
+                        "label map of frame {} is missing (listed in {})",
+                        f.frame,
+                        slot.json()
+                    ),
+                ));
+            }
+            let map = read_label_png(&full)?;
+            check_map(&full, f.frame, &map, file.uv_size, &ids)?;
+            Ok((f.frame, (map, f.keyframe)))
+        })
+        .collect::<Result<_, ProjectError>>()?;
+    Ok(ProjectData {
+        scene: file.scene,
+        uv_size: file.uv_size,
+        materials: file.materials,
+        labels: maps.into_iter().collect(),
+        settings: file.settings,
+        view: file.view,
+    })
+}
+
+/// Some(saved_at_unix_ms of recovery.json) when a recovery exists that is
+/// newer than project.json (or project.json is missing or unreadable).
+#[must_use]
+pub fn recovery_available(dir: &Path) -> Option<u64> {
+    let rec = read_header(&dir.join(Slot::Recovery.json()))?.saved_at?;
+    match read_header(&dir.join(Slot::Main.json())).and_then(|h| h.saved_at) {
+        Some(main) if main >= rec => None,
+        _ => Some(rec),
+    }
+}
+
+/// Deletes the autosave (`recovery.json`, then `recovery/`); nothing to do
+/// when there is none.
+pub fn discard_recovery(dir: &Path) -> Result<(), ProjectError> {
+    let _one_at_a_time = save_lock();
+    remove_recovery(dir)
+}
+
+fn remove_recovery(dir: &Path) -> Result<(), ProjectError> {
+    let io = |path: PathBuf| move |cause: std::io::Error| ProjectError::Io { path, cause };
+    // The JSON first: once it is gone no recovery is offered, whatever
+    // happens to the folder.
+    let json = dir.join(Slot::Recovery.json());
+    match std::fs::remove_file(&json) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io(json)(e)),
+        _ => {}
+    }
+    let folder = dir.join(Slot::Recovery.folder());
+    match std::fs::remove_dir_all(&folder) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(io(folder)(e)),
+        _ => Ok(()),
+    }
+}
+
+/// Path of a scene folder relative to a project folder ('/' separators).
+///
+/// Symbolic links are resolved as far as the paths exist, so either folder
+/// may not exist yet. When no relative path exists (another drive) the
+/// scene's absolute path is returned; names that are not UTF-8 are stored
+/// lossily.
+#[must_use]
+pub fn relative_scene_path(project_dir: &Path, scene_dir: &Path) -> String {
+    let p = normalize(project_dir);
+    let s = normalize(scene_dir);
+    let pc: Vec<Component> = p.components().collect();
+    let sc: Vec<Component> = s.components().collect();
+    let common = pc.iter().zip(&sc).take_while(|(a, b)| a == b).count();
+    if common == 0 {
+        return s.to_string_lossy().replace('\\', "/");
+    }
+    let mut parts: Vec<String> = vec!["..".into(); pc.len() - common];
+    parts.extend(
+        sc[common..]
+            .iter()
+            .map(|c| c.as_os_str().to_string_lossy().into_owned()),
+    );
+    if parts.is_empty() {
+        ".".into()
+    } else {
+        parts.join("/")
+    }
+}
+
+/// The scene folder named by a stored relative (or absolute) path.
+#[must_use]
+pub fn resolve_scene_path(project_dir: &Path, rel: &str) -> PathBuf {
+    if Path::new(rel).is_absolute() {
+        return PathBuf::from(rel);
+    }
+    // `..` stays a path component rather than being folded away lexically:
+    // the relative path was computed on resolved links, so the file
+    // system's `..` is the right one.
+    let mut out = project_dir.to_path_buf();
+    for part in rel.split('/').filter(|p| !p.is_empty() && *p != ".") {
+        out.push(part);
+    }
+    out
+}
+
+/// An absolute path with links resolved as far as it exists and `.`/`..`
+/// folded in the part that does not.
+fn normalize(path: &Path) -> PathBuf {
+    let abs = std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf());
+    // A `..` after a missing folder cannot be resolved on disk; only then
+    // is the whole path folded lexically before resolving what exists.
+    resolve_existing(&abs)
+        .or_else(|| resolve_existing(&fold(&abs)))
+        .unwrap_or_else(|| fold(&abs))
+}
+
+/// The longest existing ancestor of `path` with links resolved, followed by
+/// the rest; None when a `..` follows a missing folder.
+fn resolve_existing(path: &Path) -> Option<PathBuf> {
+    let mut existing = path;
+    let mut rest = Vec::new();
+    loop {
+        if let Ok(mut c) = existing.canonicalize() {
+            c.extend(rest.iter().rev());
+            return Some(c);
+        }
+        rest.push(existing.file_name()?.to_owned());
+        existing = existing.parent()?;
+    }
+}
+
+/// Folds `.` and `..` lexically.
+fn fold(path: &Path) -> PathBuf {
+    let mut out = PathBuf::new();
+    for c in path.components() {
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir => {
+                out.pop();
+            }
+            other => out.push(other),
+        }
+    }
+    out
+}
+
+fn invalid(path: &Path, message: String) -> ProjectError {
+    ProjectError::Invalid {
+        path: path.to_path_buf(),
+        message,
+    }
+}
+
+/// The fields of a JSON file needed before trusting its schema.
+struct Header {
+    format: Option<serde_json::Value>,
+    version: Option<u64>,
+    generation: Option<u64>,
+    saved_at: Option<u64>,
+}
+
+fn header_of(v: &serde_json::Value) -> Header {
+    Header {
+        format: v.get("format").cloned(),
+        version: v.get("version").and_then(serde_json::Value::as_u64),
+        generation: v.get("generation").and_then(serde_json::Value::as_u64),
+        saved_at: v
+            .get("saved_at_unix_ms")
+            .and_then(serde_json::Value::as_u64),
+    }
+}
+
+/// The header of a JSON file, None when it is missing or not JSON.
+fn read_header(path: &Path) -> Option<Header> {
+    let bytes = std::fs::read(path).ok()?;
+    let v: serde_json::Value = serde_json::from_slice(&bytes).ok()?;
+    Some(header_of(&v))
+}
+
+/// Refuses other formats and newer versions, before the schema is applied
+/// (a newer version may have another schema; the artist must hear "newer
+/// version", not a parse error).
+fn check_format(path: &Path, h: &Header) -> Result<(), ProjectError> {
+    if h.format.as_ref().and_then(serde_json::Value::as_str) != Some(FORMAT) {
+        return Err(ProjectError::NotAProject {
+            path: path.to_path_buf(),
+            found_format: h
+                .format
+                .as_ref()
+                .map_or_else(|| "none".into(), ToString::to_string),
+        });
+    }
+    match h.version {
+        Some(v) if v > u64::from(VERSION) => Err(ProjectError::NewerVersion {
+            path: path.to_path_buf(),
+            version: v,
+            supported: VERSION,
+        }),
+        Some(v) if v >= 1 => Ok(()),
+        _ => Err(ProjectError::Json {
+            path: path.to_path_buf(),
+            message: "`version` must be a positive integer".into(),
+        }),
+    }
+}
+
+fn parse(path: &Path, bytes: &[u8]) -> Result<ProjectFile, ProjectError> {
+    let json = |e: serde_json::Error| ProjectError::Json {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    };
+    let v: serde_json::Value = serde_json::from_slice(bytes).map_err(json)?;
+    check_format(path, &header_of(&v))?;
+    serde_json::from_value(v).map_err(json)
+}
+
+fn material_ids(materials: &[MaterialEntry]) -> [bool; 256] {
+    let mut ids = [false; 256];
+    ids[0] = true;
+    for m in materials {
+        ids[m.id as usize] = true;
+    }
+    ids
+}
+
+/// Checks what the JSON alone can tell: uv size, materials, finite numbers.
+fn check_header(path: &Path, f: &ProjectFile) -> Result<(), ProjectError> {
+    if f.uv_size == 0 {
+        return Err(invalid(path, "uv_size must be at least 1".into()));
+    }
+    let mut seen = [false; 256];
+    for m in &f.materials {
+        if m.id == 0 {
+            return Err(invalid(
+                path,
+                format!("material {:?} uses id 0, which means no material", m.name),
+            ));
+        }
+        if std::mem::replace(&mut seen[m.id as usize], true) {
+            return Err(invalid(path, format!("material id {} is used twice", m.id)));
+        }
+    }
+    let s = &f.settings;
+    let v = &f.view;
+    let numbers = [
+        ("settings.overlay_opacity", s.overlay_opacity),
+        ("settings.brush_radius", s.brush_radius),
+        ("settings.brush_hardness", s.brush_hardness),
+        ("settings.fill_tolerance", s.fill_tolerance),
+        ("settings.snap_tolerance", s.snap_tolerance),
+        ("view.zoom", v.zoom),
+        ("view.pan[0]", v.pan[0]),
+        ("view.pan[1]", v.pan[1]),
+        ("view.orbit_yaw", v.orbit_yaw),
+        ("view.orbit_pitch", v.orbit_pitch),
+        ("view.orbit_distance", v.orbit_distance),
+    ];
+    // JSON has no NaN or infinity: such a value would be written as null
+    // and the file could not be read back.
+    if let Some((name, x)) = numbers.iter().find(|(_, x)| !x.is_finite()) {
+        return Err(invalid(path, format!("{name} is {x}, not a finite number")));
+    }
+    Ok(())
+}
+
+/// Checks one label map against the project.
+fn check_map(
+    path: &Path,
+    frame: usize,
+    map: &LabelMap,
+    uv_size: u32,
+    ids: &[bool; 256],
+) -> Result<(), ProjectError> {
+    if map.width != uv_size
+        || map.height != uv_size
+        || map.ids.len() != uv_size as usize * uv_size as usize
+    {
+        return Err(invalid(
+            path,
+            format!(
+                "label map of frame {frame} is {}x{}, the project's uv_size is {uv_size}",
+                map.width, map.height
+            ),
+        ));
+    }
+    if let Some(&bad) = map.ids.iter().find(|&&id| !ids[id as usize]) {
+        return Err(invalid(
+            path,
+            format!("label map of frame {frame} uses id {bad}, which is no material"),
+        ));
+    }
+    Ok(())
+}
+
+/// The file a stored label path names; it must stay inside the project.
+fn label_path(dir: &Path, json: &Path, rel: &str) -> Result<PathBuf, ProjectError> {
+    let p = Path::new(rel);
+    let inside = !rel.is_empty()
+        && p.components()
+            .all(|c| matches!(c, Component::Normal(_) | Component::CurDir));
+    if !inside {
+        return Err(invalid(
+            json,
+            format!("label path {rel:?} must be relative and inside the project folder"),
+        ));
+    }
+    Ok(resolve_scene_path(dir, rel))
+}
+
+/// Name of a frame's label file of one generation.
+fn label_name(frame: usize, generation: u64) -> String {
+    format!("frame_{frame:04}.g{generation}.png")
+}
+
+/// True for names this module writes into a label folder (label files and
+/// their temporaries); anything else there is the artist's and is kept.
+fn is_ours(name: &str) -> bool {
+    name.starts_with("frame_") && (name.ends_with(".png") || name.ends_with(".png.tmp"))
+}
+
+fn now_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX))
+}
+
+/// Makes completed renames in `dir` durable. Only POSIX systems can open a
+/// folder to sync it, and a failure only weakens durability, never the
+/// old-or-new guarantee, so it is not an error.
+fn sync_dir(dir: &Path) {
+    #[cfg(unix)]
+    if let Ok(f) = std::fs::File::open(dir) {
+        let _ = f.sync_all();
+    }
+    #[cfg(not(unix))]
+    let _ = dir;
+}
+
+/// Writes `bytes` to the temporary file `tmp` and syncs it to disk.
+fn write_json_tmp(tmp: &Path, bytes: &[u8]) -> Result<(), ProjectError> {
+    let io = |cause| ProjectError::Io {
+        path: tmp.to_path_buf(),
+        cause,
+    };
+    let mut f = std::fs::File::create(tmp).map_err(io)?;
+    f.write_all(bytes).map_err(io)?;
+    f.sync_all().map_err(io)
+}
+
+/// Writes a label map to `tmp` and syncs it to disk.
+fn write_label_tmp(tmp: &Path, map: &LabelMap) -> Result<(), ProjectError> {
+    write_label_png(tmp, map)?;
+    // write_label_png does not sync; reopen for writing, which every
+    // platform accepts for a sync.
+    let f = std::fs::OpenOptions::new()
+        .write(true)
+        .open(tmp)
+        .map_err(|cause| ProjectError::Io {
+            path: tmp.to_path_buf(),
+            cause,
+        })?;
+    f.sync_all().map_err(|cause| ProjectError::Io {
+        path: tmp.to_path_buf(),
+        cause,
+    })
+}
+
+fn rename(from: &Path, to: &Path) -> Result<(), ProjectError> {
+    std::fs::rename(from, to).map_err(|cause| ProjectError::Io {
+        path: to.to_path_buf(),
+        cause,
+    })
+}
+
+/// Counts save steps so tests can stop a save after any of them, as a kill
+/// would.
+struct Steps(Option<usize>);
+
+impl Steps {
+    /// True when the next step may run.
+    fn go(&mut self) -> bool {
+        match &mut self.0 {
+            None => true,
+            Some(0) => false,
+            Some(n) => {
+                *n -= 1;
+                true
+            }
+        }
+    }
+}
+
+/// [`save`], stopping before step `stop_after` (counted from 0) when given;
+/// returns whether it ran to the end.
+fn save_steps(
+    dir: &Path,
+    data: &ProjectData,
+    slot: Slot,
+    stop_after: Option<usize>,
+) -> Result<bool, ProjectError> {
+    let mut steps = Steps(stop_after);
+    let json_path = dir.join(slot.json());
+    let folder = dir.join(slot.folder());
+
+    // Validate everything before writing anything.
+    let probe = ProjectFile {
+        format: FORMAT.into(),
+        version: VERSION,
+        scene: data.scene.clone(),
+        uv_size: data.uv_size,
+        generation: 0,
+        materials: data.materials.clone(),
+        frames: Vec::new(),
+        settings: data.settings.clone(),
+        view: data.view.clone(),
+        saved_at_unix_ms: 0,
+    };
+    check_header(&json_path, &probe)?;
+    let ids = material_ids(&data.materials);
+    for (&frame, (map, _)) in &data.labels {
+        check_map(&json_path, frame, map, data.uv_size, &ids)?;
+    }
+
+    let main = read_header(&dir.join(Slot::Main.json()));
+    if slot == Slot::Main
+        && let Some(h) = &main
+    {
+        check_format(&dir.join(Slot::Main.json()), h)?;
+    }
+    let own = match slot {
+        Slot::Main => main.as_ref().and_then(|h| h.generation),
+        Slot::Recovery => read_header(&json_path).and_then(|h| h.generation),
+    };
+    let generation = own.unwrap_or(0).saturating_add(1);
+    // Saves must be ordered by time even within one millisecond (and with a
+    // clock set back): recovery_available compares these stamps.
+    let stamps = [Slot::Main, Slot::Recovery].map(|s| {
+        read_header(&dir.join(s.json()))
+            .and_then(|h| h.saved_at)
+            .map_or(0, |t| t.saturating_add(1))
+    });
+    let saved_at = stamps.into_iter().fold(now_ms(), u64::max);
+
+    if !steps.go() {
+        return Ok(false);
+    }
+    std::fs::create_dir_all(&folder).map_err(|cause| ProjectError::Io {
+        path: folder.clone(),
+        cause,
+    })?;
+
+    let names: Vec<(usize, bool, String)> = data
+        .labels
+        .iter()
+        .map(|(&f, (_, key))| (f, *key, label_name(f, generation)))
+        .collect();
+    // Encoding the PNGs is the slow part of a save; do it in parallel. The
+    // temporaries are referenced by nothing, so any subset of them written
+    // is as harmless as none.
+    if !steps.go() {
+        return Ok(false);
+    }
+    data.labels
+        .par_iter()
+        .map(|(&f, (map, _))| {
+            write_label_tmp(
+                &folder.join(format!("{}.tmp", label_name(f, generation))),
+                map,
+            )
+        })
+        .collect::<Result<(), ProjectError>>()?;
+    for (_, _, name) in &names {
+        if !steps.go() {
+            return Ok(false);
+        }
+        rename(&folder.join(format!("{name}.tmp")), &folder.join(name))?;
+    }
+    sync_dir(&folder);
+
+    let file = ProjectFile {
+        generation,
+        frames: names
+            .iter()
+            .map(|(frame, keyframe, name)| FrameEntry {
+                frame: *frame,
+                keyframe: *keyframe,
+                labels: format!("{}/{name}", slot.folder()),
+            })
+            .collect(),
+        saved_at_unix_ms: saved_at,
+        ..probe
+    };
+    let text = serde_json::to_vec_pretty(&file).map_err(|e| ProjectError::Json {
+        path: json_path.clone(),
+        message: e.to_string(),
+    })?;
+    let tmp = dir.join(format!("{}.tmp", slot.json()));
+    if !steps.go() {
+        return Ok(false);
+    }
+    write_json_tmp(&tmp, &text)?;
+    if !steps.go() {
+        return Ok(false);
+    }
+    // The commit point.
+    rename(&tmp, &json_path)?;
+    sync_dir(dir);
+
+    // Clean-up is best effort: the save is committed, and whatever is left
+    // over is unreferenced and removed by the next save.
+    if slot == Slot::Main {
+        if !steps.go() {
+            return Ok(false);
+        }
+        let _ = remove_recovery(dir);
+    }
+    let keep: BTreeSet<&str> = names.iter().map(|(_, _, n)| n.as_str()).collect();
+    if let Ok(entries) = std::fs::read_dir(&folder) {
+        for entry in entries.flatten() {
+            let name = entry.file_name();
+            let Some(name) = name.to_str() else {
+                continue;
+            };
+            if is_ours(name) && !keep.contains(name) {
+                if !steps.go() {
+                    return Ok(false);
+                }
+                let _ = std::fs::remove_file(entry.path());
+            }
+        }
+    }
+    Ok(true)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn material(id: u8, name: &str) -> MaterialEntry {
+        MaterialEntry {
+            id,
+            name: name.into(),
+            colour: crate::labels::palette_colour(id),
+            visible: id % 2 == 1,
+            locked: id == 2,
+        }
+    }
+
+    fn map(size: u32, seed: u8, ids: &[u8]) -> LabelMap {
+        let mut m = LabelMap::new(size, size);
+        for (i, v) in m.ids.iter_mut().enumerate() {
+            *v = ids[(i * 7 + seed as usize) % ids.len()];
+        }
+        m
+    }
+
+    fn data(seed: u8) -> ProjectData {
+        let mut labels = BTreeMap::new();
+        labels.insert(0, (map(6, seed, &[0, 1, 2]), true));
+        labels.insert(3, (map(6, seed + 1, &[1, 5]), false));
+        labels.insert(12345, (map(6, seed + 2, &[0]), true));
+        ProjectData {
+            scene: "../scene".into(),
+            uv_size: 6,
+            materials: vec![
+                material(5, "skin"),
+                material(1, "cloth"),
+                material(2, "hair"),
+            ],
+            labels,
+            settings: Settings {
+                brush_radius: 3.5 + f32::from(seed),
+                ..Settings::default()
+            },
+            view: ViewState {
+                frame: 3,
+                zoom: 1.25,
+                pan: [-3.0, 7.5],
+                orbit_yaw: 0.3,
+                orbit_pitch: -0.2,
+                orbit_distance: 2.5,
+            },
+        }
+    }
+
+    fn files(dir: &Path) -> Vec<String> {
+        let mut out = Vec::new();
+        for sub in ["", "labels", "recovery"] {
+            if let Ok(rd) = std::fs::read_dir(dir.join(sub)) {
+                for e in rd.flatten() {
+                    if e.path().is_file() {
+                        let n = e.file_name().to_string_lossy().into_owned();
+                        out.push(if sub.is_empty() {
+                            n
+                        } else {
+                            format!("{sub}/{n}")
+                        });
+                    }
+                }
+            }
+        }
+        out.sort();
+        out
+    }
+
+    #[test]
+    fn save_and_load_round_trip_and_layout() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let dir = tmp.path().join("proj");
+        let d = data(0);
+        save(&dir, &d, Slot::Main).expect("save");
+        assert_eq!(load(&dir, Slot::Main).expect("load"), d);
+        assert_eq!(
+            files(&dir),
+            [
+                "labels/frame_0000.g1.png",
+                "labels/frame_0003.g1.png",
+                "labels/frame_12345.g1.png",
+                "project.json"
+            ]
+        );
+        // The next save is generation 2 and removes generation 1's files,
+        // but keeps files that are not its own.
+        std::fs::write(dir.join("labels/notes.txt"), "mine").expect("write");
+        let mut d2 = data(1);
+        d2.labels.remove(&3);
+        save(&dir, &d2, Slot::Main).expect("save");
+        assert_eq!(load(&dir, Slot::Main).expect("load"), d2);
+        assert_eq!(
+            files(&dir),
+            [
+                "labels/frame_0000.g2.png",
+                "labels/frame_12345.g2.png",
+                "labels/notes.txt",
+                "project.json"
+            ]
+        );
+        let text = std::fs::read_to_string(dir.join("project.json")).expect("read");
+        let f: ProjectFile = serde_json::from_str(&text).expect("schema");
+        assert_eq!((f.format.as_str(), f.version, f.generation), (FORMAT, 1, 2));
+        assert_eq!(f.frames[1].labels, "labels/frame_12345.g2.png");
+    }
+
+    #[test]
+    fn recovery_slot_is_separate_and_main_save_supersedes_it() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let dir = tmp.path();
+        assert_eq!(recovery_available(dir), None);
+        let (a, b, c) = (data(0), data(1), data(2));
+        save(dir, &a, Slot::Main).expect("main");
+        let main_bytes = std::fs::read(dir.join("project.json")).expect("read");
+        assert_eq!(recovery_available(dir), None);
+        save(dir, &b, Slot::Recovery).expect("recovery");
+        save(dir, &b, Slot::Recovery).expect("recovery again");
+        // The autosave never touches the main save.
+        assert_eq!(
+            std::fs::read(dir.join("project.json")).expect("read"),
+            main_bytes
+        );
+        assert_eq!(load(dir, Slot::Main).expect("main"), a);
+        assert_eq!(load(dir, Slot::Recovery).expect("recovery"), b);
+        let stamp = |name: &str| read_header(&dir.join(name)).and_then(|h| h.saved_at);
+        let rec = recovery_available(dir).expect("newer recovery");
+        assert_eq!(Some(rec), stamp("recovery.json"));
+        assert!(rec > stamp("project.json").expect("stamp"));
+        assert!(files(dir).contains(&"recovery/frame_0003.g2.png".to_string()));
+        assert!(!files(dir).contains(&"recovery/frame_0003.g1.png".to_string()));
+        // A main save removes the autosave.
+        save(dir, &c, Slot::Main).expect("main");
+        assert_eq!(recovery_available(dir), None);
+        assert!(!dir.join("recovery.json").exists() && !dir.join("recovery").exists());
+        // A recovery without any main save is offered; discarding removes it.
+        std::fs::remove_file(dir.join("project.json")).expect("rm");
+        save(dir, &b, Slot::Recovery).expect("recovery");
+        assert!(recovery_available(dir).is_some());
+        discard_recovery(dir).expect("discard");
+        assert_eq!(recovery_available(dir), None);
+        assert!(!dir.join("recovery").exists());
+        discard_recovery(dir).expect("nothing to discard");
+        // A recovery older than the main save (a main save killed before its
+        // clean-up) is not offered.
+        save(dir, &b, Slot::Recovery).expect("recovery");
+        let mut old = std::fs::read_to_string(dir.join("recovery.json")).expect("read");
+        let r = stamp("recovery.json").expect("stamp");
+        old = old.replace(
+            &format!("\"saved_at_unix_ms\": {r}"),
+            "\"saved_at_unix_ms\": 5",
+        );
+        std::fs::write(dir.join("recovery.json"), old).expect("write");
+        std::fs::write(
+            dir.join("project.json"),
+            serde_json::json!({"format": FORMAT, "version": 1, "saved_at_unix_ms": 6}).to_string(),
+        )
+        .expect("write");
+        assert_eq!(recovery_available(dir), None);
+    }
+
+    /// A kill at any point of a save leaves the old or the new project, never
+    /// a broken one, and the slot not saved to is untouched.
+    #[test]
+    fn interrupted_save_leaves_old_or_new_project() {
+        let (a, b, r) = (data(0), data(1), data(2));
+        for slot in [Slot::Main, Slot::Recovery] {
+            let mut completed = false;
+            let mut saw_new = false;
+            for k in 0..100 {
+                let tmp = tempfile::tempdir().expect("tempdir");
+                let dir = tmp.path();
+                save(dir, &a, Slot::Main).expect("main");
+                save(dir, &r, Slot::Recovery).expect("recovery");
+                let old = if slot == Slot::Main { &a } else { &r };
+                let done = save_steps(dir, &b, slot, Some(k)).expect("partial save");
+                let now = load(dir, slot).expect("loadable after a kill");
+                assert!(now == *old || now == b, "step {k}: neither old nor new");
+                saw_new |= now == b;
+                if slot == Slot::Main {
+                    // Once the new main save is committed, the older
+                    // autosave is never offered, even before its removal.
+                    let offered = recovery_available(dir);
+                    if now == b {
+                        assert_eq!(offered, None, "step {k}");
+                    } else {
+                        assert!(offered.is_some(), "step {k}");
+                        assert_eq!(load(dir, Slot::Recovery).expect("recovery"), r);
+                    }
+                } else {
+                    assert_eq!(load(dir, Slot::Main).expect("main untouched"), a);
+                }
+                // The next full save cleans up whatever the kill left.
+                save(dir, &b, slot).expect("resave");
+                assert_eq!(load(dir, slot).expect("load"), b);
+                let leftovers: Vec<String> = files(dir)
+                    .into_iter()
+                    .filter(|f| {
+                        f.ends_with(".tmp") || (f.contains(".g1.") && f.starts_with(slot.folder()))
+                    })
+                    .collect();
+                assert!(leftovers.is_empty(), "step {k}: {leftovers:?}");
+                if done {
+                    completed = true;
+                    assert!(k > 5, "the save has several steps");
+                    break;
+                }
+            }
+            assert!(completed && saw_new, "{slot:?}");
+        }
+    }
+
+    #[test]
+    fn newer_version_other_format_and_garbage_are_refused_clearly() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let dir = tmp.path();
+        save(dir, &data(0), Slot::Main).expect("save");
+        let good = std::fs::read_to_string(dir.join("project.json")).expect("read");
+        // A newer version may have another schema: still NewerVersion.
+        std::fs::write(
+            dir.join("project.json"),
+            r#"{"format":"fvv-project","version":7,"something":"new"}"#,
+        )
+        .expect("write");
+        let e = load(dir, Slot::Main).expect_err("newer");
+        assert!(
+            matches!(
+                e,
+                ProjectError::NewerVersion {
+                    version: 7,
+                    supported: 1,
+                    ..
+                }
+            ),
+            "{e:?}"
+        );
+        let msg = e.to_string();
+        assert!(
+            msg.contains("version 7") && msg.contains("up to 1"),
+            "{msg}"
+        );
+        // Saving over it is refused rather than destroying it.
+        assert!(matches!(
+            save(dir, &data(0), Slot::Main),
+            Err(ProjectError::NewerVersion { version: 7, .. })
+        ));
+        std::fs::write(
+            dir.join("project.json"),
+            r#"{"format":"fvv-layers","version":1}"#,
+        )
+        .expect("write");
+        let e = load(dir, Slot::Main).expect_err("other format");
+        assert!(
+            matches!(&e, ProjectError::NotAProject { found_format, .. } if found_format == "\"fvv-layers\""),
+            "{e:?}"
+        );
+        std::fs::write(dir.join("project.json"), "{\"format\": \"fvv-pro").expect("write");
+        let e = load(dir, Slot::Main).expect_err("garbage");
+        assert!(matches!(e, ProjectError::Json { .. }), "{e:?}");
+        assert!(e.to_string().contains("project.json"), "{e}");
+        std::fs::write(
+            dir.join("project.json"),
+            good.replace("\"uv_size\"", "\"uv\""),
+        )
+        .expect("write");
+        let e = load(dir, Slot::Main).expect_err("schema");
+        assert!(
+            matches!(e, ProjectError::Json { .. }) && e.to_string().contains("uv_size"),
+            "{e}"
+        );
+        let e = load(dir, Slot::Recovery).expect_err("no recovery");
+        assert!(
+            matches!(e, ProjectError::Io { .. }) && e.to_string().contains("recovery.json"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn inconsistent_projects_are_invalid_with_the_file_named() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let dir = tmp.path();
+        save(dir, &data(0), Slot::Main).expect("save");
+        let good = std::fs::read_to_string(dir.join("project.json")).expect("read");
+        let expect_invalid = |text: &str, needle: &str| {
+            std::fs::write(dir.join("project.json"), text).expect("write");
+            let e = load(dir, Slot::Main).expect_err(needle);
+            assert!(matches!(e, ProjectError::Invalid { .. }), "{e:?}");
+            assert!(e.to_string().contains(needle), "{e} lacks {needle}");
+        };
+        std::fs::remove_file(dir.join("labels/frame_0003.g1.png")).expect("rm");
+        expect_invalid(&good, "frame_0003.g1.png");
+        save(dir, &data(0), Slot::Main).expect("save");
+        let good = std::fs::read_to_string(dir.join("project.json")).expect("read");
+        expect_invalid(
+            &good.replace("\"id\": 1,", "\"id\": 5,"),
+            "id 5 is used twice",
+        );
+        expect_invalid(&good.replace("\"id\": 1,", "\"id\": 0,"), "id 0");
+        // Frame 0's map uses id 1: without material 1 it is invalid.
+        expect_invalid(&good.replace("\"id\": 1,", "\"id\": 9,"), "uses id 1");
+        expect_invalid(
+            &good.replace("\"uv_size\": 6", "\"uv_size\": 8"),
+            "frame_0000.g2.png",
+        );
+        expect_invalid(
+            &good.replace("labels/frame_0003.g2.png", "../elsewhere.png"),
+            "inside the project",
+        );
+        std::fs::write(dir.join("project.json"), &good).expect("write");
+        assert_eq!(load(dir, Slot::Main).expect("good again"), data(0));
+
+        // Saving refuses what loading would refuse.
+        let mut bad = data(0);
+        bad.materials.push(material(1, "again"));
+        assert!(matches!(
+            save(dir, &bad, Slot::Main),
+            Err(ProjectError::Invalid { .. })
+        ));
+        let mut bad = data(0);
+        bad.labels.insert(9, (LabelMap::new(5, 6), false));
+        assert!(matches!(
+            save(dir, &bad, Slot::Main),
+            Err(ProjectError::Invalid { .. })
+        ));
+        let mut bad = data(0);
+        bad.settings.overlay_opacity = f32::NAN;
+        assert!(matches!(
+            save(dir, &bad, Slot::Recovery),
+            Err(ProjectError::Invalid { .. })
+        ));
+        assert_eq!(load(dir, Slot::Main).expect("untouched"), data(0));
+        assert!(!dir.join("recovery.json").exists());
+    }
+
+    #[test]
+    fn older_files_without_settings_or_view_load_with_defaults() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let dir = tmp.path();
+        std::fs::write(
+            dir.join("project.json"),
+            r#"{"format":"fvv-project","version":1,"scene":"s","uv_size":4,"generation":0,
+                "materials":[],"frames":[],"settings":{"brush_radius":3.0},"saved_at_unix_ms":1}"#,
+        )
+        .expect("write");
+        let d = load(dir, Slot::Main).expect("load");
+        assert_eq!(
+            d.settings,
+            Settings {
+                brush_radius: 3.0,
+                ..Settings::default()
+            }
+        );
+        assert_eq!(d.view, ViewState::default());
+        assert!(d.labels.is_empty());
+    }
+
+    #[test]
+    fn scene_paths_are_relative_and_resolve_back() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let root = tmp.path();
+        let scene = root.join("captures/take1");
+        std::fs::create_dir_all(&scene).expect("mkdir");
+        // The project folder need not exist yet.
+        let proj = root.join("work/p.fvvproj");
+        let rel = relative_scene_path(&proj, &scene);
+        assert_eq!(rel, "../../captures/take1");
+        std::fs::create_dir_all(&proj).expect("mkdir");
+        let back = resolve_scene_path(&proj, &rel);
+        assert_eq!(
+            back.canonicalize().expect("exists"),
+            scene.canonicalize().expect("exists")
+        );
+        assert_eq!(relative_scene_path(&scene, &scene.join("sub/../x")), "x");
+        assert_eq!(relative_scene_path(&scene, &scene), ".");
+        assert_eq!(resolve_scene_path(&scene, "."), scene);
+        let abs = scene.to_string_lossy().into_owned();
+        assert_eq!(resolve_scene_path(&proj, &abs), scene);
+    }
+
+    fn finite() -> impl Strategy<Value = f32> {
+        prop_oneof![
+            -1e6f32..1e6,
+            any::<f32>().prop_filter("finite", |x| x.is_finite())
+        ]
+    }
+
+    fn project() -> impl Strategy<Value = ProjectData> {
+        let materials = prop::collection::btree_set(1u8..=255, 0..6).prop_flat_map(|ids| {
+            let n = ids.len();
+            (
+                Just(ids.into_iter().collect::<Vec<u8>>()),
+                prop::collection::vec(
+                    ("\\PC{0,12}", any::<[u8; 3]>(), any::<bool>(), any::<bool>()),
+                    n,
+                ),
+            )
+                .prop_map(|(ids, rest)| {
+                    ids.into_iter()
+                        .zip(rest)
+                        .map(|(id, (name, colour, visible, locked))| MaterialEntry {
+                            id,
+                            name,
+                            colour,
+                            visible,
+                            locked,
+                        })
+                        .collect::<Vec<_>>()
+                })
+                .prop_shuffle()
+        });
+        (
+            materials,
+            1u32..6,
+            prop::collection::btree_map(0usize..20_000, (any::<u64>(), any::<bool>()), 0..4),
+            prop::array::uniform5(finite()),
+            (any::<usize>(), prop::array::uniform6(finite())),
+            "[a-z./]{0,10}",
+        )
+            .prop_map(|(materials, uv, frames, s, (frame, v), scene)| {
+                let mut palette = vec![0u8];
+                palette.extend(materials.iter().map(|m| m.id));
+                let labels = frames
+                    .into_iter()
+                    .map(|(f, (seed, key))| {
+                        let mut m = LabelMap::new(uv, uv);
+                        let mut x = seed;
+                        for v in &mut m.ids {
+                            x = x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+                            *v = palette[(x >> 33) as usize % palette.len()];
+                        }
+                        (f, (m, key))
+                    })
+                    .collect();
+                ProjectData {
+                    scene,
+                    uv_size: uv,
+                    materials,
+                    labels,
+                    settings: Settings {
+                        overlay_opacity: s[0],
+                        brush_radius: s[1],
+                        brush_hardness: s[2],
+                        fill_tolerance: s[3],
+                        snap_tolerance: s[4],
+                    },
+                    view: ViewState {
+                        frame,
+                        zoom: v[0],
+                        pan: [v[1], v[2]],
+                        orbit_yaw: v[3],
+                        orbit_pitch: v[4],
+                        orbit_distance: v[5],
+                    },
+                }
+            })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+
+        #[test]
+        fn saves_round_trip_exactly(first in project(), second in project(), slot in prop_oneof![Just(Slot::Main), Just(Slot::Recovery)]) {
+            let tmp = tempfile::tempdir().expect("tempdir");
+            save(tmp.path(), &first, slot).expect("save");
+            prop_assert_eq!(&load(tmp.path(), slot).expect("load"), &first);
+            // Overwriting with another project keeps exactly that one.
+            save(tmp.path(), &second, slot).expect("save");
+            prop_assert_eq!(&load(tmp.path(), slot).expect("load"), &second);
+        }
+    }
+}
