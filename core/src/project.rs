@@ -26,11 +26,26 @@
 //! | `generation` | counts saves; names this save's label files |
 //! | `materials` | `[{ "id": 1..=255, "name", "colour": [r, g, b], "visible", "locked" }]` in display order; ids unique |
 //! | `frames` | `[{ "frame", "keyframe", "labels": path relative to the project folder }]` sorted by frame |
-//! | `settings` | editor settings (optional; missing fields take their defaults) |
-//! | `view` | last view (optional) |
-//! | `saved_at_unix_ms` | when it was written (milliseconds since 1970) |
+//! | `settings` | `{ "overlay_opacity", "brush_radius", "brush_hardness", "fill_tolerance", "snap_tolerance" }`; optional, and a missing field takes its default (0.5, 12, 0.8, 0.08, 0.1) |
+//! | `view` | `{ "frame", "zoom", "pan": [x, y], "orbit_yaw", "orbit_pitch", "orbit_distance" }`; optional, a missing field is 0 |
+//! | `saved_at_unix_ms` | when it was written (milliseconds since 1970); later saves always have larger values |
 //!
-//! Every label id in a map is 0 (none) or one of `materials`' ids.
+//! Every label id in a map is 0 (none) or one of `materials`' ids, and every
+//! number is finite. For example:
+//!
+//! ```json
+//! {
+//!   "format": "fvv-project", "version": 1, "scene": "../captures/take1",
+//!   "uv_size": 2048, "generation": 7,
+//!   "materials": [{ "id": 1, "name": "skin", "colour": [255, 170, 120], "visible": true, "locked": false }],
+//!   "frames": [{ "frame": 0, "keyframe": true, "labels": "labels/frame_0000.g7.png" }],
+//!   "settings": { "overlay_opacity": 0.5, "brush_radius": 12.0, "brush_hardness": 0.8,
+//!                 "fill_tolerance": 0.08, "snap_tolerance": 0.1 },
+//!   "view": { "frame": 0, "zoom": 1.0, "pan": [0.0, 0.0], "orbit_yaw": 0.0,
+//!             "orbit_pitch": 0.0, "orbit_distance": 3.0 },
+//!   "saved_at_unix_ms": 1767225600000
+//! }
+//! ```
 //!
 //! Saving is atomic: a crash or kill at any point leaves the previous save
 //! intact and loadable. A save writes every label map under a new
@@ -41,8 +56,12 @@
 //! The autosave slot uses the same scheme under `recovery.json` and
 //! `recovery/` and never touches `project.json` or `labels/`.
 //!
-//! This module depends on [`crate::labels`] and serde only; it knows
-//! nothing of egui.
+//! Files ending in `.tmp` are leftovers of an interrupted save; the next
+//! save removes them, as it does unreferenced `frame_*.png` files. Other
+//! files in the folders are left alone.
+//!
+//! This module depends on [`crate::labels`], serde and rayon only; it
+//! knows nothing of egui.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::Write;
@@ -1170,6 +1189,24 @@ mod tests {
         ));
         assert_eq!(load(dir, Slot::Main).expect("untouched"), data(0));
         assert!(!dir.join("recovery.json").exists());
+    }
+
+    #[test]
+    fn documented_example_follows_the_schema() {
+        let src = include_str!("project.rs");
+        let doc: String = src
+            .lines()
+            .filter_map(|l| l.strip_prefix("//!"))
+            .map(|l| l.strip_prefix(' ').unwrap_or(l))
+            .collect::<Vec<_>>()
+            .join("\n");
+        let start = doc.find("```json").expect("example") + "```json".len();
+        let len = doc[start..].find("```").expect("end of example");
+        let path = Path::new("project.json");
+        let f = parse(path, &doc.as_bytes()[start..start + len]).expect("example parses");
+        check_header(path, &f).expect("example is valid");
+        assert_eq!((f.uv_size, f.generation, f.frames.len()), (2048, 7, 1));
+        assert_eq!(f.frames[0].labels, format!("labels/{}", label_name(0, 7)));
     }
 
     #[test]

@@ -113,7 +113,8 @@ pub struct StudioApp {
     orbit: Orbit,
     wgpu: bool,
     pending3d: SharedPending,
-    rename: Option<(u8, String)>,
+    /// Material being renamed, its edited name, and whether the field got focus yet.
+    rename: Option<(u8, String, bool)>,
     recovery: Option<u64>,
     confirm_close: bool,
     autosave_rx: Option<Receiver<Result<u64, String>>>,
@@ -618,9 +619,12 @@ impl StudioApp {
                         cmds.push(Command::Recolour(m.id, c));
                     }
                     match &mut self.rename {
-                        Some((id, text)) if *id == m.id => {
+                        Some((id, text, focused)) if *id == m.id => {
                             let r = ui.add(egui::TextEdit::singleline(text).desired_width(100.0));
-                            r.request_focus();
+                            if !*focused {
+                                r.request_focus();
+                                *focused = true;
+                            }
                             if r.lost_focus() {
                                 cmds.push(Command::Rename(m.id, text.clone()));
                                 self.rename = None;
@@ -632,7 +636,7 @@ impl StudioApp {
                                 cmds.push(Command::Select(m.id));
                             }
                             if r.double_clicked() {
-                                self.rename = Some((m.id, m.name.clone()));
+                                start_rename(&mut self.rename, &mut cmds, m.id, &m.name);
                             }
                         }
                     }
@@ -655,7 +659,7 @@ impl StudioApp {
                         cmds.push(Command::Move(m.id, 1));
                     }
                     if ui.small_button("Rename").clicked() {
-                        self.rename = Some((m.id, m.name.clone()));
+                        start_rename(&mut self.rename, &mut cmds, m.id, &m.name);
                     }
                     if ui.small_button("Delete").clicked() {
                         cmds.push(Command::Delete(m.id));
@@ -1039,6 +1043,22 @@ impl StudioApp {
     }
 }
 
+/// Starts renaming a material; a rename still open is committed first, so
+/// switching rows never drops what was typed.
+fn start_rename(
+    rename: &mut Option<(u8, String, bool)>,
+    cmds: &mut Vec<Command>,
+    id: u8,
+    name: &str,
+) {
+    if let Some((old, text, _)) = rename.take()
+        && old != id
+    {
+        cmds.push(Command::Rename(old, text));
+    }
+    *rename = Some((id, name.to_string(), false));
+}
+
 fn clamp_rect(r: Rect, size: u32) -> Rect {
     Rect {
         x0: r.x0.min(size),
@@ -1127,7 +1147,7 @@ impl eframe::App for StudioApp {
         egui::Panel::bottom("status").show(ui, |ui| self.status_bar(ui));
         egui::Panel::bottom("timeline").show(ui, |ui| self.timeline(ui));
         egui::Panel::left("materials")
-            .default_size(220.0)
+            .exact_size(240.0)
             .show(ui, |ui| self.materials_panel(ui));
         egui::CentralPanel::default().show(ui, |ui| {
             let full = ui.available_rect_before_wrap();
