@@ -239,3 +239,59 @@ fn newer_project_version_is_refused_with_a_message() {
     // The file the artist had is untouched.
     assert!(std::fs::read_to_string(&path).expect("read").contains("99"));
 }
+
+#[test]
+fn autosaved_work_is_offered_back_after_a_crash() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let proj = setup(tmp.path());
+    // What an autosave before a crash left behind: one material and painted texels.
+    let mut data = project::load(&proj, Slot::Main).expect("project");
+    data.materials.push(project::MaterialEntry {
+        id: 1,
+        name: "skin".into(),
+        colour: [250, 180, 140],
+        visible: true,
+        locked: false,
+    });
+    let mut map = LabelMap::new(UV, UV);
+    for v in &mut map.ids[100..400] {
+        *v = 1;
+    }
+    data.labels.insert(0, (map.clone(), true));
+    project::save(&proj, &data, Slot::Recovery).expect("recovery");
+    assert!(project::recovery_available(&proj).is_some());
+
+    let mut h = harness(&proj);
+    assert!(
+        h.state().document().expect("open").materials.is_empty(),
+        "the saved project opens first"
+    );
+    h.get_by_label("Restore").click();
+    for _ in 0..300 {
+        h.step();
+        if h.state().layers_ready()
+            && h.state()
+                .document()
+                .is_some_and(|d| !d.materials.is_empty())
+        {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let doc = h.state().document().expect("open");
+    assert_eq!(doc.materials.len(), 1);
+    assert_eq!(doc.current_labels(), Some(&map));
+    assert!(doc.is_dirty(), "restored work still needs a save");
+    // Saving makes it the project and retires the recovery copy.
+    h.get_by_label("Save").click();
+    h.run_steps(2);
+    assert_eq!(
+        project::load(&proj, Slot::Main)
+            .expect("saved")
+            .labels
+            .get(&0)
+            .map(|(m, _)| m),
+        Some(&map)
+    );
+    assert!(project::recovery_available(&proj).is_none());
+}

@@ -106,6 +106,7 @@ pub type SharedPending = Arc<Mutex<Pending>>;
 
 struct Offscreen {
     size: [u32; 2],
+    color: wgpu::Texture,
     color_view: wgpu::TextureView,
     depth_view: wgpu::TextureView,
     blit_group: wgpu::BindGroup,
@@ -127,6 +128,13 @@ pub struct MeshResources {
 
 const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
+/// Background of the 3D view.
+pub const CLEAR: wgpu::Color = wgpu::Color {
+    r: 0.12,
+    g: 0.12,
+    b: 0.13,
+    a: 1.0,
+};
 
 impl MeshResources {
     /// Builds the pipelines for egui's output format.
@@ -274,6 +282,100 @@ impl MeshResources {
         }
     }
 
+    /// Uploads what is pending and draws the mesh into the offscreen target.
+    pub fn draw(
+        &mut self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        encoder: &mut wgpu::CommandEncoder,
+        pending: &mut Pending,
+        uniforms: &Uniforms,
+        size: [u32; 2],
+    ) {
+        self.upload(device, queue, pending);
+        self.ensure_offscreen(device, size);
+        queue.write_buffer(&self.uniforms, 0, bytemuck::bytes_of(uniforms));
+        let Some(off) = &self.offscreen else {
+            return;
+        };
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("studio_mesh"),
+            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                view: &off.color_view,
+                resolve_target: None,
+                ops: wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(CLEAR),
+                    store: wgpu::StoreOp::Store,
+                },
+                depth_slice: None,
+            })],
+            depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                view: &off.depth_view,
+                depth_ops: Some(wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(1.0),
+                    store: wgpu::StoreOp::Discard,
+                }),
+                stencil_ops: None,
+            }),
+            occlusion_query_set: None,
+            timestamp_writes: None,
+            multiview_mask: None,
+        });
+        if let (Some(group), Some((vb, n))) = (&self.mesh_group, &self.vertex_buffer) {
+            pass.set_pipeline(&self.pipeline);
+            pass.set_bind_group(0, group, &[]);
+            pass.set_vertex_buffer(0, vb.slice(..));
+            pass.draw(0..*n, 0..1);
+        }
+    }
+
+    /// Reads the offscreen target back (for tests comparing with the CPU reference).
+    pub fn read_back(&self, device: &wgpu::Device, queue: &wgpu::Queue) -> Option<RgbaImage> {
+        let off = self.offscreen.as_ref()?;
+        let [w, h] = off.size;
+        // Rows of a texture-to-buffer copy are padded to 256 bytes.
+        let row = (w * 4).div_ceil(256) * 256;
+        let buffer = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("studio_read_back"),
+            size: u64::from(row * h),
+            usage: wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ,
+            mapped_at_creation: false,
+        });
+        let mut enc =
+            device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+        enc.copy_texture_to_buffer(
+            wgpu::TexelCopyTextureInfo {
+                texture: &off.color,
+                mip_level: 0,
+                origin: wgpu::Origin3d::ZERO,
+                aspect: wgpu::TextureAspect::All,
+            },
+            wgpu::TexelCopyBufferInfo {
+                buffer: &buffer,
+                layout: wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(row),
+                    rows_per_image: Some(h),
+                },
+            },
+            wgpu::Extent3d {
+                width: w,
+                height: h,
+                depth_or_array_layers: 1,
+            },
+        );
+        queue.submit([enc.finish()]);
+        buffer.slice(..).map_async(wgpu::MapMode::Read, |_| {});
+        device.poll(wgpu::PollType::wait_indefinitely()).ok()?;
+        let view = buffer.slice(..).get_mapped_range().ok()?;
+        let mut out = Vec::with_capacity((w * h * 4) as usize);
+        for y in 0..h {
+            let start = (y * row) as usize;
+            out.extend_from_slice(&view[start..start + (w * 4) as usize]);
+        }
+        RgbaImage::from_raw(w, h, out)
+    }
+
     fn upload(&mut self, device: &wgpu::Device, queue: &wgpu::Queue, pending: &mut Pending) {
         if let Some(v) = pending.vertices.take() {
             let buffer = device.create_buffer(&wgpu::BufferDescriptor {
@@ -378,28 +480,30 @@ impl MeshResources {
             return;
         }
         let make = |format, usage| {
-            device
-                .create_texture(&wgpu::TextureDescriptor {
-                    label: Some("studio_offscreen"),
-                    size: wgpu::Extent3d {
-                        width: size[0],
-                        height: size[1],
-                        depth_or_array_layers: 1,
-                    },
-                    mip_level_count: 1,
-                    sample_count: 1,
-                    dimension: wgpu::TextureDimension::D2,
-                    format,
-                    usage,
-                    view_formats: &[],
-                })
-                .create_view(&wgpu::TextureViewDescriptor::default())
+            device.create_texture(&wgpu::TextureDescriptor {
+                label: Some("studio_offscreen"),
+                size: wgpu::Extent3d {
+                    width: size[0],
+                    height: size[1],
+                    depth_or_array_layers: 1,
+                },
+                mip_level_count: 1,
+                sample_count: 1,
+                dimension: wgpu::TextureDimension::D2,
+                format,
+                usage,
+                view_formats: &[],
+            })
         };
-        let color_view = make(
+        let color = make(
             COLOR_FORMAT,
-            wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING,
+            wgpu::TextureUsages::RENDER_ATTACHMENT
+                | wgpu::TextureUsages::TEXTURE_BINDING
+                | wgpu::TextureUsages::COPY_SRC,
         );
-        let depth_view = make(DEPTH_FORMAT, wgpu::TextureUsages::RENDER_ATTACHMENT);
+        let color_view = color.create_view(&wgpu::TextureViewDescriptor::default());
+        let depth_view = make(DEPTH_FORMAT, wgpu::TextureUsages::RENDER_ATTACHMENT)
+            .create_view(&wgpu::TextureViewDescriptor::default());
         let blit_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("blit"),
             layout: &self.blit_layout,
@@ -416,6 +520,7 @@ impl MeshResources {
         });
         self.offscreen = Some(Offscreen {
             size,
+            color,
             color_view,
             depth_view,
             blit_group,
@@ -442,50 +547,10 @@ impl egui_wgpu::CallbackTrait for MeshCallback {
         encoder: &mut wgpu::CommandEncoder,
         resources: &mut egui_wgpu::CallbackResources,
     ) -> Vec<wgpu::CommandBuffer> {
-        let Some(res) = resources.get_mut::<MeshResources>() else {
-            return Vec::new();
-        };
-        if let Ok(mut p) = self.pending.lock() {
-            res.upload(device, queue, &mut p);
-        }
-        res.ensure_offscreen(device, self.size);
-        queue.write_buffer(&res.uniforms, 0, bytemuck::bytes_of(&self.uniforms));
-        let Some(off) = &res.offscreen else {
-            return Vec::new();
-        };
-        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
-            label: Some("studio_mesh"),
-            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                view: &off.color_view,
-                resolve_target: None,
-                ops: wgpu::Operations {
-                    load: wgpu::LoadOp::Clear(wgpu::Color {
-                        r: 0.12,
-                        g: 0.12,
-                        b: 0.13,
-                        a: 1.0,
-                    }),
-                    store: wgpu::StoreOp::Store,
-                },
-                depth_slice: None,
-            })],
-            depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
-                view: &off.depth_view,
-                depth_ops: Some(wgpu::Operations {
-                    load: wgpu::LoadOp::Clear(1.0),
-                    store: wgpu::StoreOp::Discard,
-                }),
-                stencil_ops: None,
-            }),
-            occlusion_query_set: None,
-            timestamp_writes: None,
-            multiview_mask: None,
-        });
-        if let (Some(group), Some((vb, n))) = (&res.mesh_group, &res.vertex_buffer) {
-            pass.set_pipeline(&res.pipeline);
-            pass.set_bind_group(0, group, &[]);
-            pass.set_vertex_buffer(0, vb.slice(..));
-            pass.draw(0..*n, 0..1);
+        if let Some(res) = resources.get_mut::<MeshResources>()
+            && let Ok(mut p) = self.pending.lock()
+        {
+            res.draw(device, queue, encoder, &mut p, &self.uniforms, self.size);
         }
         Vec::new()
     }

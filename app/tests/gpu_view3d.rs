@@ -1,0 +1,164 @@
+//! The studio's 3D view rendered headless with wgpu and compared with the
+//! CPU reference: `core`'s rasteriser, the same overlay texture sampled
+//! bilinearly, the same head-light shading. Needs a Vulkan or GL driver;
+//! CI installs Mesa's lavapipe (Debian package mesa-vulkan-drivers).
+
+use glam::Vec3;
+use image::RgbaImage;
+
+use fvv_app::studio::view3d::{self, MeshResources, Pending};
+use fvv_core::camera::Camera;
+use fvv_core::mesh::vertex_normals;
+use fvv_core::raster::{NO_TRI, rasterize_camera, uv_to_texel};
+use fvv_core::scene::Scene;
+use fvv_core::texture::taps;
+
+fn device() -> (wgpu::Device, wgpu::Queue) {
+    let instance =
+        wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions::default()))
+        .expect("no graphics adapter: install Mesa's software drivers (Debian: mesa-vulkan-drivers libvulkan1)");
+    pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+        required_limits:
+            wgpu::Limits::downlevel_webgl2_defaults().using_resolution(adapter.limits()),
+        ..Default::default()
+    }))
+    .expect("device")
+}
+
+/// A texture with smooth gradients and a few sharp blocks, alpha 255.
+fn overlay(size: u32) -> RgbaImage {
+    RgbaImage::from_fn(size, size, |x, y| {
+        let block = ((x / 16) + (y / 16)) % 2 == 0;
+        image::Rgba([
+            (x * 255 / size) as u8,
+            (y * 255 / size) as u8,
+            if block { 200 } else { 60 },
+            255,
+        ])
+    })
+}
+
+fn cpu_reference(
+    cam: &Camera,
+    scene: &Scene,
+    pos: &[Vec3],
+    tex: &RgbaImage,
+    u: &view3d::Uniforms,
+) -> (Vec<bool>, Vec<[f32; 3]>) {
+    let topo = &scene.topology;
+    let vb = rasterize_camera(cam, pos, &topo.tris);
+    let normals = vertex_normals(pos, &topo.tris);
+    let eye = Vec3::new(u.eye_dir[0], u.eye_dir[1], u.eye_dir[2]);
+    let mut covered = vec![false; vb.tri.len()];
+    let mut rgb = vec![[0.0f32; 3]; vb.tri.len()];
+    for i in 0..vb.tri.len() {
+        if vb.tri[i] == NO_TRI {
+            continue;
+        }
+        let b = vb.bary3(i);
+        let t = vb.tri[i] as usize;
+        let (tv, tu) = (topo.tris[t], topo.tri_uvs[t]);
+        let uv = topo.uvs[tu[0] as usize] * b[0]
+            + topo.uvs[tu[1] as usize] * b[1]
+            + topo.uvs[tu[2] as usize] * b[2];
+        let n = (normals[tv[0] as usize] * b[0]
+            + normals[tv[1] as usize] * b[1]
+            + normals[tv[2] as usize] * b[2])
+            .normalize_or_zero();
+        let xy = uv_to_texel(uv, tex.width(), tex.height());
+        let Some(tp) = taps(tex.width(), tex.height(), xy.x, xy.y) else {
+            continue;
+        };
+        let mut c = [0.0f32; 3];
+        for (idx, w) in tp {
+            for k in 0..3 {
+                c[k] += tex.as_raw()[idx * 4 + k] as f32 / 255.0 * w;
+            }
+        }
+        let shade = 1.0 + (0.35 + 0.65 * n.dot(eye).abs() - 1.0) * u.eye_dir[3];
+        covered[i] = true;
+        rgb[i] = c.map(|v| v * shade);
+    }
+    (covered, rgb)
+}
+
+#[test]
+fn gpu_view_matches_cpu_reference() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let params = fvv_samples::SampleParams {
+        frames: 1,
+        image_size: 64,
+        uv_size: 64,
+        ..Default::default()
+    };
+    fvv_samples::write_sample(dir.path(), &params, &|_, _| {}).expect("sample");
+    let scene = Scene::open(dir.path()).expect("scene");
+    let pos = scene.load_positions(0).expect("mesh");
+    let tex = overlay(256);
+    let target = Vec3::new(0.0, 0.95, 0.0);
+    let cam = Camera::look_at(
+        "v",
+        200,
+        240,
+        40f32.to_radians(),
+        Vec3::new(1.5, 1.6, 2.8),
+        target,
+    )
+    .expect("camera");
+    let u = view3d::uniforms_for(&cam, target);
+
+    let (device, queue) = device();
+    let mut res = MeshResources::new(&device, wgpu::TextureFormat::Rgba8Unorm);
+    let mut pending = Pending {
+        vertices: Some(std::sync::Arc::new(view3d::vertices(&scene.topology, &pos))),
+        overlay: Some(std::sync::Arc::new(tex.clone())),
+        patches: Vec::new(),
+    };
+    let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+    res.draw(
+        &device,
+        &queue,
+        &mut enc,
+        &mut pending,
+        &u,
+        [cam.width, cam.height],
+    );
+    queue.submit([enc.finish()]);
+    let gpu = res.read_back(&device, &queue).expect("read back");
+
+    let (covered, rgb) = cpu_reference(&cam, &scene, &pos, &tex, &u);
+    let clear = [
+        (0.12f64 * 255.0).round() as u8,
+        (0.12f64 * 255.0).round() as u8,
+        (0.13f64 * 255.0).round() as u8,
+    ];
+    let mut both = 0usize;
+    let mut either = 0usize;
+    let mut err = 0.0f64;
+    for (i, px) in gpu.pixels().enumerate() {
+        let g_cov = px.0[..3] != clear;
+        if g_cov || covered[i] {
+            either += 1;
+        }
+        if g_cov && covered[i] {
+            both += 1;
+            for k in 0..3 {
+                err += (px.0[k] as f64 / 255.0 - rgb[i][k] as f64).abs();
+            }
+        }
+    }
+    assert!(both > 3000, "the figure covers the view ({both} px)");
+    let iou = both as f64 / either as f64;
+    let mean = err / (3 * both) as f64;
+    eprintln!(
+        "GPU vs CPU: coverage IoU {iou:.4}, mean colour error {:.2}/255 over {both} px",
+        mean * 255.0
+    );
+    assert!(iou > 0.985, "coverage IoU {iou}");
+    assert!(
+        mean < 3.0 / 255.0,
+        "mean colour error {} /255",
+        mean * 255.0
+    );
+}
