@@ -72,8 +72,8 @@ fn cpu_reference(
         };
         let mut c = [0.0f32; 3];
         for (idx, w) in tp {
-            for k in 0..3 {
-                c[k] += tex.as_raw()[idx * 4 + k] as f32 / 255.0 * w;
+            for (k, ck) in c.iter_mut().enumerate() {
+                *ck += tex.as_raw()[idx * 4 + k] as f32 / 255.0 * w;
             }
         }
         let shade = 1.0 + (0.35 + 0.65 * n.dot(eye).abs() - 1.0) * u.eye_dir[3];
@@ -143,8 +143,8 @@ fn gpu_view_matches_cpu_reference() {
         }
         if g_cov && covered[i] {
             both += 1;
-            for k in 0..3 {
-                err += (px.0[k] as f64 / 255.0 - rgb[i][k] as f64).abs();
+            for (g, c) in px.0.iter().zip(&rgb[i]) {
+                err += (*g as f64 / 255.0 - *c as f64).abs();
             }
         }
     }

@@ -91,7 +91,7 @@ fn paint_fill_undo_redo_save_reopen() {
     h.run_steps(2);
     let doc = h.state().document().expect("open");
     assert_eq!(
-        doc.materials.iter().map(|m| m.id).collect::<Vec<_>>(),
+        doc.data.materials.iter().map(|m| m.id).collect::<Vec<_>>(),
         vec![1, 2]
     );
     assert_eq!(doc.selected, Some(2));
@@ -111,7 +111,13 @@ fn paint_fill_undo_redo_save_reopen() {
     h.drop_at(b);
     h.run_steps(2);
     let painted = labels(&h);
-    let r = h.state().document().expect("open").settings.brush_radius;
+    let r = h
+        .state()
+        .document()
+        .expect("open")
+        .data
+        .settings
+        .brush_radius;
     for x in (22..98).step_by(8) {
         assert_eq!(at(&painted, x, 64), 2, "texel ({x}, 64) is painted");
     }
@@ -182,7 +188,8 @@ fn paint_fill_undo_redo_save_reopen() {
     let h2 = harness(&proj);
     let doc = h2.state().document().expect("reopened");
     assert_eq!(
-        doc.materials
+        doc.data
+            .materials
             .iter()
             .map(|m| m.name.as_str())
             .collect::<Vec<_>>(),
@@ -216,7 +223,7 @@ fn locked_material_is_not_painted_over() {
         if tool == "Brush" {
             h.get_by_label("Locked").click();
             h.run_steps(2);
-            assert!(h.state().document().expect("open").materials[0].locked);
+            assert!(h.state().document().expect("open").data.materials[0].locked);
         }
     }
 }
@@ -263,7 +270,12 @@ fn autosaved_work_is_offered_back_after_a_crash() {
 
     let mut h = harness(&proj);
     assert!(
-        h.state().document().expect("open").materials.is_empty(),
+        h.state()
+            .document()
+            .expect("open")
+            .data
+            .materials
+            .is_empty(),
         "the saved project opens first"
     );
     h.get_by_label("Restore").click();
@@ -272,14 +284,14 @@ fn autosaved_work_is_offered_back_after_a_crash() {
         if h.state().layers_ready()
             && h.state()
                 .document()
-                .is_some_and(|d| !d.materials.is_empty())
+                .is_some_and(|d| !d.data.materials.is_empty())
         {
             break;
         }
         std::thread::sleep(Duration::from_millis(10));
     }
     let doc = h.state().document().expect("open");
-    assert_eq!(doc.materials.len(), 1);
+    assert_eq!(doc.data.materials.len(), 1);
     assert_eq!(doc.current_labels(), Some(&map));
     assert!(doc.is_dirty(), "restored work still needs a save");
     // Saving makes it the project and retires the recovery copy.

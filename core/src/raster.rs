@@ -364,18 +364,23 @@ mod tests {
         .expect("valid")
     }
 
-    #[test]
-    fn nearer_triangle_wins_and_bary_is_perspective_correct() {
-        let cam = camera();
-        // A tilted triangle: perspective-correct bary must map back to a point on it.
-        let pos = vec![
+    /// A tilted triangle behind a smaller one facing the camera.
+    fn tilted_and_front() -> Vec<Vec3> {
+        vec![
             Vec3::new(-1.0, -1.0, 0.0),
             Vec3::new(1.0, -1.0, -1.0),
             Vec3::new(0.0, 1.0, 0.5),
             Vec3::new(-0.5, -0.5, 1.0),
             Vec3::new(0.5, -0.5, 1.0),
             Vec3::new(0.0, 0.5, 1.0),
-        ];
+        ]
+    }
+
+    #[test]
+    fn nearer_triangle_wins_and_bary_is_perspective_correct() {
+        let cam = camera();
+        // A tilted triangle: perspective-correct bary must map back to a point on it.
+        let pos = tilted_and_front();
         let vb = rasterize_camera(&cam, &pos, &[[0, 1, 2], [3, 4, 5]]);
         let centre = (16 * 32 + 16) as usize;
         assert_eq!(vb.tri[centre], 1, "front triangle covers the centre");
@@ -418,14 +423,7 @@ mod tests {
     #[test]
     fn pick_agrees_with_the_visibility_buffer() {
         let cam = camera();
-        let pos = vec![
-            Vec3::new(-1.0, -1.0, 0.0),
-            Vec3::new(1.0, -1.0, -1.0),
-            Vec3::new(0.0, 1.0, 0.5),
-            Vec3::new(-0.5, -0.5, 1.0),
-            Vec3::new(0.5, -0.5, 1.0),
-            Vec3::new(0.0, 0.5, 1.0),
-        ];
+        let pos = tilted_and_front();
         let tris = [[0, 1, 2], [3, 4, 5]];
         let vb = rasterize_camera(&cam, &pos, &tris);
         for i in 0..vb.tri.len() {

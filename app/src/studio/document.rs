@@ -3,7 +3,6 @@
 //! [`Command`]s, and [`Document::apply`] is the one place that changes
 //! state, so undo, redo, dirty tracking and autosave all live here.
 
-use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use glam::Vec2;
@@ -13,7 +12,7 @@ use fvv_core::labels::{LabelMap, palette_colour};
 use fvv_core::paint::{
     BrushMode, BrushParams, LabelEdit, Locks, Rect, Stroke, fill_polygon, flood_fill,
 };
-use fvv_core::project::{MaterialEntry, ProjectData, Settings, ViewState};
+use fvv_core::project::{MaterialEntry, ProjectData, Settings};
 
 /// Painting tools.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -101,18 +100,9 @@ pub struct Changes {
 pub struct Document {
     /// The project folder (saved there).
     pub project_dir: PathBuf,
-    /// The scene, as stored in the project (relative to `project_dir`).
-    pub scene: String,
-    /// Label map size.
-    pub uv_size: u32,
-    /// Materials in display order.
-    pub materials: Vec<MaterialEntry>,
-    /// Label maps of the frames that have them, with their keyframe flag.
-    pub labels: BTreeMap<usize, (LabelMap, bool)>,
-    /// Editor settings.
-    pub settings: Settings,
-    /// The view (frame, zoom, orbit).
-    pub view: ViewState,
+    /// Everything a save writes: scene path, UV size, materials, label maps
+    /// (with keyframe flags), settings and view.
+    pub data: ProjectData,
     /// The material painted with.
     pub selected: Option<u8>,
     undo: Vec<Edit>,
@@ -133,12 +123,7 @@ impl Document {
         let selected = data.materials.first().map(|m| m.id);
         Self {
             project_dir,
-            scene: data.scene,
-            uv_size: data.uv_size,
-            materials: data.materials,
-            labels: data.labels,
-            settings: data.settings,
-            view: data.view,
+            data,
             selected,
             undo: Vec::new(),
             redo: Vec::new(),
@@ -147,19 +132,6 @@ impl Document {
             revision: 0,
             saved_revision: 0,
             autosaved_revision: 0,
-        }
-    }
-
-    /// The data a save writes.
-    #[must_use]
-    pub fn to_data(&self) -> ProjectData {
-        ProjectData {
-            scene: self.scene.clone(),
-            uv_size: self.uv_size,
-            materials: self.materials.clone(),
-            labels: self.labels.clone(),
-            settings: self.settings.clone(),
-            view: self.view.clone(),
         }
     }
 
@@ -219,14 +191,14 @@ impl Document {
     /// The label map of the current frame, if it has one.
     #[must_use]
     pub fn current_labels(&self) -> Option<&LabelMap> {
-        self.labels.get(&self.view.frame).map(|(m, _)| m)
+        self.data.labels.get(&self.data.view.frame).map(|(m, _)| m)
     }
 
     /// Per-id lock flags.
     #[must_use]
     pub fn locks(&self) -> Locks {
         let mut l = [false; 256];
-        for m in &self.materials {
+        for m in &self.data.materials {
             l[m.id as usize] = m.locked;
         }
         l
@@ -237,7 +209,7 @@ impl Document {
     pub fn palette(&self) -> ([[u8; 3]; 256], [bool; 256]) {
         let mut c = [[0u8; 3]; 256];
         let mut v = [false; 256];
-        for m in &self.materials {
+        for m in &self.data.materials {
             c[m.id as usize] = m.colour;
             v[m.id as usize] = m.visible;
         }
@@ -245,7 +217,7 @@ impl Document {
     }
 
     fn material(&self, id: u8) -> Option<&MaterialEntry> {
-        self.materials.iter().find(|m| m.id == id)
+        self.data.materials.iter().find(|m| m.id == id)
     }
 
     fn push(&mut self, e: Edit) {
@@ -259,25 +231,26 @@ impl Document {
     /// starting from the nearest earlier labelled frame, so correcting a
     /// later frame starts from what is known.
     fn map_for_edit(&mut self) -> (usize, bool) {
-        let f = self.view.frame;
-        if self.labels.contains_key(&f) {
+        let f = self.data.view.frame;
+        if self.data.labels.contains_key(&f) {
             return (f, false);
         }
         let start = self
+            .data
             .labels
             .range(..f)
             .next_back()
             .map(|(_, (m, _))| m.clone())
-            .unwrap_or_else(|| LabelMap::new(self.uv_size, self.uv_size));
-        self.labels.insert(f, (start, true));
+            .unwrap_or_else(|| LabelMap::new(self.data.uv_size, self.data.uv_size));
+        self.data.labels.insert(f, (start, true));
         (f, true)
     }
 
     fn material_edit(&mut self, change: impl FnOnce(&mut Vec<MaterialEntry>)) {
-        let before = self.materials.clone();
-        change(&mut self.materials);
-        if self.materials != before {
-            let after = self.materials.clone();
+        let before = self.data.materials.clone();
+        change(&mut self.data.materials);
+        if self.data.materials != before {
+            let after = self.data.materials.clone();
             self.push(Edit::Materials {
                 before,
                 after,
@@ -323,7 +296,7 @@ impl Document {
                 if self.merging_recolour == Some(id)
                     && let Some(Edit::Materials { after, .. }) = self.undo.last_mut()
                 {
-                    for m in self.materials.iter_mut().chain(after.iter_mut()) {
+                    for m in self.data.materials.iter_mut().chain(after.iter_mut()) {
                         if m.id == id {
                             m.colour = colour;
                         }
@@ -366,10 +339,10 @@ impl Document {
                 if self.material(id).is_some_and(|m| m.locked) {
                     return Err("unlock the material before deleting it".into());
                 }
-                let before = self.materials.clone();
-                self.materials.retain(|m| m.id != id);
+                let before = self.data.materials.clone();
+                self.data.materials.retain(|m| m.id != id);
                 let mut cleared = Vec::new();
-                for (&f, (map, _)) in &mut self.labels {
+                for (&f, (map, _)) in &mut self.data.labels {
                     let Some(first) = map.ids.iter().position(|&v| v == id) else {
                         continue;
                     };
@@ -381,14 +354,14 @@ impl Document {
                     }
                     cleared.push((f, edit_between(&snapshot, map)));
                 }
-                let after = self.materials.clone();
+                let after = self.data.materials.clone();
                 self.push(Edit::Materials {
                     before,
                     after,
                     cleared,
                 });
                 if self.selected == Some(id) {
-                    self.selected = self.materials.first().map(|m| m.id);
+                    self.selected = self.data.materials.first().map(|m| m.id);
                 }
                 ch.all = true;
             }
@@ -412,7 +385,7 @@ impl Document {
                                 return Err("the edge-snapping brush needs the texture layer, which is still being built".into());
                             }
                             BrushMode::Snap {
-                                tolerance: self.settings.snap_tolerance,
+                                tolerance: self.data.settings.snap_tolerance,
                             }
                         } else {
                             BrushMode::Paint
@@ -422,13 +395,13 @@ impl Document {
                     Tool::Fill | Tool::Polygon => return Err("not a brush tool".into()),
                 };
                 let params = BrushParams {
-                    radius: self.settings.brush_radius,
-                    hardness: self.settings.brush_hardness,
+                    radius: self.data.settings.brush_radius,
+                    hardness: self.data.settings.brush_hardness,
                     ..BrushParams::default()
                 };
                 let locks = self.locks();
                 let (f, created) = self.map_for_edit();
-                let Some((map, _)) = self.labels.get_mut(&f) else {
+                let Some((map, _)) = self.data.labels.get_mut(&f) else {
                     return Err("no label map".into());
                 };
                 let mut stroke =
@@ -441,7 +414,7 @@ impl Document {
             Command::StrokeTo(p) => {
                 let locks = self.locks();
                 if let Some((f, stroke, _)) = &mut self.stroke
-                    && let Some((map, _)) = self.labels.get_mut(f)
+                    && let Some((map, _)) = self.data.labels.get_mut(f)
                 {
                     ch.texels = stroke
                         .add_point(map, &locks, guide, p)
@@ -450,11 +423,11 @@ impl Document {
             }
             Command::StrokeEnd => {
                 if let Some((f, stroke, created)) = self.stroke.take()
-                    && let Some((map, _)) = self.labels.get(&f)
+                    && let Some((map, _)) = self.data.labels.get(&f)
                 {
                     let edit = stroke.finish(map);
                     if edit.is_empty() && created {
-                        self.labels.remove(&f);
+                        self.data.labels.remove(&f);
                     } else if !edit.is_empty() {
                         self.push(Edit::Labels {
                             frame: f,
@@ -475,15 +448,15 @@ impl Document {
                 };
                 if p.x < 0.0
                     || p.y < 0.0
-                    || p.x >= self.uv_size as f32
-                    || p.y >= self.uv_size as f32
+                    || p.x >= self.data.uv_size as f32
+                    || p.y >= self.data.uv_size as f32
                 {
                     return Ok(ch);
                 }
                 let locks = self.locks();
-                let tolerance = self.settings.fill_tolerance;
+                let tolerance = self.data.settings.fill_tolerance;
                 let (f, created) = self.map_for_edit();
-                let Some((map, _)) = self.labels.get_mut(&f) else {
+                let Some((map, _)) = self.data.labels.get_mut(&f) else {
                     return Err("no label map".into());
                 };
                 let edit = flood_fill(map, guide, (p.x as u32, p.y as u32), tolerance, id, &locks)
@@ -497,7 +470,7 @@ impl Document {
                 };
                 let locks = self.locks();
                 let (f, created) = self.map_for_edit();
-                let Some((map, _)) = self.labels.get_mut(&f) else {
+                let Some((map, _)) = self.data.labels.get_mut(&f) else {
                     return Err("no label map".into());
                 };
                 let edit = fill_polygon(map, &points, id, &locks).map_err(|e| e.to_string())?;
@@ -526,16 +499,16 @@ impl Document {
                 }
             }
             Command::SetFrame(f) => {
-                if self.stroke.is_none() && f != self.view.frame {
-                    self.view.frame = f;
+                if self.stroke.is_none() && f != self.data.view.frame {
+                    self.data.view.frame = f;
                     ch.frame = true;
                 }
             }
             Command::Settings(s) => {
-                if s.overlay_opacity != self.settings.overlay_opacity {
+                if s.overlay_opacity != self.data.settings.overlay_opacity {
                     ch.all = true;
                 }
-                self.settings = s;
+                self.data.settings = s;
             }
         }
         Ok(ch)
@@ -544,7 +517,7 @@ impl Document {
     fn finish_edit(&mut self, f: usize, edit: LabelEdit, created: bool) {
         if edit.is_empty() {
             if created {
-                self.labels.remove(&f);
+                self.data.labels.remove(&f);
             }
         } else {
             self.push(Edit::Labels {
@@ -565,19 +538,18 @@ impl Document {
                 created,
             } => {
                 if back && *created {
-                    self.labels.remove(frame);
+                    self.data.labels.remove(frame);
                 } else {
-                    let entry = self
-                        .labels
-                        .entry(*frame)
-                        .or_insert_with(|| (LabelMap::new(self.uv_size, self.uv_size), true));
+                    let entry = self.data.labels.entry(*frame).or_insert_with(|| {
+                        (LabelMap::new(self.data.uv_size, self.data.uv_size), true)
+                    });
                     if back {
                         edit.undo(&mut entry.0);
                     } else {
                         edit.redo(&mut entry.0);
                     }
                 }
-                if *frame == self.view.frame {
+                if *frame == self.data.view.frame {
                     ch.all = true;
                 }
             }
@@ -586,9 +558,9 @@ impl Document {
                 after,
                 cleared,
             } => {
-                self.materials = if back { before.clone() } else { after.clone() };
+                self.data.materials = if back { before.clone() } else { after.clone() };
                 for (f, edit) in cleared {
-                    if let Some((map, _)) = self.labels.get_mut(f) {
+                    if let Some((map, _)) = self.data.labels.get_mut(f) {
                         if back {
                             edit.undo(map);
                         } else {
@@ -597,7 +569,7 @@ impl Document {
                     }
                 }
                 if self.selected.is_some_and(|id| self.material(id).is_none()) {
-                    self.selected = self.materials.first().map(|m| m.id);
+                    self.selected = self.data.materials.first().map(|m| m.id);
                 }
                 ch.all = true;
             }
@@ -642,6 +614,8 @@ fn edit_between(before: &LabelMap, after: &LabelMap) -> LabelEdit {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use fvv_core::project::ViewState;
+    use std::collections::BTreeMap;
 
     fn doc() -> Document {
         Document::new(
@@ -693,25 +667,25 @@ mod tests {
         .expect("poly");
         let before = d.current_labels().expect("map").clone();
         d.apply(Command::Delete(1), None).expect("delete");
-        assert!(d.materials.is_empty());
+        assert!(d.data.materials.is_empty());
         assert!(d.current_labels().expect("map").ids.iter().all(|&v| v == 0));
         d.apply(Command::Undo, None).expect("undo");
         assert_eq!(d.current_labels(), Some(&before));
-        assert_eq!(d.materials.len(), 1);
+        assert_eq!(d.data.materials.len(), 1);
     }
 
     #[test]
     fn recolour_drags_merge_into_one_step() {
         let mut d = doc();
         d.apply(Command::AddMaterial, None).expect("add");
-        let original = d.materials[0].colour;
+        let original = d.data.materials[0].colour;
         for c in 0..10u8 {
             d.apply(Command::Recolour(1, [c, 0, 0]), None)
                 .expect("recolour");
         }
-        assert_eq!(d.materials[0].colour, [9, 0, 0]);
+        assert_eq!(d.data.materials[0].colour, [9, 0, 0]);
         d.apply(Command::Undo, None).expect("undo");
-        assert_eq!(d.materials[0].colour, original);
+        assert_eq!(d.data.materials[0].colour, original);
     }
 
     #[test]

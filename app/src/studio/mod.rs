@@ -182,9 +182,11 @@ impl StudioApp {
     /// The current frame's top layer has been built.
     #[must_use]
     pub fn layers_ready(&self) -> bool {
-        self.open
-            .as_ref()
-            .is_some_and(|o| o.tops.get(o.doc.view.frame).is_some_and(Option::is_some))
+        self.open.as_ref().is_some_and(|o| {
+            o.tops
+                .get(o.doc.data.view.frame)
+                .is_some_and(Option::is_some)
+        })
     }
 
     /// The UV canvas transform of the last frame.
@@ -214,18 +216,18 @@ impl StudioApp {
             self.message = Some(format!("could not start the layer builder: {e}"));
         }
         let mut doc = Document::new(dir, data);
-        doc.view.frame = frame;
-        if doc.view.zoom > 0.0 {
-            self.canvas.zoom = doc.view.zoom;
-            self.canvas.pan = Vec2::from_array(doc.view.pan);
+        doc.data.view.frame = frame;
+        if doc.data.view.zoom > 0.0 {
+            self.canvas.zoom = doc.data.view.zoom;
+            self.canvas.pan = Vec2::from_array(doc.data.view.pan);
             self.fit_pending = false;
         } else {
             self.fit_pending = true;
         }
-        if doc.view.orbit_distance > 0.0 {
-            self.orbit.yaw = doc.view.orbit_yaw;
-            self.orbit.pitch = doc.view.orbit_pitch;
-            self.orbit.distance = doc.view.orbit_distance;
+        if doc.data.view.orbit_distance > 0.0 {
+            self.orbit.yaw = doc.data.view.orbit_yaw;
+            self.orbit.pitch = doc.data.view.orbit_pitch;
+            self.orbit.distance = doc.data.view.orbit_distance;
         }
         self.open = Some(Open {
             doc,
@@ -256,7 +258,7 @@ impl StudioApp {
             return;
         };
         for cmd in std::mem::take(&mut self.queue) {
-            let frame = o.doc.view.frame;
+            let frame = o.doc.data.view.frame;
             let guide = o.tops.get(frame).and_then(Option::as_ref).cloned();
             match o.doc.apply(cmd, guide.as_deref()) {
                 Ok(ch) => {
@@ -274,12 +276,12 @@ impl StudioApp {
         let Some(o) = &mut self.open else {
             return;
         };
-        o.doc.view.zoom = self.canvas.zoom;
-        o.doc.view.pan = self.canvas.pan.to_array();
-        o.doc.view.orbit_yaw = self.orbit.yaw;
-        o.doc.view.orbit_pitch = self.orbit.pitch;
-        o.doc.view.orbit_distance = self.orbit.distance;
-        match project::save(&o.doc.project_dir, &o.doc.to_data(), Slot::Main) {
+        o.doc.data.view.zoom = self.canvas.zoom;
+        o.doc.data.view.pan = self.canvas.pan.to_array();
+        o.doc.data.view.orbit_yaw = self.orbit.yaw;
+        o.doc.data.view.orbit_pitch = self.orbit.pitch;
+        o.doc.data.view.orbit_distance = self.orbit.distance;
+        match project::save(&o.doc.project_dir, &o.doc.data, Slot::Main) {
             Ok(()) => {
                 o.doc.mark_saved();
                 self.message = Some(format!("Saved {}", o.doc.project_dir.display()));
@@ -297,7 +299,7 @@ impl StudioApp {
             for msg in job.poll() {
                 match msg {
                     LayerMsg::Frame(f, img) => {
-                        if f == o.doc.view.frame {
+                        if f == o.doc.data.view.frame {
                             o.overlay_frame = None;
                         }
                         if let Some(slot) = o.tops.get_mut(f) {
@@ -331,7 +333,11 @@ impl StudioApp {
             && !o.doc.stroking()
         {
             self.last_autosave = Instant::now();
-            match jobs::autosave(o.doc.project_dir.clone(), o.doc.to_data(), o.doc.revision()) {
+            match jobs::autosave(
+                o.doc.project_dir.clone(),
+                o.doc.data.clone(),
+                o.doc.revision(),
+            ) {
                 Ok(rx) => self.autosave_rx = Some(rx),
                 Err(e) => self.message = Some(format!("Autosave failed: {e}")),
             }
@@ -346,7 +352,7 @@ impl StudioApp {
         let Some(o) = &mut self.open else {
             return;
         };
-        let frame = o.doc.view.frame;
+        let frame = o.doc.data.view.frame;
         let guide = o
             .tops
             .get(frame)
@@ -354,49 +360,17 @@ impl StudioApp {
             .map_or(&o.empty_guide, |g| g.as_ref());
         let labels = o.doc.current_labels().unwrap_or(&o.empty_labels);
         let (colours, visible) = o.doc.palette();
-        let opacity = o.doc.settings.overlay_opacity;
+        let opacity = o.doc.data.settings.overlay_opacity;
         let size = o.overlay.width();
-        let full = Rect {
-            x0: 0,
-            y0: 0,
-            x1: size,
-            y1: size,
+        let full = Rect::full(size, size);
+        let whole = o.overlay_frame != Some(frame) || o.texture.is_none();
+        let r = if whole {
+            full
+        } else {
+            clamp_rect(o.dirty, size)
         };
-        if o.overlay_frame != Some(frame) || o.texture.is_none() {
-            if let Err(e) = compose_overlay(
-                &mut o.overlay,
-                guide,
-                labels,
-                &colours,
-                &visible,
-                opacity,
-                full,
-            ) {
-                self.message = Some(e.to_string());
-                return;
-            }
-            let img = egui::ColorImage::from_rgba_unmultiplied(
-                [size as usize, size as usize],
-                o.overlay.as_raw(),
-            );
-            match &mut o.texture {
-                Some(t) => t.set(img, egui::TextureOptions::NEAREST),
-                None => {
-                    o.texture =
-                        Some(ctx.load_texture("uv-overlay", img, egui::TextureOptions::NEAREST))
-                }
-            }
-            if let Ok(mut p) = self.pending3d.lock() {
-                p.overlay = Some(Arc::new(o.overlay.clone()));
-            }
-            o.overlay_frame = Some(frame);
-            o.dirty = Rect::empty();
-        } else if !o.dirty.is_empty() {
-            let r = clamp_rect(o.dirty, size);
-            o.dirty = Rect::empty();
-            if r.is_empty() {
-                return;
-            }
+        o.dirty = Rect::empty();
+        if !r.is_empty() {
             if let Err(e) = compose_overlay(
                 &mut o.overlay,
                 guide,
@@ -409,25 +383,43 @@ impl StudioApp {
                 self.message = Some(e.to_string());
                 return;
             }
-            let mut bytes = Vec::with_capacity((r.width() * r.height() * 4) as usize);
-            let raw = o.overlay.as_raw();
-            for y in r.y0..r.y1 {
-                let start = ((y * size + r.x0) * 4) as usize;
-                bytes.extend_from_slice(&raw[start..start + (r.width() * 4) as usize]);
-            }
-            if let Some(t) = &mut o.texture {
+            if whole {
                 let img = egui::ColorImage::from_rgba_unmultiplied(
-                    [r.width() as usize, r.height() as usize],
-                    &bytes,
+                    [size as usize, size as usize],
+                    o.overlay.as_raw(),
                 );
-                t.set_partial(
-                    [r.x0 as usize, r.y0 as usize],
-                    img,
-                    egui::TextureOptions::NEAREST,
-                );
-            }
-            if let Ok(mut p) = self.pending3d.lock() {
-                p.patches.push((r, bytes));
+                match &mut o.texture {
+                    Some(t) => t.set(img, egui::TextureOptions::NEAREST),
+                    None => {
+                        o.texture =
+                            Some(ctx.load_texture("uv-overlay", img, egui::TextureOptions::NEAREST))
+                    }
+                }
+                if let Ok(mut p) = self.pending3d.lock() {
+                    p.overlay = Some(Arc::new(o.overlay.clone()));
+                }
+                o.overlay_frame = Some(frame);
+            } else {
+                let raw = o.overlay.as_raw();
+                let mut bytes = Vec::with_capacity(r.area() * 4);
+                for y in r.y0..r.y1 {
+                    let start = ((y * size + r.x0) * 4) as usize;
+                    bytes.extend_from_slice(&raw[start..start + (r.width() * 4) as usize]);
+                }
+                if let Some(t) = &mut o.texture {
+                    let img = egui::ColorImage::from_rgba_unmultiplied(
+                        [r.width() as usize, r.height() as usize],
+                        &bytes,
+                    );
+                    t.set_partial(
+                        [r.x0 as usize, r.y0 as usize],
+                        img,
+                        egui::TextureOptions::NEAREST,
+                    );
+                }
+                if let Ok(mut p) = self.pending3d.lock() {
+                    p.patches.push((r, bytes));
+                }
             }
         }
         // Geometry for the 3D view follows the frame.
@@ -481,7 +473,7 @@ impl StudioApp {
         if let Some(o) = &self.open
             && (grow || shrink)
         {
-            let mut s = o.doc.settings.clone();
+            let mut s = o.doc.data.settings.clone();
             s.brush_radius = if grow {
                 s.brush_radius * 1.25
             } else {
@@ -549,7 +541,7 @@ impl StudioApp {
         ui.horizontal_wrapped(|ui| {
             ui.spacing_mut().slider_width = 110.0;
             if let Some(o) = &self.open {
-                let mut s: Settings = o.doc.settings.clone();
+                let mut s: Settings = o.doc.data.settings.clone();
                 let before = s.clone();
                 ui.add(
                     egui::Slider::new(&mut s.brush_radius, 0.5..=256.0)
@@ -607,7 +599,7 @@ impl StudioApp {
         let Some(o) = &self.open else {
             return;
         };
-        let mats = o.doc.materials.clone();
+        let mats = o.doc.data.materials.clone();
         let selected = o.doc.selected;
         let mut cmds = Vec::new();
         egui::ScrollArea::vertical().show(ui, |ui| {
@@ -675,7 +667,7 @@ impl StudioApp {
             return;
         };
         let frames = o.scene.frames();
-        let mut f = o.doc.view.frame;
+        let mut f = o.doc.data.view.frame;
         ui.horizontal(|ui| {
             ui.label("Frame");
             let r = ui.add(
@@ -691,7 +683,7 @@ impl StudioApp {
         let painter = ui.painter_at(rect);
         painter.rect_filled(rect, 2.0, Color32::from_gray(40));
         let x = |fr: usize| rect.left() + rect.width() * (fr as f32 + 0.5) / frames.max(1) as f32;
-        for (&fr, (_, key)) in &o.doc.labels {
+        for (&fr, (_, key)) in &o.doc.data.labels {
             let h = if *key {
                 rect.height()
             } else {
@@ -711,7 +703,7 @@ impl StudioApp {
             );
         }
         painter.circle_filled(
-            Pos2::new(x(o.doc.view.frame), rect.center().y),
+            Pos2::new(x(o.doc.data.view.frame), rect.center().y),
             3.0,
             Color32::WHITE,
         );
@@ -730,7 +722,7 @@ impl StudioApp {
             );
             return;
         };
-        let size = o.doc.uv_size;
+        let size = o.doc.data.uv_size;
         if self.fit_pending {
             self.canvas.fit(size);
             self.fit_pending = false;
@@ -802,7 +794,7 @@ impl StudioApp {
         {
             painter.circle_stroke(
                 h,
-                o.doc.settings.brush_radius * self.canvas.zoom,
+                o.doc.data.settings.brush_radius * self.canvas.zoom,
                 UiStroke::new(1.0, Color32::WHITE),
             );
         }
@@ -943,7 +935,7 @@ impl StudioApp {
                 let uv = topo.uvs[tu[0] as usize] * b[0]
                     + topo.uvs[tu[1] as usize] * b[1]
                     + topo.uvs[tu[2] as usize] * b[2];
-                let s = o.doc.uv_size as f32;
+                let s = o.doc.data.uv_size as f32;
                 Some(Vec2::new(uv.x * s, (1.0 - uv.y) * s))
             });
             self.tool_input(
@@ -1010,7 +1002,7 @@ impl StudioApp {
             } else if close {
                 if let Some(o) = &self.open {
                     // Keep the work recoverable: write the recovery copy now.
-                    let _ = project::save(&o.doc.project_dir, &o.doc.to_data(), Slot::Recovery);
+                    let _ = project::save(&o.doc.project_dir, &o.doc.data, Slot::Recovery);
                     if let Some(o) = &mut self.open {
                         o.doc.mark_saved();
                     }
@@ -1060,12 +1052,7 @@ fn start_rename(
 }
 
 fn clamp_rect(r: Rect, size: u32) -> Rect {
-    Rect {
-        x0: r.x0.min(size),
-        y0: r.y0.min(size),
-        x1: r.x1.min(size),
-        y1: r.y1.min(size),
-    }
+    r.intersect(Rect::full(size, size))
 }
 
 fn describe_age(unix_ms: u64) -> String {

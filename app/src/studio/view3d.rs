@@ -390,20 +390,13 @@ impl MeshResources {
         if let Some(img) = pending.overlay.take() {
             let size = [img.width(), img.height()];
             if self.texture.as_ref().is_none_or(|t| t.1 != size) {
-                let texture = device.create_texture(&wgpu::TextureDescriptor {
-                    label: Some("studio_overlay"),
-                    size: wgpu::Extent3d {
-                        width: size[0],
-                        height: size[1],
-                        depth_or_array_layers: 1,
-                    },
-                    mip_level_count: 1,
-                    sample_count: 1,
-                    dimension: wgpu::TextureDimension::D2,
-                    format: COLOR_FORMAT,
-                    usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-                    view_formats: &[],
-                });
+                let texture = texture_2d(
+                    device,
+                    "studio_overlay",
+                    size,
+                    COLOR_FORMAT,
+                    wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+                );
                 let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
                 self.mesh_group = Some(device.create_bind_group(&wgpu::BindGroupDescriptor {
                     label: Some("studio_mesh"),
@@ -426,13 +419,7 @@ impl MeshResources {
                 self.texture = Some((texture, size));
             }
             pending.patches.clear();
-            let full = Rect {
-                x0: 0,
-                y0: 0,
-                x1: size[0],
-                y1: size[1],
-            };
-            self.write_rect(queue, full, img.as_raw());
+            self.write_rect(queue, Rect::full(size[0], size[1]), img.as_raw());
         }
         for (rect, bytes) in std::mem::take(&mut pending.patches) {
             self.write_rect(queue, rect, &bytes);
@@ -479,22 +466,7 @@ impl MeshResources {
         if self.offscreen.as_ref().is_some_and(|o| o.size == size) {
             return;
         }
-        let make = |format, usage| {
-            device.create_texture(&wgpu::TextureDescriptor {
-                label: Some("studio_offscreen"),
-                size: wgpu::Extent3d {
-                    width: size[0],
-                    height: size[1],
-                    depth_or_array_layers: 1,
-                },
-                mip_level_count: 1,
-                sample_count: 1,
-                dimension: wgpu::TextureDimension::D2,
-                format,
-                usage,
-                view_formats: &[],
-            })
-        };
+        let make = |format, usage| texture_2d(device, "studio_offscreen", size, format, usage);
         let color = make(
             COLOR_FORMAT,
             wgpu::TextureUsages::RENDER_ATTACHMENT
@@ -526,6 +498,29 @@ impl MeshResources {
             blit_group,
         });
     }
+}
+
+fn texture_2d(
+    device: &wgpu::Device,
+    label: &str,
+    size: [u32; 2],
+    format: wgpu::TextureFormat,
+    usage: wgpu::TextureUsages,
+) -> wgpu::Texture {
+    device.create_texture(&wgpu::TextureDescriptor {
+        label: Some(label),
+        size: wgpu::Extent3d {
+            width: size[0],
+            height: size[1],
+            depth_or_array_layers: 1,
+        },
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format,
+        usage,
+        view_formats: &[],
+    })
 }
 
 /// One frame's draw of the 3D view.
