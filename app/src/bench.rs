@@ -32,6 +32,13 @@ fn ms_per(n: usize, f: &mut dyn FnMut() -> Result<()>) -> Result<f64> {
 
 /// Runs one benchmark and prints its report.
 pub fn run(a: &BenchArgs) -> Result<()> {
+    if a.what == BenchWhat::Propagate {
+        let r = crate::propagate::bench(a.frames.max(2), a.uv_size, &a.out)?;
+        if a.json {
+            println!("{}", serde_json::to_string_pretty(&r)?);
+        }
+        return Ok(());
+    }
     let dir = tempfile::tempdir().context("temporary folder")?;
     let frames = a.frames.max(1);
     // Label maps are not timed; keep them small so setup is quick.
@@ -127,6 +134,7 @@ pub fn run(a: &BenchArgs) -> Result<()> {
                 "speedup": single / blend,
             })
         }
+        BenchWhat::Propagate => return Ok(()),
     };
     if a.json {
         println!("{}", serde_json::to_string_pretty(&json)?);

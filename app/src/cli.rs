@@ -48,6 +48,8 @@ pub enum Command {
     Demo(DemoArgs),
     /// Open the material segmentation editor on a scene or project (the built-in sample if none).
     Studio(StudioArgs),
+    /// Carry keyframe material labels through every frame (probabilistic motion diffusion).
+    Propagate(PropagateArgs),
 }
 
 /// `fvv sample`.
@@ -220,6 +222,8 @@ pub enum BenchWhat {
     Layers,
     /// Rendering one free view per frame.
     Render,
+    /// Label propagation on the sample with drift, per preset, scored.
+    Propagate,
 }
 
 /// `fvv bench`.
@@ -245,6 +249,9 @@ pub struct BenchArgs {
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// Where `bench propagate` writes its sample, labels, table and plot.
+    #[arg(long, default_value = "out/bench-propagate")]
+    pub out: PathBuf,
 }
 
 /// `fvv demo`.
@@ -274,6 +281,57 @@ pub struct StudioArgs {
     pub sample_dir: PathBuf,
 }
 
+/// Speed/accuracy presets of `fvv propagate`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PresetArg {
+    /// Fastest.
+    Fast,
+    /// Balanced.
+    Medium,
+    /// Most accurate.
+    Accurate,
+}
+
+impl PresetArg {
+    /// The flow preset it maps to.
+    #[must_use]
+    pub fn preset(self) -> fvv_core::flow::Preset {
+        match self {
+            Self::Fast => fvv_core::flow::Preset::Fast,
+            Self::Medium => fvv_core::flow::Preset::Medium,
+            Self::Accurate => fvv_core::flow::Preset::Accurate,
+        }
+    }
+}
+
+fn parse_keyframe(s: &str) -> Result<(usize, PathBuf), String> {
+    let (f, p) = s.split_once('=').ok_or("expected FRAME=labels.png")?;
+    let f = f
+        .trim()
+        .parse::<usize>()
+        .map_err(|_| format!("`{f}` is not a frame number"))?;
+    Ok((f, PathBuf::from(p)))
+}
+
+/// `fvv propagate`.
+#[derive(Debug, Args)]
+pub struct PropagateArgs {
+    /// Scene folder or its scene.json.
+    pub scene: PathBuf,
+    /// A labelled frame, `FRAME=labels.png` (palette indices, 0 = none); repeat for more.
+    #[arg(long = "keyframe", value_parser = parse_keyframe, required = true)]
+    pub keyframes: Vec<(usize, PathBuf)>,
+    /// Output folder: frame_NNNN.png per frame.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Speed/accuracy trade-off.
+    #[arg(long, value_enum, default_value = "medium")]
+    pub preset: PresetArg,
+    /// Score every frame against the scene's labels_uv and print one JSON object.
+    #[arg(long)]
+    pub score: bool,
+}
+
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
@@ -284,6 +342,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Bench(a) => crate::bench::run(&a),
         Command::Demo(a) => demo(&a),
         Command::Studio(a) => studio(&a),
+        Command::Propagate(a) => crate::propagate::run(&a).map(|_| ()),
     }
 }
 

@@ -147,6 +147,60 @@ impl UvAtlas {
     }
 }
 
+/// Texel pairs that are neighbours on the surface but apart in the atlas:
+/// along every edge shared by two triangles whose texture coordinates
+/// differ (a UV seam), the texels under the same surface point on either
+/// side. Labels must not tear across these.
+#[must_use]
+pub fn seam_pairs(topo: &Topology, size: u32) -> Vec<(u32, u32)> {
+    use std::collections::HashMap;
+    let mut first: HashMap<(u32, u32), (glam::Vec2, glam::Vec2)> = HashMap::new();
+    let mut out = Vec::new();
+    let texel = |uv: glam::Vec2| -> Option<u32> {
+        let p = crate::raster::uv_to_texel(uv, size, size);
+        let (x, y) = (p.x.floor(), p.y.floor());
+        (x >= 0.0 && y >= 0.0 && x < size as f32 && y < size as f32)
+            .then(|| y as u32 * size + x as u32)
+    };
+    for (t, tu) in topo.tris.iter().zip(&topo.tri_uvs) {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            let (ua, ub) = (topo.uvs[tu[k] as usize], topo.uvs[tu[(k + 1) % 3] as usize]);
+            // Orient by vertex index so both triangles walk the edge the same way.
+            let (key, uv) = if a < b {
+                ((a, b), (ua, ub))
+            } else {
+                ((b, a), (ub, ua))
+            };
+            match first.get(&key) {
+                None => {
+                    first.insert(key, uv);
+                }
+                Some(&(pa, pb)) => {
+                    if (pa - uv.0).length() < 1e-6 && (pb - uv.1).length() < 1e-6 {
+                        continue;
+                    }
+                    let len = ((pb - pa).length().max((uv.1 - uv.0).length()) * size as f32).ceil()
+                        as usize
+                        + 1;
+                    for s in 0..=len {
+                        let f = s as f32 / len as f32;
+                        if let (Some(i), Some(j)) =
+                            (texel(pa.lerp(pb, f)), texel(uv.0.lerp(uv.1, f)))
+                            && i != j
+                        {
+                            out.push((i.min(j), i.max(j)));
+                        }
+                    }
+                }
+            }
+        }
+    }
+    out.sort_unstable();
+    out.dedup();
+    out
+}
+
 /// Breadth-first rings around covered texels: each gutter texel copies the
 /// source of the neighbour that reached it first.
 fn plan_gutter(tri: &[u32], size: u32, width: u32) -> Vec<(u32, u32)> {
@@ -556,6 +610,28 @@ mod tests {
         );
         assert_eq!(e, Err(LayerError::BadLayerCount(0)));
         assert!(UvAtlas::new(&topo, 0, 1).is_err());
+    }
+
+    #[test]
+    fn seams_pair_texels_across_charts() {
+        // Two triangles sharing the edge (1,2) in space but mapped to separate charts.
+        let obj = parse_obj(
+            "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\n\
+             vt 0.05 0.05\nvt 0.45 0.05\nvt 0.05 0.45\nvt 0.55 0.95\nvt 0.95 0.55\nvt 0.95 0.95\n\
+             f 1/1 2/2 3/3\nf 3/4 2/5 4/6\n",
+        )
+        .expect("valid");
+        let pairs = seam_pairs(&obj.topology, 20);
+        assert!(pairs.len() >= 8, "{pairs:?}");
+        // Every pair joins the first chart (lower-left) to the second (upper-right).
+        for &(a, b) in &pairs {
+            let (ax, ay, bx, by) = (a % 20, a / 20, b % 20, b / 20);
+            let left = |x: u32, y: u32| x < 10 && y >= 10;
+            assert!(left(ax, ay) != left(bx, by), "{a} {b}");
+        }
+        // A mesh without seams has none.
+        let (topo, _) = quad();
+        assert!(seam_pairs(&topo, 32).is_empty());
     }
 
     proptest! {

@@ -11,13 +11,17 @@
 pub mod camera;
 pub mod color;
 pub mod eval;
+pub mod flow;
+pub mod graphcut;
 pub mod labels;
 pub mod layer_files;
 pub mod layers;
+pub mod maxflow;
 pub mod mesh;
 pub mod metrics;
 pub mod paint;
 pub mod project;
+pub mod propagate;
 pub mod raster;
 pub mod render;
 pub mod scene;

@@ -103,6 +103,123 @@ pub fn psnr(
     Ok(masked_error(reference, render, mask)?.psnr())
 }
 
+/// Segmentation scores of a label map against ground truth.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct LabelScores {
+    /// Mean over materials (ids ≥ 1 present in the truth) of the IoU.
+    pub miou: f64,
+    /// Boundary F-measure: boundary texels of each map within `tolerance`
+    /// texels (Chebyshev distance) of a boundary texel of the other.
+    pub boundary_f: f64,
+    /// IoU per material id.
+    pub per_material: Vec<(u8, f64)>,
+}
+
+/// Texels with a 4-neighbour of another label.
+fn boundary(ids: &[u8], w: usize, h: usize) -> Vec<bool> {
+    let mut b = vec![false; ids.len()];
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            let v = ids[i];
+            b[i] = (x + 1 < w && ids[i + 1] != v)
+                || (x > 0 && ids[i - 1] != v)
+                || (y + 1 < h && ids[i + w] != v)
+                || (y > 0 && ids[i - w] != v);
+        }
+    }
+    b
+}
+
+/// Dilates a mask by `r` texels (a (2r+1)² square), separably.
+fn dilate(m: &[bool], w: usize, h: usize, r: usize) -> Vec<bool> {
+    let mut tmp = vec![false; m.len()];
+    for y in 0..h {
+        for x in 0..w {
+            let (a, b) = (x.saturating_sub(r), (x + r).min(w - 1));
+            tmp[y * w + x] = m[y * w + a..=y * w + b].iter().any(|&v| v);
+        }
+    }
+    let mut out = vec![false; m.len()];
+    for y in 0..h {
+        let (a, b) = (y.saturating_sub(r), (y + r).min(h - 1));
+        for x in 0..w {
+            out[y * w + x] = (a..=b).any(|yy| tmp[yy * w + x]);
+        }
+    }
+    out
+}
+
+/// Scores `pred` against `truth` (same size): IoU per material and the
+/// boundary F-measure at `tolerance` texels.
+pub fn label_scores(
+    pred: &crate::labels::LabelMap,
+    truth: &crate::labels::LabelMap,
+    tolerance: usize,
+) -> Result<LabelScores, MetricError> {
+    if pred.width != truth.width || pred.height != truth.height || pred.ids.len() != truth.ids.len()
+    {
+        return Err(MetricError::SizeMismatch(
+            pred.width,
+            pred.height,
+            truth.width,
+            truth.height,
+        ));
+    }
+    let mut inter = [0u64; 256];
+    let mut union = [0u64; 256];
+    let mut present = [false; 256];
+    for (&p, &t) in pred.ids.iter().zip(&truth.ids) {
+        present[t as usize] = true;
+        if p == t {
+            inter[p as usize] += 1;
+            union[p as usize] += 1;
+        } else {
+            union[p as usize] += 1;
+            union[t as usize] += 1;
+        }
+    }
+    let per_material: Vec<(u8, f64)> = (1..=255u8)
+        .filter(|&id| present[id as usize])
+        .map(|id| {
+            (
+                id,
+                inter[id as usize] as f64 / union[id as usize].max(1) as f64,
+            )
+        })
+        .collect();
+    let miou = if per_material.is_empty() {
+        1.0
+    } else {
+        per_material.iter().map(|m| m.1).sum::<f64>() / per_material.len() as f64
+    };
+    let (w, h) = (pred.width as usize, pred.height as usize);
+    let (bp, bt) = (boundary(&pred.ids, w, h), boundary(&truth.ids, w, h));
+    let (np, nt) = (
+        bp.iter().filter(|&&v| v).count(),
+        bt.iter().filter(|&&v| v).count(),
+    );
+    let boundary_f = if np == 0 && nt == 0 {
+        1.0
+    } else if np == 0 || nt == 0 {
+        0.0
+    } else {
+        let (dp, dt) = (dilate(&bp, w, h, tolerance), dilate(&bt, w, h, tolerance));
+        let precision = bp.iter().zip(&dt).filter(|(a, b)| **a && **b).count() as f64 / np as f64;
+        let recall = bt.iter().zip(&dp).filter(|(a, b)| **a && **b).count() as f64 / nt as f64;
+        if precision + recall > 0.0 {
+            2.0 * precision * recall / (precision + recall)
+        } else {
+            0.0
+        }
+    };
+    Ok(LabelScores {
+        miou,
+        boundary_f,
+        per_material,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -136,6 +253,33 @@ mod tests {
             .expect("size")
             .expect("mask");
         assert!(p < 10.0, "{p}");
+    }
+
+    #[test]
+    fn label_scores_of_known_maps() {
+        use crate::labels::LabelMap;
+        let mut t = LabelMap::new(10, 10);
+        for y in 0..10 {
+            for x in 0..10 {
+                t.ids[y * 10 + x] = if x < 5 { 1 } else { 2 };
+            }
+        }
+        let s = label_scores(&t, &t, 2).expect("same size");
+        assert_eq!((s.miou, s.boundary_f), (1.0, 1.0));
+        // Boundary shifted by one texel: IoU drops, boundary F at tolerance 2 stays 1, at 0 it is 0.
+        let mut p = t.clone();
+        for y in 0..10 {
+            p.ids[y * 10 + 5] = 1;
+        }
+        let s = label_scores(&p, &t, 2).expect("same size");
+        assert!(
+            (s.per_material[0].1 - 50.0 / 60.0).abs() < 1e-12
+                && (s.per_material[1].1 - 40.0 / 50.0).abs() < 1e-12
+        );
+        assert_eq!(s.boundary_f, 1.0);
+        let s0 = label_scores(&p, &t, 0).expect("same size");
+        assert!(s0.boundary_f < 0.6, "{}", s0.boundary_f);
+        assert!(label_scores(&p, &LabelMap::new(3, 3), 2).is_err());
     }
 
     proptest! {
