@@ -26,8 +26,8 @@
 //!    8-bit code values, as in the paper);
 //! 3. optional variational refinement of the dense field (OpenCV's
 //!    `VariationalRefinement`: brightness and gradient constancy with
-//!    Charbonnier penalties, smoothness, one fixed-point iteration of
-//!    red-black SOR).
+//!    Charbonnier penalties and smoothness, fixed-point iterations of
+//!    red-black SOR; here each fixed-point iteration re-warps).
 //!
 //! This module depends on `image`, `rayon` and `thiserror` only; it knows
 //! nothing of layers or labels.
@@ -96,8 +96,10 @@ pub struct FlowParams {
     /// around the spatial propagation). A patch stops early once its step is
     /// below 0.01 texel.
     pub gd_iterations: u32,
-    /// Red-black SOR iterations of the variational refinement per level;
-    /// 0 turns the refinement off.
+    /// Fixed-point iterations of the variational refinement per level, as
+    /// in OpenCV's `setVariationalRefinementIterations`: each warps `b` by
+    /// the current flow, linearises and runs 5 red-black SOR sweeps. 0 turns
+    /// the refinement off.
     pub variational_iterations: u32,
     /// Smoothness weight of the variational refinement (OpenCV's `alpha`).
     pub alpha: f32,
@@ -129,13 +131,17 @@ impl FlowParams {
     pub fn preset(p: Preset) -> FlowParams {
         // Shared by all presets: OpenCV's refinement weights, normalisation
         // on (the lighting changes between frames), one-texel FB scale.
+        // OpenCV's FAST and MEDIUM run 5 refinement iterations without
+        // re-warping; ours re-warp each time, and 2 resp. 3 of them already
+        // match or beat OpenCV's 5 on the synthetic warps in the tests (more
+        // cost time and barely help at 1024²).
         let base = FlowParams {
             finest_scale: 2,
             coarsest_scale: None,
             patch_size: 8,
             patch_stride: 4,
             gd_iterations: 16,
-            variational_iterations: 5,
+            variational_iterations: 2,
             alpha: 20.0,
             gamma: 10.0,
             delta: 5.0,
@@ -154,6 +160,7 @@ impl FlowParams {
                 patch_size: 12,
                 patch_stride: 3,
                 gd_iterations: 25,
+                variational_iterations: 3,
                 ..base
             },
             Preset::Accurate => FlowParams {
@@ -161,7 +168,7 @@ impl FlowParams {
                 patch_size: 12,
                 patch_stride: 3,
                 gd_iterations: 32,
-                variational_iterations: 10,
+                variational_iterations: 5,
                 ..base
             },
         }
@@ -678,22 +685,31 @@ fn fill_invalid_owned(v: &[f32], m: &[bool], w: usize, h: usize) -> Vec<f32> {
     let (w2, h2) = (w.div_ceil(2), h.div_ceil(2));
     let mut cv = vec![0.0; w2 * h2];
     let mut cm = vec![false; w2 * h2];
+    // Pull: masked 2×2 means. An odd last row or column is paired with
+    // itself, which leaves a mean unchanged.
+    let pick = |ok: bool, x: f32| if ok { x } else { 0.0 };
     cv.par_chunks_mut(w2)
         .zip(cm.par_chunks_mut(w2))
         .enumerate()
         .with_min_len(min_rows(w2))
         .for_each(|(y2, (cr, mr))| {
+            let (ya, yb) = (2 * y2, (2 * y2 + 1).min(h - 1));
+            let (Some(v0), Some(v1), Some(m0), Some(m1)) = (
+                row_of(v, w, ya),
+                row_of(v, w, yb),
+                row_of(m, w, ya),
+                row_of(m, w, yb),
+            ) else {
+                return;
+            };
             for (x2, (o, om)) in cr.iter_mut().zip(mr.iter_mut()).enumerate() {
-                let (mut s, mut n) = (0.0, 0u32);
-                for y in 2 * y2..(2 * y2 + 2).min(h) {
-                    for x in 2 * x2..(2 * x2 + 2).min(w) {
-                        let p = y * w + x;
-                        if m.get(p).copied().unwrap_or(false) {
-                            s += v.get(p).copied().unwrap_or(0.0);
-                            n += 1;
-                        }
-                    }
-                }
+                let (xa, xb) = (2 * x2, (2 * x2 + 1).min(w - 1));
+                let s = pick(m0[xa], v0[xa])
+                    + pick(m0[xb], v0[xb])
+                    + pick(m1[xa], v1[xa])
+                    + pick(m1[xb], v1[xb]);
+                let n =
+                    u32::from(m0[xa]) + u32::from(m0[xb]) + u32::from(m1[xa]) + u32::from(m1[xb]);
                 if n > 0 {
                     *o = s / n as f32;
                     *om = true;
@@ -701,16 +717,36 @@ fn fill_invalid_owned(v: &[f32], m: &[bool], w: usize, h: usize) -> Vec<f32> {
             }
         });
     let coarse = fill_invalid_owned(&cv, &cm, w2, h2);
-    let mut out = v.to_vec();
+    // Push: bilinear upsampling of the filled coarse level, with the taps
+    // tabulated per column as in `resample_flow`.
+    let taps = |n: usize, nc: usize| -> Vec<(usize, usize, f32)> {
+        (0..n)
+            .map(|i| {
+                let c = ((i as f32 + 0.5) * 0.5 - 0.5).clamp(0.0, (nc - 1) as f32);
+                let i0 = c as usize;
+                (i0, (i0 + 1).min(nc - 1), c - i0 as f32)
+            })
+            .collect()
+    };
+    let (tx, ty) = (taps(w, w2), taps(h, h2));
+    let mut out = vec![0.0; w * h];
     out.par_chunks_mut(w)
+        .zip(ty.par_iter())
         .enumerate()
         .with_min_len(min_rows(w))
-        .for_each(|(y, row)| {
-            let yc = (y as f32 + 0.5) * 0.5 - 0.5;
-            for (x, o) in row.iter_mut().enumerate() {
-                if !m.get(y * w + x).copied().unwrap_or(false) {
-                    *o = sample_clamped(&coarse, w2, h2, (x as f32 + 0.5) * 0.5 - 0.5, yc);
-                }
+        .for_each(|(y, (row, &(y0, y1, fy)))| {
+            let (Some(r0), Some(r1), Some(vr), Some(mr)) = (
+                row_of(&coarse, w2, y0),
+                row_of(&coarse, w2, y1),
+                row_of(v, w, y),
+                row_of(m, w, y),
+            ) else {
+                return;
+            };
+            for (((o, &(x0, x1, fx)), &val), &ok) in row.iter_mut().zip(&tx).zip(vr).zip(mr) {
+                let top = r0[x0] + fx * (r0[x1] - r0[x0]);
+                let bot = r1[x0] + fx * (r1[x1] - r1[x0]);
+                *o = if ok { val } else { top + fy * (bot - top) };
             }
         });
     out
@@ -732,6 +768,25 @@ fn invalid_sat(m: &[bool], w: usize, h: usize) -> Vec<u32> {
     s
 }
 
+/// Whether all four bilinear taps based at each texel are valid (clamped at
+/// the border, as the samplers clamp).
+fn cell_valid(m: &[bool], w: usize, h: usize) -> Vec<bool> {
+    let mut out = vec![false; w * h];
+    out.par_chunks_mut(w)
+        .enumerate()
+        .with_min_len(min_rows(w))
+        .for_each(|(y, row)| {
+            let (Some(r0), Some(r1)) = (row_of(m, w, y), row_of(m, w, (y + 1).min(h - 1))) else {
+                return;
+            };
+            for (x, o) in row.iter_mut().enumerate() {
+                let x1 = (x + 1).min(w - 1);
+                *o = r0[x] && r0[x1] && r1[x] && r1[x1];
+            }
+        });
+    out
+}
+
 /// Whether the inclusive rectangle [x0, x1] × [y0, y1] has no invalid texel.
 fn rect_clear(sat: &[u32], w: usize, x0: usize, y0: usize, x1: usize, y1: usize) -> bool {
     let at = |x: usize, y: usize| u64::from(sat.get(y * (w + 1) + x).copied().unwrap_or(u32::MAX));
@@ -742,32 +797,49 @@ fn rect_clear(sat: &[u32], w: usize, x0: usize, y0: usize, x1: usize, y1: usize)
 /// the border by replication).
 fn grad_x(v: &[f32], w: usize) -> Vec<f32> {
     let mut g = vec![0.0; v.len()];
+    grad_x_into(v, w, &mut g);
+    g
+}
+
+fn grad_x_into(v: &[f32], w: usize, g: &mut [f32]) {
     g.par_chunks_mut(w)
         .zip(v.par_chunks(w))
         .with_min_len(min_rows(w))
         .for_each(|(gr, vr)| {
-            for (x, o) in gr.iter_mut().enumerate() {
-                let l = vr.get(x.saturating_sub(1)).copied().unwrap_or(0.0);
-                let r = vr.get((x + 1).min(w - 1)).copied().unwrap_or(0.0);
+            if w < 2 || vr.len() < w || gr.len() < w {
+                gr.fill(0.0);
+                return;
+            }
+            // Interior by shifted slices (vectorisable), then the two ends.
+            for ((o, l), r) in gr[1..w - 1].iter_mut().zip(&vr[..w - 2]).zip(&vr[2..]) {
                 *o = 0.5 * (r - l);
             }
+            gr[0] = 0.5 * (vr[1] - vr[0]);
+            gr[w - 1] = 0.5 * (vr[w - 1] - vr[w - 2]);
         });
-    g
 }
 
 fn grad_y(v: &[f32], w: usize, h: usize) -> Vec<f32> {
     let mut g = vec![0.0; v.len()];
+    grad_y_into(v, w, h, &mut g);
+    g
+}
+
+fn grad_y_into(v: &[f32], w: usize, h: usize, g: &mut [f32]) {
     g.par_chunks_mut(w)
         .enumerate()
         .with_min_len(min_rows(w))
         .for_each(|(y, gr)| {
-            let up = &v[y.saturating_sub(1) * w..][..w];
-            let dn = &v[(y + 1).min(h - 1) * w..][..w];
+            let (Some(up), Some(dn)) = (
+                row_of(v, w, y.saturating_sub(1)),
+                row_of(v, w, (y + 1).min(h - 1)),
+            ) else {
+                return;
+            };
             for ((o, u), d) in gr.iter_mut().zip(up).zip(dn) {
                 *o = 0.5 * (d - u);
             }
         });
-    g
 }
 
 /// Rows per rayon task so that each task has some thousands of texels:
@@ -779,6 +851,11 @@ fn min_rows(w: usize) -> usize {
 
 /// Patches per rayon task, for the same reason.
 const MIN_PATCHES: usize = 16;
+
+/// Row `y` of a row-major buffer of width `w`, or nothing past the end.
+fn row_or_empty(v: &[f32], w: usize, y: usize) -> &[f32] {
+    row_of(v, w, y).unwrap_or(&[])
+}
 
 /// Row `y` of a row-major buffer of width `w`.
 fn row_of<T>(v: &[T], w: usize, y: usize) -> Option<&[T]> {
@@ -907,6 +984,10 @@ struct Level<'a> {
     b_bad: Vec<u32>,
     /// No texel of `b` is invalid, so samples need no validity check.
     b_clear: bool,
+    /// Texels whose bilinear cell (the texel, its right, lower and
+    /// lower-right neighbours) is valid in `b`: a sample based there may be
+    /// used. Empty when `b_clear`.
+    b_cell: Vec<bool>,
 }
 
 impl<'a> Level<'a> {
@@ -924,6 +1005,11 @@ impl<'a> Level<'a> {
             bv: &pb.m,
             a_bad: invalid_sat(&pa.m, w, h),
             b_clear: b_bad.last() == Some(&0),
+            b_cell: if b_bad.last() == Some(&0) {
+                Vec::new()
+            } else {
+                cell_valid(&pb.m, w, h)
+            },
             b_bad,
         }
     }
@@ -1201,18 +1287,60 @@ impl<'a> PatchCtx<'a> {
             && iy + self.ph as f32 <= (lv.h - 1) as f32;
         if inside {
             let (ix, iy) = (ix as usize, iy as usize);
-            if rect_clear(&lv.b_bad, lv.w, ix, iy, ix + self.pw, iy + self.ph) {
-                let fast = if self.full {
-                    self.sums_fast::<false>(ix, iy, u[0] - fx, u[1] - fy)
+            let (ax, ay) = (u[0] - fx, u[1] - fy);
+            let fast = if rect_clear(&lv.b_bad, lv.w, ix, iy, ix + self.pw, iy + self.ph) {
+                if self.full {
+                    self.sums_fast::<false>(ix, iy, ax, ay)
                 } else {
-                    self.sums_fast::<true>(ix, iy, u[0] - fx, u[1] - fy)
-                };
-                if let Some(s) = fast {
-                    return s;
+                    self.sums_fast::<true>(ix, iy, ax, ay)
                 }
+            } else {
+                self.sums_masked(ix, iy, ax, ay)
+            };
+            if let Some(s) = fast {
+                return s;
             }
         }
         self.sums_reference(u)
+    }
+
+    /// Inside the image but near invalid `b` (a chart edge): the active set
+    /// changes with the displacement, so the template sums are taken along
+    /// with the sample sums, over texels valid in `a` whose bilinear cell in
+    /// `b` is valid. Same bilinear weights for all texels, as in the fast
+    /// path.
+    fn sums_masked(&self, ix: usize, iy: usize, ax: f32, ay: f32) -> Option<Sums> {
+        let lv = self.lv;
+        let (w, pw, c) = (lv.w, self.pw, self.c);
+        let wts = [
+            (1.0 - ax) * (1.0 - ay),
+            ax * (1.0 - ay),
+            (1.0 - ax) * ay,
+            ax * ay,
+        ];
+        let mut s = Sums::default();
+        for y in 0..self.ph {
+            let t0 = (self.py + y) * w + self.px;
+            let b0 = (iy + y) * w + ix;
+            let t = lv.a.get(t0..t0 + pw)?;
+            let gx = lv.ax.get(t0..t0 + pw)?;
+            let gy = lv.ay.get(t0..t0 + pw)?;
+            let ok = lv.av.get(t0..t0 + pw)?;
+            let cell = lv.b_cell.get(b0..b0 + pw)?;
+            let r0 = lv.b.get(b0..b0 + pw + 1)?;
+            let r1 = lv.b.get(b0 + w..b0 + w + pw + 1)?;
+            for x in 0..pw {
+                if !(ok[x] && cell[x]) {
+                    continue;
+                }
+                let i =
+                    wts[0] * r0[x] + wts[1] * r0[x + 1] + wts[2] * r1[x] + wts[3] * r1[x + 1] - c;
+                let tc = t[x] - c;
+                s.add_template(tc, gx[x], gy[x]);
+                s.add_sample(i, tc, gx[x], gy[x]);
+            }
+        }
+        Some(s)
     }
 
     /// All taps inside valid data of `b`: the bilinear weights are the same
@@ -1498,20 +1626,30 @@ fn densify_patch_row(
     if inside {
         let (sx, sy) = (sx as usize, sy as usize);
         let b0 = sy * w + sx;
-        if (lv.b_clear || rect_clear(&lv.b_bad, w, sx, sy, sx + pw, sy + 1))
-            && let (Some(r0), Some(r1)) =
-                (lv.b.get(b0..b0 + pw + 1), lv.b.get(b0 + w..b0 + w + pw + 1))
+        if let (Some(r0), Some(r1)) = (lv.b.get(b0..b0 + pw + 1), lv.b.get(b0 + w..b0 + w + pw + 1))
         {
             let taps = r0.iter().zip(&r0[1..]).zip(r1.iter().zip(&r1[1..]));
-            for ((a, (&t, &ok)), ((p, q), (r, u))) in acc.iter_mut().zip(t.iter().zip(ok)).zip(taps)
-            {
-                let s = w00 * p + w10 * q + w01 * r + w11 * u;
-                let wgt = if ok { weight(s, t) } else { 1.0 };
-                a[0] += wgt * f.u[0];
-                a[1] += wgt * f.u[1];
-                a[2] += wgt;
+            let rows = acc.iter_mut().zip(t.iter().zip(ok)).zip(taps);
+            if lv.b_clear {
+                for ((a, (&t, &ok)), ((p, q), (r, u))) in rows {
+                    let s = w00 * p + w10 * q + w01 * r + w11 * u;
+                    let wgt = if ok { weight(s, t) } else { 1.0 };
+                    a[0] += wgt * f.u[0];
+                    a[1] += wgt * f.u[1];
+                    a[2] += wgt;
+                }
+                return;
             }
-            return;
+            if let Some(cell) = lv.b_cell.get(b0..b0 + pw) {
+                for (((a, (&t, &ok)), ((p, q), (r, u))), &cell) in rows.zip(cell) {
+                    let s = w00 * p + w10 * q + w01 * r + w11 * u;
+                    let wgt = if ok && cell { weight(s, t) } else { 1.0 };
+                    a[0] += wgt * f.u[0];
+                    a[1] += wgt * f.u[1];
+                    a[2] += wgt;
+                }
+                return;
+            }
         }
     }
     for (dx, (a, (&t, &ok))) in acc.iter_mut().zip(t.iter().zip(ok)).enumerate() {
@@ -1542,6 +1680,8 @@ fn densify_patch_row(
 const VR_ZETA: f32 = 0.1;
 const VR_EPS: f32 = 1e-3;
 const VR_OMEGA: f32 = 1.6;
+/// SOR sweeps per fixed-point iteration (OpenCV's DIS fixes it at 5 too).
+const VR_SOR: u32 = 5;
 /// Locally normalised images are scaled to this standard deviation (in code
 /// values, a moderately textured 8-bit image) so ζ and ε keep the meaning
 /// they have for OpenCV's 8-bit input.
@@ -1637,11 +1777,10 @@ fn local_normalize(v: &[f32], m: &[bool], w: usize, h: usize, r: usize) -> Vec<f
     out
 }
 
-/// Linear system of one texel: A = [a11 a12; a12 a22], right side (b1, b2).
-/// The smoothness weights of the edges to the right and down neighbours
-/// live in their own arrays; they are 0 across invalid texels, so charts do
-/// not smooth into each other through the gaps between them.
-#[derive(Debug, Clone, Copy, Default)]
+/// Linear system of one texel: A = [a11 a12; a12 a22], right side (b1, b2)
+/// (the per-texel form the tests build systems from).
+#[cfg(test)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
 struct Coef {
     a11: f32,
     a12: f32,
@@ -1650,13 +1789,125 @@ struct Coef {
     b2: f32,
 }
 
-/// One fixed-point iteration of OpenCV's variational refinement (as DIS
-/// uses it), with `variational_iterations` red-black SOR sweeps. Texels
-/// invalid in `a` keep their flow; texels whose target is outside valid `b`
-/// get no data term (the smoothness term fills them in).
+/// Values per texel of the split SOR system (see [`SplitSystem`]): 1/a11,
+/// a12, 1/a22, b1, b2 and the weights to the left, right, upper and lower
+/// neighbours.
+const KINDS: usize = 9;
+
+/// The linear system of one fixed-point iteration, split by colour
+/// ((x + y) mod 2) for red-black SOR. Colour c, row y holds the texels
+/// x = 2k + (x mod 2) at index k, as nine runs of `hw` values per row
+/// (structure of arrays, so a sweep loads contiguous slices). Invalid texels
+/// have a12 = b = weights = 0 and unit diagonal, which keeps their increment
+/// at 0.
+struct SplitSystem {
+    w: usize,
+    h: usize,
+    hw: usize,
+    colours: [Vec<f32>; 2],
+}
+
+impl SplitSystem {
+    fn new(w: usize, h: usize) -> SplitSystem {
+        let hw = w.div_ceil(2);
+        SplitSystem {
+            w,
+            h,
+            hw,
+            colours: [vec![0.0; KINDS * hw * h], vec![0.0; KINDS * hw * h]],
+        }
+    }
+
+    /// Fills every texel from `f(x, y)`: its system (a11 and a22 not yet
+    /// inverted) and its four neighbour weights, or `None` for a fixed texel.
+    /// The per-texel form of the row builder in [`fixed_point_step`], for
+    /// tests.
+    #[cfg(test)]
+    fn fill(&mut self, f: impl Fn(usize, usize) -> Option<(Coef, [f32; 4])> + Sync) {
+        let (w, hw) = (self.w, self.hw);
+        let [c0, c1] = &mut self.colours;
+        c0.par_chunks_mut(KINDS * hw)
+            .zip(c1.par_chunks_mut(KINDS * hw))
+            .enumerate()
+            .with_min_len(min_rows(w))
+            .for_each(|(y, (b0, b1))| {
+                for x in 0..w {
+                    let block = if (x + y) % 2 == 0 { &mut *b0 } else { &mut *b1 };
+                    let vals = match f(x, y) {
+                        Some((c, nb)) => [
+                            1.0 / c.a11,
+                            c.a12,
+                            1.0 / c.a22,
+                            c.b1,
+                            c.b2,
+                            nb[0],
+                            nb[1],
+                            nb[2],
+                            nb[3],
+                        ],
+                        None => [1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                    };
+                    for (kind, v) in vals.into_iter().enumerate() {
+                        if let Some(o) = block.get_mut(kind * hw + x / 2) {
+                            *o = v;
+                        }
+                    }
+                }
+            });
+    }
+}
+
+/// Scratch buffers of the variational refinement, reused across its
+/// fixed-point iterations. The flow is held as two planes (`fu`, `fv`) so
+/// that the per-row loops run over plain `f32` slices.
+struct VarWork {
+    fu: Vec<f32>,
+    fv: Vec<f32>,
+    i1w: Vec<f32>,
+    data_ok: Vec<bool>,
+    iz: Vec<f32>,
+    ix: Vec<f32>,
+    iy: Vec<f32>,
+    wr: Vec<f32>,
+    wd: Vec<f32>,
+    sys: SplitSystem,
+    /// Increments per colour, with a frame of zeros (see [`sor_sweeps`]).
+    du: [Vec<f32>; 2],
+    dv: [Vec<f32>; 2],
+}
+
+impl VarWork {
+    fn new(w: usize, h: usize, flow: &[[f32; 2]]) -> VarWork {
+        let n = w * h;
+        let framed = (w.div_ceil(2) + 2) * (h + 2);
+        VarWork {
+            fu: flow.iter().map(|d| d[0]).collect(),
+            fv: flow.iter().map(|d| d[1]).collect(),
+            i1w: vec![0.0; n],
+            data_ok: vec![false; n],
+            iz: vec![0.0; n],
+            ix: vec![0.0; n],
+            iy: vec![0.0; n],
+            wr: vec![0.0; n],
+            wd: vec![0.0; n],
+            sys: SplitSystem::new(w, h),
+            du: [vec![0.0; framed], vec![0.0; framed]],
+            dv: [vec![0.0; framed], vec![0.0; framed]],
+        }
+    }
+}
+
+/// OpenCV's variational refinement as DIS uses it: `variational_iterations`
+/// fixed-point iterations of [`VR_SOR`] red-black SOR sweeps each. Unlike
+/// OpenCV, each fixed-point iteration warps `b` again by the current flow
+/// (the classic warping scheme) instead of only re-weighting around the
+/// first linearisation; that costs one warp per iteration and converges
+/// further under large deformations. Texels invalid in `a` keep their flow;
+/// texels whose target is outside valid `b` get no data term (the
+/// smoothness term fills them in).
 fn variational_refine(lv: &Level, flow: &mut [[f32; 2]], params: &FlowParams) {
     let (w, h) = (lv.w, lv.h);
-    let n = w * h;
+    // The compared images do not depend on the flow: prepare them once.
     let (i0, i1) = if params.normalize {
         let r = (params.patch_size / 2) as usize;
         rayon::join(
@@ -1669,205 +1920,361 @@ fn variational_refine(lv: &Level, flow: &mut [[f32; 2]], params: &FlowParams) {
             lv.b.iter().map(|x| x * 255.0).collect(),
         )
     };
+    let mut work = VarWork::new(w, h, flow);
+    for _ in 0..params.variational_iterations {
+        fixed_point_step(lv, &i0, &i1, params, &mut work);
+    }
+    for ((f, &u), &v) in flow.iter_mut().zip(&work.fu).zip(&work.fv) {
+        *f = [u, v];
+    }
+}
 
-    // Warp the second image once and linearise around the current flow.
-    let mut i1w = vec![0.0f32; n];
-    let mut data_ok = vec![false; n];
-    i1w.par_chunks_mut(w)
-        .zip(data_ok.par_chunks_mut(w))
+/// A row copied with one replicated texel at each end, so that the left and
+/// right neighbours of texel x are at x and x + 2 for every x.
+fn padded(row: &[f32], out: &mut Vec<f32>) {
+    out.clear();
+    out.push(row.first().copied().unwrap_or(0.0));
+    out.extend_from_slice(row);
+    out.push(row.last().copied().unwrap_or(0.0));
+}
+
+/// One linearisation of the energy around the current flow (after warping
+/// `i1` by it), solved for the increment by [`VR_SOR`] red-black SOR sweeps.
+fn fixed_point_step(lv: &Level, i0: &[f32], i1: &[f32], params: &FlowParams, work: &mut VarWork) {
+    let (w, h) = (lv.w, lv.h);
+    let mr = min_rows(w);
+    let av = lv.av;
+    // Warp the second image and linearise around the current flow.
+    let (fu, fv) = (&work.fu, &work.fv);
+    work.i1w
+        .par_chunks_mut(w)
+        .zip(work.data_ok.par_chunks_mut(w))
+        .zip(work.iz.par_chunks_mut(w))
         .enumerate()
-        .with_min_len(min_rows(w))
-        .for_each(|(y, (row, ok))| {
-            for (x, (o, k)) in row.iter_mut().zip(ok.iter_mut()).enumerate() {
+        .with_min_len(mr)
+        .for_each(|(y, ((row, ok), iz))| {
+            for (x, ((o, k), z)) in row
+                .iter_mut()
+                .zip(ok.iter_mut())
+                .zip(iz.iter_mut())
+                .enumerate()
+            {
                 let p = y * w + x;
-                let d = flow.get(p).copied().unwrap_or([0.0; 2]);
-                let s = if lv.av.get(p).copied().unwrap_or(false) {
-                    sample_checked(&i1, lv.bv, w, h, x as f32 + d[0], y as f32 + d[1])
+                let s = if av.get(p).copied().unwrap_or(false) {
+                    sample_checked(i1, lv.bv, w, h, x as f32 + fu[p], y as f32 + fv[p])
                 } else {
                     None
                 };
+                let base = i0.get(p).copied().unwrap_or(0.0);
                 *k = s.is_some();
-                *o = s.unwrap_or_else(|| i0.get(p).copied().unwrap_or(0.0));
+                // Where there is no sample, the average below is i0 and the
+                // temporal difference 0.
+                *o = s.unwrap_or(base);
+                *z = *o - base;
             }
         });
-    let avg: Vec<f32> = i0.iter().zip(&i1w).map(|(p, q)| 0.5 * (p + q)).collect();
-    let iz: Vec<f32> = i1w.iter().zip(&i0).map(|(q, p)| q - p).collect();
-    let ix = grad_x(&avg, w);
-    let iy = grad_y(&avg, w, h);
-
-    // Data terms and smoothness edge weights, texel by texel. Second
-    // derivatives are central differences of the first ones, taken here
-    // rather than stored.
-    let zeta2 = VR_ZETA * VR_ZETA;
-    let eps2 = VR_EPS * VR_EPS;
-    let (alpha2, delta2, gamma2) = (params.alpha * 0.5, params.delta * 0.5, params.gamma * 0.5);
-    let mut coef = vec![Coef::default(); n];
-    let mut wr = vec![0.0f32; n];
-    let mut wd = vec![0.0f32; n];
-    coef.par_chunks_mut(w)
-        .zip(wr.par_chunks_mut(w).zip(wd.par_chunks_mut(w)))
+    // Spatial derivatives of the average of the two images.
+    let i1w = &work.i1w;
+    let avg = |y: usize, x: usize| 0.5 * (i0[y * w + x] + i1w[y * w + x]);
+    work.ix
+        .par_chunks_mut(w)
+        .zip(work.iy.par_chunks_mut(w))
         .enumerate()
-        .with_min_len(min_rows(w))
-        .for_each(|(y, (row, (wr_row, wd_row)))| {
-            let (yu, yd) = (y.saturating_sub(1) * w, (y + 1).min(h - 1) * w);
-            let yc = y * w;
-            for (x, (cf, (er, ed))) in row
-                .iter_mut()
-                .zip(wr_row.iter_mut().zip(wd_row.iter_mut()))
-                .enumerate()
-            {
-                let p = yc + x;
-                let (xl, xr) = (yc + x.saturating_sub(1), yc + (x + 1).min(w - 1));
-                let mut c = Coef {
-                    a11: zeta2,
-                    a22: zeta2,
-                    ..Coef::default()
+        .with_min_len(mr)
+        .for_each(|(y, (gx, gy))| {
+            let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
+            for (x, (gx, gy)) in gx.iter_mut().zip(gy.iter_mut()).enumerate() {
+                // Central differences, replicated at the border (as `grad_x`).
+                let (xl, xr) = (x.saturating_sub(1), (x + 1).min(w - 1));
+                *gx = 0.5 * (avg(y, xr) - avg(y, xl));
+                *gy = 0.5 * (avg(yd, x) - avg(yu, x));
+            }
+        });
+
+    // Charbonnier weight of the smoothness term from forward differences,
+    // on the edges to the right and down; none into or out of an invalid
+    // texel.
+    let alpha2 = params.alpha * 0.5;
+    let eps2 = VR_EPS * VR_EPS;
+    work.wr
+        .par_chunks_mut(w)
+        .zip(work.wd.par_chunks_mut(w))
+        .enumerate()
+        .with_min_len(mr)
+        .for_each_init(
+            || (Vec::with_capacity(w + 2), Vec::with_capacity(w + 2)),
+            |(pu, pv), (y, (er, ed))| {
+                let yd = (y + 1).min(h - 1);
+                let (Some(u), Some(v), Some(ud), Some(vd), Some(ok), Some(okd)) = (
+                    row_of(fu, w, y),
+                    row_of(fv, w, y),
+                    row_of(fu, w, yd),
+                    row_of(fv, w, yd),
+                    row_of(av, w, y),
+                    row_of(av, w, yd),
+                ) else {
+                    return;
                 };
-                if data_ok[p] {
+                padded(u, pu);
+                padded(v, pv);
+                let down = y + 1 < h;
+                for x in 0..w {
+                    let (ux, vx) = (pu[x + 2] - u[x], pv[x + 2] - v[x]);
+                    let (uy, vy) = (ud[x] - u[x], vd[x] - v[x]);
+                    let ws = alpha2 / (ux * ux + uy * uy + vx * vx + vy * vy + eps2).sqrt();
+                    let right_ok = x + 1 < w && ok[x] && ok[(x + 1).min(w - 1)];
+                    er[x] = if right_ok { ws } else { 0.0 };
+                    ed[x] = if down && ok[x] && okd[x] { ws } else { 0.0 };
+                }
+            },
+        );
+
+    // The system per texel, row by row over plain slices: data terms
+    // (second derivatives are central differences of the first ones) and
+    // the smoothness pull towards the neighbours' current flow.
+    let zeta2 = VR_ZETA * VR_ZETA;
+    let (delta2, gamma2) = (params.delta * 0.5, params.gamma * 0.5);
+    let (ix, iy, iz, dok) = (&work.ix, &work.iy, &work.iz, &work.data_ok);
+    let (wr, wd) = (&work.wr, &work.wd);
+    let hw = w.div_ceil(2);
+    let [c0, c1] = &mut work.sys.colours;
+    c0.par_chunks_mut(KINDS * hw)
+        .zip(c1.par_chunks_mut(KINDS * hw))
+        .enumerate()
+        .with_min_len(mr)
+        .for_each_init(
+            || {
+                let rows: [Vec<f32>; KINDS] = std::array::from_fn(|_| vec![0.0; w]);
+                let pads: [Vec<f32>; 5] = std::array::from_fn(|_| Vec::with_capacity(w + 2));
+                (rows, pads, vec![0.0f32; w])
+            },
+            |(out, pads, zeros), (y, (b0, b1))| {
+                let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
+                let r = |v, yy| row_or_empty(v, w, yy);
+                let (gx, gy, gz) = (r(ix, y), r(iy, y), r(iz, y));
+                let (gx_u, gx_d, gy_u, gy_d, gz_u, gz_d) = (
+                    r(ix, yu),
+                    r(ix, yd),
+                    r(iy, yu),
+                    r(iy, yd),
+                    r(iz, yu),
+                    r(iz, yd),
+                );
+                let (u, v, u_u, u_d, v_u, v_d) = (
+                    r(fu, y),
+                    r(fv, y),
+                    r(fu, yu),
+                    r(fu, yd),
+                    r(fv, yu),
+                    r(fv, yd),
+                );
+                let (er, ed) = (r(wr, y), r(wd, y));
+                // The upper edge of texel x is the lower edge of the texel above.
+                let eu: &[f32] = if y > 0 { r(wd, y - 1) } else { zeros };
+                let (Some(ok), Some(valid)) = (row_of(dok, w, y), row_of(av, w, y)) else {
+                    return;
+                };
+                let [pgx, pgz, pu, pv, pwr] = pads;
+                padded(gx, pgx);
+                padded(gz, pgz);
+                padded(u, pu);
+                padded(v, pv);
+                // The left edge of texel x is the right edge of x − 1.
+                pwr.clear();
+                pwr.push(0.0);
+                pwr.extend_from_slice(er);
+                let rows = [
+                    gx, gy, gz, gx_u, gx_d, gy_u, gy_d, gz_u, gz_d, u, v, u_u, u_d, v_u, v_d, er,
+                    ed, eu,
+                ];
+                if rows.iter().any(|r| r.len() < w) || ok.len() < w || valid.len() < w {
+                    return;
+                }
+                // Exact lengths let the compiler drop the bounds checks and
+                // vectorise the loop (square roots and divisions included).
+                let (pgx, pgz, pu, pv, pwr) = (
+                    &pgx[..w + 2],
+                    &pgz[..w + 2],
+                    &pu[..w + 2],
+                    &pv[..w + 2],
+                    &pwr[..w + 1],
+                );
+                let [o0, o1, o2, o3, o4, o5, o6, o7, o8] = out;
+                let (o0, o1, o2, o3, o4) = (
+                    &mut o0[..w],
+                    &mut o1[..w],
+                    &mut o2[..w],
+                    &mut o3[..w],
+                    &mut o4[..w],
+                );
+                let (o5, o6, o7, o8) = (&mut o5[..w], &mut o6[..w], &mut o7[..w], &mut o8[..w]);
+                for x in 0..w {
+                    let m = if ok[x] { 1.0 } else { 0.0 };
                     // Brightness constancy, normalised by the gradient magnitude.
-                    let (gx, gy, gz) = (ix[p], iy[p], iz[p]);
-                    let dn = 1.0 / (gx * gx + gy * gy + zeta2);
-                    let wgt = delta2 / (gz * gz * dn + eps2).sqrt() * dn;
-                    c.a11 += wgt * gx * gx;
-                    c.a12 += wgt * gx * gy;
-                    c.a22 += wgt * gy * gy;
-                    c.b1 -= wgt * gz * gx;
-                    c.b2 -= wgt * gz * gy;
+                    let (ax, ay, az) = (gx[x], gy[x], gz[x]);
+                    let dn = 1.0 / (ax * ax + ay * ay + zeta2);
+                    let wb = m * delta2 / (az * az * dn + eps2).sqrt() * dn;
                     // Gradient constancy.
-                    let xx = 0.5 * (ix[xr] - ix[xl]);
-                    let xy = 0.5 * (ix[yd + x] - ix[yu + x]);
-                    let yy = 0.5 * (iy[yd + x] - iy[yu + x]);
-                    let xz = 0.5 * (iz[xr] - iz[xl]);
-                    let yz = 0.5 * (iz[yd + x] - iz[yu + x]);
+                    let xx = 0.5 * (pgx[x + 2] - pgx[x]);
+                    let xy = 0.5 * (gx_d[x] - gx_u[x]);
+                    let yy = 0.5 * (gy_d[x] - gy_u[x]);
+                    let xz = 0.5 * (pgz[x + 2] - pgz[x]);
+                    let yz = 0.5 * (gz_d[x] - gz_u[x]);
                     let dn1 = 1.0 / (xx * xx + xy * xy + zeta2);
                     let dn2 = 1.0 / (yy * yy + xy * xy + zeta2);
-                    let wg = gamma2 / (xz * xz * dn1 + yz * yz * dn2 + eps2).sqrt();
-                    c.a11 += wg * (xx * xx * dn1 + xy * xy * dn2);
-                    c.a12 += wg * (xx * xy * dn1 + xy * yy * dn2);
-                    c.a22 += wg * (xy * xy * dn1 + yy * yy * dn2);
-                    c.b1 -= wg * (xx * xz * dn1 + xy * yz * dn2);
-                    c.b2 -= wg * (xy * xz * dn1 + yy * yz * dn2);
+                    let wg = m * gamma2 / (xz * xz * dn1 + yz * yz * dn2 + eps2).sqrt();
+                    // Smoothness: weights of the four edges.
+                    let (kl, kr, kd) = (pwr[x], er[x], ed[x]);
+                    let ku = eu[x];
+                    let ks = kl + kr + ku + kd;
+                    let (su, sv) = (
+                        kl * (pu[x] - u[x])
+                            + kr * (pu[x + 2] - u[x])
+                            + ku * (u_u[x] - u[x])
+                            + kd * (u_d[x] - u[x]),
+                        kl * (pv[x] - v[x])
+                            + kr * (pv[x + 2] - v[x])
+                            + ku * (v_u[x] - v[x])
+                            + kd * (v_d[x] - v[x]),
+                    );
+                    let a11 = zeta2 + wb * ax * ax + wg * (xx * xx * dn1 + xy * xy * dn2) + ks;
+                    let a12 = wb * ax * ay + wg * (xx * xy * dn1 + xy * yy * dn2);
+                    let a22 = zeta2 + wb * ay * ay + wg * (xy * xy * dn1 + yy * yy * dn2) + ks;
+                    let b1 = su - wb * az * ax - wg * (xx * xz * dn1 + xy * yz * dn2);
+                    let b2 = sv - wb * az * ay - wg * (xy * xz * dn1 + yy * yz * dn2);
+                    // A fixed texel keeps a zero increment (unit diagonal, no
+                    // coupling); its edge weights are already 0.
+                    let keep = if valid[x] { 1.0 } else { 0.0 };
+                    o0[x] = if valid[x] { 1.0 / a11 } else { 1.0 };
+                    o1[x] = keep * a12;
+                    o2[x] = if valid[x] { 1.0 / a22 } else { 1.0 };
+                    o3[x] = keep * b1;
+                    o4[x] = keep * b2;
+                    (o5[x], o6[x], o7[x], o8[x]) = (keep * kl, keep * kr, keep * ku, keep * kd);
                 }
-                *cf = c;
-                // Charbonnier weight of the smoothness term from forward
-                // differences; no edge into or out of an invalid texel.
-                let f = flow[p];
-                let (r, d) = (flow[xr], flow[yd + x]);
-                let (ux, vx, uy, vy) = (r[0] - f[0], r[1] - f[1], d[0] - f[0], d[1] - f[1]);
-                let ws = alpha2 / (ux * ux + uy * uy + vx * vx + vy * vy + eps2).sqrt();
-                let ok = lv.av[p];
-                *er = if x + 1 < w && ok && lv.av[xr] {
-                    ws
-                } else {
-                    0.0
-                };
-                *ed = if y + 1 < h && ok && lv.av[yd + x] {
-                    ws
-                } else {
-                    0.0
-                };
-            }
-        });
-    // Smoothness pulls towards the neighbours' current flow.
-    coef.par_chunks_mut(w)
-        .enumerate()
-        .with_min_len(min_rows(w))
-        .for_each(|(y, row)| {
-            let yc = y * w;
-            for (x, c) in row.iter_mut().enumerate() {
-                let p = yc + x;
-                let u = flow[p];
-                let mut add = |wgt: f32, q: usize| {
-                    let v = flow[q];
-                    c.a11 += wgt;
-                    c.a22 += wgt;
-                    c.b1 += wgt * (v[0] - u[0]);
-                    c.b2 += wgt * (v[1] - u[1]);
-                };
-                if x + 1 < w {
-                    add(wr[p], p + 1);
-                }
-                if y + 1 < h {
-                    add(wd[p], p + w);
-                }
-                if x > 0 {
-                    add(wr[p - 1], p - 1);
-                }
-                if y > 0 {
-                    add(wd[p - w], p - w);
-                }
-                // The SOR below wants the inverse diagonal.
-                c.a11 = 1.0 / c.a11;
-                c.a22 = 1.0 / c.a22;
-            }
-        });
+                scatter_row(y, w, out, b0, b1);
+            },
+        );
 
-    // Red-black SOR on the increment. Each half-sweep writes a fresh buffer
-    // (a copy of the last one with one colour updated), so rows can be
-    // updated in parallel while reading their neighbours.
-    let mut cur = vec![[0.0f32; 2]; n];
-    let mut next = cur.clone();
-    for _ in 0..params.variational_iterations {
+    for d in work.du.iter_mut().chain(work.dv.iter_mut()) {
+        d.fill(0.0);
+    }
+    sor_sweeps(&work.sys, &mut work.du, &mut work.dv, VR_SOR);
+    let (du, dv) = (&work.du, &work.dv);
+    work.fu
+        .par_chunks_mut(w)
+        .zip(work.fv.par_chunks_mut(w))
+        .enumerate()
+        .with_min_len(mr)
+        .for_each(|(y, (ru, rv))| {
+            for (x, (u, v)) in ru.iter_mut().zip(rv.iter_mut()).enumerate() {
+                let colour = (x + y) % 2;
+                let q = (y + 1) * (hw + 2) + x / 2 + 1;
+                let (a, b) = (du[colour][q], dv[colour][q]);
+                if a.is_finite() && b.is_finite() {
+                    *u += a;
+                    *v += b;
+                }
+            }
+        });
+}
+
+/// Moves one row of the system, held as `KINDS` full rows, into the two
+/// colour blocks of a [`SplitSystem`] row.
+fn scatter_row(y: usize, w: usize, rows: &[Vec<f32>; KINDS], b0: &mut [f32], b1: &mut [f32]) {
+    let hw = w.div_ceil(2);
+    for (kind, src) in rows.iter().enumerate() {
+        for (colour, block) in [&mut *b0, &mut *b1].into_iter().enumerate() {
+            let off = (y + colour) % 2;
+            let Some(dst) = block.get_mut(kind * hw..(kind + 1) * hw) else {
+                continue;
+            };
+            for (d, s) in dst.iter_mut().zip(src.iter().skip(off).step_by(2)) {
+                *d = *s;
+            }
+        }
+    }
+}
+
+/// Red-black SOR sweeps on a [`SplitSystem`], updating the increments `du`,
+/// `dv` in place. Per colour they are stored like the system but with a
+/// frame of zeros, (h + 2) rows of hw + 2 values, texel (y, k) at
+/// (y + 1)(hw + 2) + k + 1. A texel's four neighbours are then the other
+/// colour at indices k - 1 + (x mod 2), k + (x mod 2) (left, right) and k
+/// in the rows above and below: contiguous slices, so a half-sweep is a
+/// plain vectorisable loop over rows that run in parallel.
+fn sor_sweeps(sys: &SplitSystem, du: &mut [Vec<f32>; 2], dv: &mut [Vec<f32>; 2], sweeps: u32) {
+    let (w, h, hw) = (sys.w, sys.h, sys.hw);
+    let stride = hw + 2;
+    for _ in 0..sweeps {
         for colour in 0..2 {
-            let src = &cur;
-            next.par_chunks_mut(w)
+            let [u0, u1] = &mut *du;
+            let [v0, v1] = &mut *dv;
+            let ((own_u, oth_u), (own_v, oth_v)) = if colour == 0 {
+                ((u0, &*u1), (v0, &*v1))
+            } else {
+                ((u1, &*u0), (v1, &*v0))
+            };
+            let cs = &sys.colours[colour];
+            own_u
+                .par_chunks_mut(stride)
+                .zip(own_v.par_chunks_mut(stride))
                 .enumerate()
-                .with_min_len(min_rows(w))
-                .for_each(|(y, row)| {
-                    let at = |yy: usize| src.get(yy * w..yy * w + w);
-                    let (Some(mid), Some(cf), Some(ok), Some(er)) = (
-                        at(y),
-                        coef.get(y * w..y * w + w),
-                        lv.av.get(y * w..y * w + w),
-                        row_of(&wr, w, y),
+                .skip(1)
+                .take(h)
+                .with_min_len(min_rows(hw))
+                .for_each(|(yy, (ru, rv))| {
+                    let y = yy - 1;
+                    let off = (y + colour) % 2;
+                    let n = (w - off).div_ceil(2);
+                    let base = yy * stride + 1;
+                    let (Some(block), Some(ru), Some(rv)) = (
+                        cs.get(y * KINDS * hw..(y + 1) * KINDS * hw),
+                        ru.get_mut(1..1 + n),
+                        rv.get_mut(1..1 + n),
                     ) else {
                         return;
                     };
-                    row.copy_from_slice(mid);
-                    let up = if y > 0 {
-                        at(y - 1).zip(row_of(&wd, w, y - 1))
-                    } else {
-                        None
+                    let kind = |i: usize| block.get(i * hw..i * hw + n);
+                    let (Some(ia11), Some(a12), Some(ia22), Some(b1), Some(b2)) =
+                        (kind(0), kind(1), kind(2), kind(3), kind(4))
+                    else {
+                        return;
                     };
-                    let ed = row_of(&wd, w, y).unwrap_or(&[]);
-                    let down = at(y + 1);
-                    for x in ((y + colour) % 2..w).step_by(2) {
-                        if !ok[x] {
-                            continue;
-                        }
-                        let c = cf[x];
-                        let d = mid[x];
-                        let (mut su, mut sv) = (0.0, 0.0);
-                        let mut nb = |wgt: f32, q: [f32; 2]| {
-                            su += wgt * q[0];
-                            sv += wgt * q[1];
-                        };
-                        if x + 1 < w {
-                            nb(er[x], mid[x + 1]);
-                        }
-                        if x > 0 {
-                            nb(er[x - 1], mid[x - 1]);
-                        }
-                        if let Some(dn) = down {
-                            nb(ed[x], dn[x]);
-                        }
-                        if let Some((u, eu)) = up {
-                            nb(eu[x], u[x]);
-                        }
-                        // a11 and a22 hold the inverse diagonal here.
-                        let du = d[0] + VR_OMEGA * ((su + c.b1 - d[1] * c.a12) * c.a11 - d[0]);
-                        let dv = d[1] + VR_OMEGA * ((sv + c.b2 - du * c.a12) * c.a22 - d[1]);
-                        if du.is_finite() && dv.is_finite() {
-                            row[x] = [du, dv];
-                        }
+                    let (Some(wl), Some(wr), Some(wu), Some(wd)) =
+                        (kind(5), kind(6), kind(7), kind(8))
+                    else {
+                        return;
+                    };
+                    let su_at = |from: usize| oth_u.get(from..from + n);
+                    let sv_at = |from: usize| oth_v.get(from..from + n);
+                    let (Some(ul), Some(ur), Some(uu), Some(ud)) = (
+                        su_at(base + off - 1),
+                        su_at(base + off),
+                        su_at(base - stride),
+                        su_at(base + stride),
+                    ) else {
+                        return;
+                    };
+                    let (Some(vl), Some(vr), Some(vu), Some(vd)) = (
+                        sv_at(base + off - 1),
+                        sv_at(base + off),
+                        sv_at(base - stride),
+                        sv_at(base + stride),
+                    ) else {
+                        return;
+                    };
+                    for k in 0..n {
+                        let su = wl[k] * ul[k] + wr[k] * ur[k] + wu[k] * uu[k] + wd[k] * ud[k];
+                        let sv = wl[k] * vl[k] + wr[k] * vr[k] + wu[k] * vu[k] + wd[k] * vd[k];
+                        let (d0, d1) = (ru[k], rv[k]);
+                        let u = d0 + VR_OMEGA * ((su + b1[k] - d1 * a12[k]) * ia11[k] - d0);
+                        let v = d1 + VR_OMEGA * ((sv + b2[k] - u * a12[k]) * ia22[k] - d1);
+                        ru[k] = u;
+                        rv[k] = v;
                     }
                 });
-            std::mem::swap(&mut cur, &mut next);
         }
-    }
-    for (f, d) in flow.iter_mut().zip(&cur) {
-        f[0] += d[0];
-        f[1] += d[1];
     }
 }
 
@@ -2299,7 +2706,7 @@ mod tests {
                 f.gd_iterations,
                 f.variational_iterations
             ),
-            (8, 4, 16, 5)
+            (8, 4, 16, 2)
         );
         assert_eq!(
             FlowParams::preset(Preset::UltraFast).variational_iterations,
@@ -2406,7 +2813,7 @@ mod tests {
             (all(1600), all(1600)),
             (holes(&mut r, 0.2), all(1600)),
             (all(1600), holes(&mut r, 0.002)),
-            (holes(&mut r, 0.2), holes(&mut r, 0.002)),
+            (holes(&mut r, 0.2), holes(&mut r, 0.01)),
         ];
         let close = |x: f32, y: f32| (x - y).abs() <= 1e-4 * (1.0 + x.abs().max(y.abs()));
         let fields = |s: &Sums| {
@@ -2416,10 +2823,11 @@ mod tests {
             ]
         };
         let grid = PatchGrid::new(40, 40, 12, 3);
+        let mut masked_total = 0;
         for (am, bm) in masks {
             let (pa, pb) = planes(&a, &b, am, bm);
             let lv = Level::new(&pa, &pb);
-            let mut fast_used = 0;
+            let (mut fast_used, mut masked_used) = (0, 0);
             for _ in 0..200 {
                 let (px, py) = ((r.next() * 28.0) as usize, (r.next() * 28.0) as usize);
                 let ctx = PatchCtx::new(&lv, &grid, px, py, true);
@@ -2443,6 +2851,13 @@ mod tests {
                     if rect_clear(&lv.b_bad, 40, ix, iy, ix + 12, iy + 12) {
                         fast_used += 1;
                         assert_eq!(masked, s);
+                    } else {
+                        // Near invalid b: the per-texel masked path.
+                        masked_used += 1;
+                        let m = ctx
+                            .sums_masked(ix, iy, u[0] - fx, u[1] - fy)
+                            .expect("valid test input");
+                        assert_eq!(m, s);
                     }
                 }
                 for (x, y) in fields(&s).into_iter().zip(fields(&reference)) {
@@ -2450,7 +2865,12 @@ mod tests {
                 }
             }
             assert!(fast_used > 20, "fast path exercised only {fast_used} times");
+            masked_total += masked_used;
         }
+        assert!(
+            masked_total > 20,
+            "masked path exercised only {masked_total} times"
+        );
     }
 
     #[test]
@@ -2486,6 +2906,110 @@ mod tests {
         );
         assert!(cost < 1e-5, "{cost}");
         assert!((fit.k - 2.0).abs() < 0.05, "{fit:?}");
+    }
+
+    /// Plain red-black SOR on the full grid, in place: the reference the
+    /// split-layout solver must reproduce. `wr`/`wd` are the weights of the
+    /// edges to the right and down neighbours.
+    fn sor_reference(
+        (w, h): (usize, usize),
+        coef: &[Coef],
+        (wr, wd): (&[f32], &[f32]),
+        valid: &[bool],
+        sweeps: u32,
+    ) -> Vec<[f32; 2]> {
+        let mut d = vec![[0.0f32; 2]; w * h];
+        for _ in 0..sweeps {
+            for colour in 0..2 {
+                for y in 0..h {
+                    for x in 0..w {
+                        let p = y * w + x;
+                        if (x + y) % 2 != colour || !valid[p] {
+                            continue;
+                        }
+                        let mut nb = vec![];
+                        if x > 0 {
+                            nb.push((wr[p - 1], d[p - 1]));
+                        }
+                        if x + 1 < w {
+                            nb.push((wr[p], d[p + 1]));
+                        }
+                        if y > 0 {
+                            nb.push((wd[p - w], d[p - w]));
+                        }
+                        if y + 1 < h {
+                            nb.push((wd[p], d[p + w]));
+                        }
+                        let su: f32 = nb.iter().map(|(k, q)| k * q[0]).sum();
+                        let sv: f32 = nb.iter().map(|(k, q)| k * q[1]).sum();
+                        let c = coef[p];
+                        let u =
+                            d[p][0] + VR_OMEGA * ((su + c.b1 - d[p][1] * c.a12) / c.a11 - d[p][0]);
+                        let v = d[p][1] + VR_OMEGA * ((sv + c.b2 - u * c.a12) / c.a22 - d[p][1]);
+                        d[p] = [u, v];
+                    }
+                }
+            }
+        }
+        d
+    }
+
+    #[test]
+    fn split_sor_matches_reference() {
+        for (w, h) in [(1usize, 1usize), (1, 5), (6, 1), (7, 5), (16, 9), (33, 20)] {
+            let mut r = Rng((w * 31 + h) as u64);
+            let n = w * h;
+            let valid: Vec<bool> = (0..n).map(|_| r.next() > 0.15).collect();
+            // A diagonally dominant system, as the refinement builds.
+            let mut edge = |ok: bool| if ok { r.next() * 3.0 } else { 0.0 };
+            let wr: Vec<f32> = (0..n).map(|i| edge(i % w + 1 < w)).collect();
+            let wd: Vec<f32> = (0..n).map(|i| edge(i / w + 1 < h)).collect();
+            let coef: Vec<Coef> = (0..n)
+                .map(|_| Coef {
+                    a11: 13.0 + r.next(),
+                    a12: r.next() - 0.5,
+                    a22: 13.0 + r.next(),
+                    b1: r.next() * 4.0 - 2.0,
+                    b2: r.next() * 4.0 - 2.0,
+                })
+                .collect();
+            let mut sys = SplitSystem::new(w, h);
+            sys.fill(|x, y| {
+                let p = y * w + x;
+                let nb = [
+                    if x > 0 { wr[p - 1] } else { 0.0 },
+                    wr[p],
+                    if y > 0 { wd[p - w] } else { 0.0 },
+                    wd[p],
+                ];
+                valid[p].then_some((coef[p], nb))
+            });
+            let framed = (w.div_ceil(2) + 2) * (h + 2);
+            let mut du = [vec![0.0; framed], vec![0.0; framed]];
+            let mut dv = [vec![0.0; framed], vec![0.0; framed]];
+            sor_sweeps(&sys, &mut du, &mut dv, 4);
+            let slow = sor_reference((w, h), &coef, (&wr, &wd), &valid, 4);
+            for (p, b) in slow.iter().enumerate() {
+                let (x, y) = (p % w, p / w);
+                let q = (y + 1) * (w.div_ceil(2) + 2) + x / 2 + 1;
+                let a = [du[(x + y) % 2][q], dv[(x + y) % 2][q]];
+                let close = |s: f32, t: f32| (s - t).abs() < 1e-5;
+                assert!(
+                    close(a[0], b[0]) && close(a[1], b[1]),
+                    "{w}x{h} texel {p}: {a:?} vs {b:?}"
+                );
+                if !valid[p] {
+                    assert_eq!(a, [0.0, 0.0]);
+                }
+            }
+            // The frame stays zero: neighbours outside the image read 0.
+            let stride = w.div_ceil(2) + 2;
+            for d in &du {
+                assert!(d[..stride].iter().all(|&v| v == 0.0));
+                assert!(d[framed - stride..].iter().all(|&v| v == 0.0));
+            }
+            assert!(valid.iter().all(|v| !v) || slow.iter().any(|d| d[0] != 0.0));
+        }
     }
 
     #[test]
