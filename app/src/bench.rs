@@ -2,6 +2,7 @@
 //! each beside a baseline measured in the same run (one thread, and for
 //! rendering the best-camera path), so the ratios survive a noisy machine.
 
+use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
@@ -32,8 +33,14 @@ fn ms_per(n: usize, f: &mut dyn FnMut() -> Result<()>) -> Result<f64> {
 
 /// Runs one benchmark and prints its report.
 pub fn run(a: &BenchArgs) -> Result<()> {
+    if a.what == BenchWhat::Flow {
+        let out = a.out.as_deref().unwrap_or(Path::new("out/bench-flow"));
+        crate::flowbench::run(a.uv_size, a.runs, out, a.json)?;
+        return Ok(());
+    }
     if a.what == BenchWhat::Propagate {
-        let r = crate::propagate::bench(a.frames.max(2), a.uv_size, &a.out)?;
+        let out = a.out.as_deref().unwrap_or(Path::new("out/bench-propagate"));
+        let r = crate::propagate::bench(a.frames.max(2), a.uv_size, out)?;
         if a.json {
             println!("{}", serde_json::to_string_pretty(&r)?);
         }
@@ -134,7 +141,7 @@ pub fn run(a: &BenchArgs) -> Result<()> {
                 "speedup": single / blend,
             })
         }
-        BenchWhat::Propagate => return Ok(()),
+        BenchWhat::Propagate | BenchWhat::Flow => return Ok(()),
     };
     if a.json {
         println!("{}", serde_json::to_string_pretty(&json)?);

@@ -224,6 +224,8 @@ pub enum BenchWhat {
     Render,
     /// Label propagation on the sample with drift, per preset, scored.
     Propagate,
+    /// DIS flow per preset on a sample texture under a known warp: time and endpoint error.
+    Flow,
 }
 
 /// `fvv bench`.
@@ -249,9 +251,13 @@ pub struct BenchArgs {
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
-    /// Where `bench propagate` writes its sample, labels, table and plot.
-    #[arg(long, default_value = "out/bench-propagate")]
-    pub out: PathBuf,
+    /// Where `bench propagate` and `bench flow` write their files
+    /// (default out/bench-propagate, out/bench-flow).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Timed runs per preset of `bench flow` (the median is reported).
+    #[arg(long, default_value_t = 5)]
+    pub runs: usize,
 }
 
 /// `fvv demo`.

@@ -6,5 +6,6 @@
 
 pub mod bench;
 pub mod cli;
+pub mod flowbench;
 pub mod propagate;
 pub mod studio;

@@ -12,7 +12,7 @@ use image::RgbaImage;
 use serde_json::json;
 
 use fvv_core::camera::Camera;
-use fvv_core::flow::{FlowParams, flow_with_confidence, gray_from_rgba};
+use fvv_core::flow::{flow_with_confidence, gray_from_rgba};
 use fvv_core::labels::{LabelMap, read_label_png, write_label_png};
 use fvv_core::layers::{LayerParams, UvAtlas, build_layers, seam_pairs};
 use fvv_core::metrics::label_scores;
@@ -23,7 +23,7 @@ use fvv_core::scene::Scene;
 use crate::cli::{PropagateArgs, load_capture, progress_bar};
 
 /// Builds frame f's top layer at the atlas size.
-fn top_layer(
+pub fn top_layer(
     scene: &Scene,
     atlas: &UvAtlas,
     cams: &[Camera],
@@ -42,6 +42,37 @@ fn top_layer(
         .into_iter()
         .next()
         .ok_or_else(|| "empty layer stack".to_string())
+}
+
+/// What [`propagate`] needs of a scene's UV layout at one size (the
+/// studio's propagation job builds it with this).
+pub(crate) struct Charts {
+    /// The capture cameras, in capture order.
+    pub cams: Vec<Camera>,
+    /// The atlas the top layers are built on.
+    pub atlas: UvAtlas,
+    /// Texels inside a UV chart.
+    pub covered: Vec<bool>,
+    /// Texel pairs that are neighbours across UV seams.
+    pub seams: Vec<(u32, u32)>,
+}
+
+/// The UV layout of `scene` at `size`² texels.
+pub(crate) fn charts(scene: &Scene, size: u32) -> Result<Charts, String> {
+    let cams = scene
+        .capture
+        .iter()
+        .map(|&i| scene.cameras[i].clone())
+        .collect();
+    let atlas = UvAtlas::new(&scene.topology, size, 8).map_err(|e| e.to_string())?;
+    let covered = atlas.texels.tri.iter().map(|&t| t != NO_TRI).collect();
+    let seams = seam_pairs(&scene.topology, size);
+    Ok(Charts {
+        cams,
+        atlas,
+        covered,
+        seams,
+    })
 }
 
 /// Scores of one method over the frames.
@@ -75,30 +106,43 @@ pub fn run(a: &PropagateArgs) -> Result<serde_json::Value> {
     {
         bail!("keyframe label maps must be square and all the same size");
     }
-    let cams: Vec<Camera> = scene
-        .capture
-        .iter()
-        .map(|&i| scene.cameras[i].clone())
-        .collect();
-    let atlas = UvAtlas::new(&scene.topology, size, 8)?;
-    let covered: Vec<bool> = atlas.texels.tri.iter().map(|&t| t != NO_TRI).collect();
-    let seams = seam_pairs(&scene.topology, size);
+    let Charts {
+        cams,
+        atlas,
+        covered,
+        seams,
+    } = charts(&scene, size).map_err(anyhow::Error::msg)?;
     let params = PropagateParams::preset(a.preset.preset());
     let frames = scene.frames();
     let pb = progress_bar(frames, "propagate");
-    let top = |f: usize| top_layer(&scene, &atlas, &cams, f);
+    // Building the top layers is the layer builder's work, not the
+    // propagation's: it is timed apart and reported beside.
+    let layer_time = std::sync::Mutex::new(0.0f64);
+    let top = |f: usize| {
+        let t = Instant::now();
+        let r = top_layer(&scene, &atlas, &cams, f);
+        *layer_time
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner) += t.elapsed().as_secs_f64();
+        r
+    };
     let t = Instant::now();
     let results = propagate(
         frames,
+        0..frames,
         &top,
         &covered,
         &seams,
         &keyframes,
         &params,
-        &|d, _| pb.set_position(d as u64),
+        &|_, _| pb.inc(1),
         &AtomicBool::new(false),
     )?;
-    let ms = t.elapsed().as_secs_f64() * 1e3 / frames as f64;
+    let layers_s = *layer_time
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let ms = (t.elapsed().as_secs_f64() - layers_s) * 1e3 / frames as f64;
+    let layers_ms = layers_s * 1e3 / frames as f64;
     pb.finish_and_clear();
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     for (f, r) in results.iter().enumerate() {
@@ -110,6 +154,7 @@ pub fn run(a: &PropagateArgs) -> Result<serde_json::Value> {
         "uv_size": size,
         "preset": format!("{:?}", a.preset).to_lowercase(),
         "ms_per_frame": ms,
+        "layers_ms_per_frame": layers_ms,
         "confidence": results.iter().map(|r| r.confidence).collect::<Vec<_>>(),
     });
     if a.score {
@@ -123,7 +168,7 @@ pub fn run(a: &PropagateArgs) -> Result<serde_json::Value> {
         let mut warp = Vec::new();
         let mut hard = first.clone();
         let mut prev_top: Option<RgbaImage> = None;
-        let flow_params = FlowParams::preset(a.preset.preset());
+        let flow_params = params.flow.clone();
         let pb = progress_bar(frames, "score");
         for (f, r) in results.iter().enumerate() {
             let Some(truth) = scene.load_labels(f)? else {
@@ -179,7 +224,19 @@ pub fn run(a: &PropagateArgs) -> Result<serde_json::Value> {
 /// (ms/frame on x, last-frame mIoU on y, one dot per preset) to `out`.
 pub fn bench(frames: usize, uv_size: u32, out: &std::path::Path) -> Result<serde_json::Value> {
     let scene_dir = out.join("sample-proxy");
-    if !scene_dir.join("scene.json").exists() {
+    // Reuse a sample written by an earlier run only if it is the one asked for.
+    let fits = Scene::open(&scene_dir).is_ok_and(|s| {
+        s.frames() == frames
+            && s.load_labels(0)
+                .ok()
+                .flatten()
+                .is_some_and(|l| l.width == uv_size)
+    });
+    if !fits {
+        if scene_dir.exists() {
+            std::fs::remove_dir_all(&scene_dir)
+                .with_context(|| format!("removing the old {}", scene_dir.display()))?;
+        }
         crate::cli::write_sample(&scene_dir, frames, 512, uv_size, true)?;
     }
     let scene = Scene::open(&scene_dir)?;
@@ -204,19 +261,21 @@ pub fn bench(frames: usize, uv_size: u32, out: &std::path::Path) -> Result<serde
         rows.push(run(&args)?);
     }
     let mut table = String::from(
-        "| preset | ms/frame | last-frame mIoU | last-frame boundary F | copy mIoU | hard-warp mIoU |\n|---|---|---|---|---|---|\n",
+        "| preset | ms/frame | last-frame mIoU | last-frame boundary F | copy mIoU | copy boundary F | hard-warp mIoU | hard-warp boundary F |\n|---|---|---|---|---|---|---|---|\n",
     );
     let mut points = Vec::new();
     for r in &rows {
         let get = |m: &str, k: &str| r[m]["last_frame"][k].as_f64().unwrap_or(f64::NAN);
         let ms = r["ms_per_frame"].as_f64().unwrap_or(f64::NAN);
         table.push_str(&format!(
-            "| {} | {ms:.1} | {:.4} | {:.4} | {:.4} | {:.4} |\n",
+            "| {} | {ms:.1} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} |\n",
             r["preset"].as_str().unwrap_or("?"),
             get("ours", "miou"),
             get("ours", "boundary_f"),
             get("copy", "miou"),
-            get("hard_warp", "miou")
+            get("copy", "boundary_f"),
+            get("hard_warp", "miou"),
+            get("hard_warp", "boundary_f"),
         ));
         points.push((ms, get("ours", "miou")));
     }

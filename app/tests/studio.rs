@@ -10,9 +10,11 @@ use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
 use glam::Vec2;
 
-use fvv_app::studio::StudioApp;
+use fvv_app::studio::{Command, StudioApp};
 use fvv_core::labels::LabelMap;
-use fvv_core::project::{self, ProjectData, Settings, Slot, ViewState};
+use fvv_core::metrics::label_scores;
+use fvv_core::project::{self, MaterialEntry, ProjectData, Settings, Slot, ViewState};
+use fvv_core::scene::Scene;
 
 const UV: u32 = 128;
 
@@ -57,11 +59,18 @@ fn at(m: &LabelMap, x: u32, y: u32) -> u8 {
 
 /// A scene and a fresh project on it with a small UV size.
 fn setup(dir: &Path) -> std::path::PathBuf {
+    setup_scene(dir, 2, 64).0
+}
+
+/// A sample scene of `frames` frames with ground truth labels of
+/// `truth_uv`² texels, and a fresh project on it; returns the project
+/// folder and the scene.
+fn setup_scene(dir: &Path, frames: usize, truth_uv: u32) -> (std::path::PathBuf, Scene) {
     let scene = dir.join("scene");
     let params = fvv_samples::SampleParams {
-        frames: 2,
+        frames,
         image_size: 128,
-        uv_size: 64,
+        uv_size: truth_uv,
         ..Default::default()
     };
     fvv_samples::write_sample(&scene, &params, &|_, _| {}).expect("sample");
@@ -71,11 +80,12 @@ fn setup(dir: &Path) -> std::path::PathBuf {
         uv_size: UV,
         materials: Vec::new(),
         labels: Default::default(),
+        confidence: Default::default(),
         settings: Settings::default(),
         view: ViewState::default(),
     };
     project::save(&proj, &data, Slot::Main).expect("project");
-    proj
+    (proj, Scene::open(&scene).expect("scene"))
 }
 
 #[test]
@@ -306,4 +316,266 @@ fn autosaved_work_is_offered_back_after_a_crash() {
         Some(&map)
     );
     assert!(project::recovery_available(&proj).is_none());
+}
+
+// Label propagation.
+
+/// Frames of the propagation scene.
+const FRAMES: usize = 4;
+
+/// A 4-frame scene whose ground truth is at the project's size, a project
+/// with the scene's materials, frame 0's truth as the one keyframe and a
+/// wrong propagated map on frame 2; returns the project and the truth.
+fn setup_propagation(dir: &Path) -> (std::path::PathBuf, Vec<LabelMap>) {
+    let (proj, scene) = setup_scene(dir, FRAMES, UV);
+    let truth: Vec<LabelMap> = (0..FRAMES)
+        .map(|f| scene.load_labels(f).expect("labels").expect("truth"))
+        .collect();
+    let mut data = project::load(&proj, Slot::Main).expect("project");
+    let mut ids: Vec<u8> = truth[0].ids.iter().copied().filter(|&v| v != 0).collect();
+    ids.sort_unstable();
+    ids.dedup();
+    assert!(ids.len() >= 3, "the sample has several materials: {ids:?}");
+    data.materials = ids
+        .iter()
+        .map(|&id| MaterialEntry {
+            id,
+            name: format!("m{id}"),
+            colour: fvv_core::labels::palette_colour(id),
+            visible: true,
+            locked: false,
+        })
+        .collect();
+    let mut wrong = LabelMap::new(UV, UV);
+    wrong.ids.fill(ids[0]);
+    data.labels.insert(0, (truth[0].clone(), true));
+    data.labels.insert(2, (wrong, false));
+    data.confidence.insert(2, 0.25);
+    project::save(&proj, &data, Slot::Main).expect("project");
+    (proj, truth)
+}
+
+/// Steps until the propagation run has ended and its results landed.
+fn wait_for_propagation(h: &mut Harness<'_, StudioApp>) {
+    for _ in 0..3000 {
+        h.step();
+        if !h.state().propagating() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(
+        !h.state().propagating(),
+        "propagation did not finish: {:?}",
+        h.state().message()
+    );
+    h.run_steps(2);
+}
+
+fn data(h: &Harness<'_, StudioApp>) -> ProjectData {
+    h.state().document().expect("open").data.clone()
+}
+
+fn miou(a: &LabelMap, b: &LabelMap) -> f64 {
+    label_scores(a, b, 2).expect("same size").miou
+}
+
+/// Clicks the timeline over frame `f`.
+fn click_timeline(h: &mut Harness<'_, StudioApp>, f: usize) {
+    let r = h.get_by_label("Timeline").rect();
+    let p = Pos2::new(
+        r.left() + r.width() * (f as f32 + 0.5) / FRAMES as f32,
+        r.top() + 8.0,
+    );
+    h.hover_at(p);
+    h.step();
+    h.drag_at(p);
+    h.step();
+    h.drop_at(p);
+    h.run_steps(2);
+}
+
+#[test]
+fn propagate_all_frames_lands_as_one_undo_step() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let (proj, truth) = setup_propagation(tmp.path());
+    let mut h = harness(&proj);
+    let before = data(&h);
+
+    h.get_by_label("Propagate all frames").click();
+    h.step();
+    assert!(h.state().propagating());
+    wait_for_propagation(&mut h);
+    let after = data(&h);
+    let msg = h.state().message().unwrap_or_default().to_string();
+    assert!(msg.contains("Propagated 3 frames"), "{msg}");
+
+    assert!(
+        after.labels[&0] == before.labels[&0],
+        "the keyframe is untouched"
+    );
+    let doc = h.state().document().expect("open");
+    for (f, t) in truth.iter().enumerate().skip(1) {
+        let (m, key) = &after.labels[&f];
+        assert!(!key, "frame {f} is propagated, not a keyframe");
+        let c = after.confidence[&f];
+        assert!(c > 0.5 && c <= 1.0, "frame {f}: confidence {c}");
+        // The exact sample keeps its labels in place: propagation must too.
+        let score = miou(m, t);
+        assert!(score > 0.9, "frame {f}: mIoU {score}");
+        let shown = doc.truth_iou[&f];
+        assert!(
+            (f64::from(shown) - score).abs() < 1e-4,
+            "{shown} vs {score}"
+        );
+    }
+    assert_eq!(after.confidence.len(), 3, "keyframes have no confidence");
+
+    // One undo step restores every touched frame.
+    h.get_by_label("Undo").click();
+    h.run_steps(2);
+    let undone = data(&h);
+    assert!(undone.labels == before.labels, "undo restores every frame");
+    assert_eq!(undone.confidence, before.confidence);
+    assert!(!h.state().document().expect("open").can_undo());
+    h.get_by_label("Redo").click();
+    h.run_steps(2);
+    assert!(data(&h).labels == after.labels, "redo reapplies the run");
+
+    // The timeline jumps to frames; so does the least confident one.
+    click_timeline(&mut h, 3);
+    assert_eq!(data(&h).view.frame, 3);
+    let least = after
+        .confidence
+        .iter()
+        .min_by(|a, b| a.1.total_cmp(b.1))
+        .map(|(&f, _)| f)
+        .expect("some");
+    h.get_by_label("Least confident frame").click();
+    h.run_steps(2);
+    assert_eq!(data(&h).view.frame, least);
+
+    // Painting a propagated frame makes it a keyframe.
+    h.state_mut().push(Command::SetFrame(1));
+    h.run_steps(2);
+    let p = screen(&h, 60.0, 60.0);
+    h.hover_at(p);
+    h.step();
+    h.drag_at(p);
+    h.step();
+    h.drop_at(p);
+    h.run_steps(2);
+    let painted = data(&h);
+    assert!(painted.labels[&1].1, "the painted frame is a keyframe");
+    assert!(!painted.confidence.contains_key(&1));
+
+    // Confidences survive a save.
+    h.key_press_modifiers(Modifiers::COMMAND, Key::S);
+    h.run_steps(2);
+    let on_disk = project::load(&proj, Slot::Main).expect("saved");
+    assert_eq!(on_disk.confidence, painted.confidence);
+    assert!(on_disk.labels == painted.labels, "labels and flags saved");
+}
+
+#[test]
+fn propagate_from_this_frame_on_promotes_it_and_keeps_earlier_frames() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let (proj, _) = setup_propagation(tmp.path());
+    let mut h = harness(&proj);
+    let before = data(&h);
+
+    // A frame without labels cannot be propagated from: the artist hears why.
+    h.state_mut().push(Command::SetFrame(3));
+    h.run_steps(2);
+    h.get_by_label("Propagate from this frame on").click();
+    h.run_steps(2);
+    assert!(!h.state().propagating());
+    let msg = h.state().message().unwrap_or_default().to_string();
+    assert!(msg.contains("Frame 3 has no labels"), "{msg}");
+
+    // From frame 2 on: frame 2 becomes a keyframe with its labels as they
+    // were, frame 3 is propagated, frames 0 and 1 are left alone.
+    h.state_mut().push(Command::SetFrame(2));
+    h.run_steps(2);
+    h.get_by_label("Propagate from this frame on").click();
+    h.step();
+    wait_for_propagation(&mut h);
+    let after = data(&h);
+    assert!(
+        after.labels[&2] == (before.labels[&2].0.clone(), true),
+        "frame 2 keeps its labels and is a keyframe: {:?}",
+        h.state().message()
+    );
+    assert!(!after.confidence.contains_key(&2));
+    assert!(!after.labels[&3].1);
+    assert!(after.confidence.contains_key(&3));
+    assert!(after.labels[&0] == before.labels[&0], "frame 0 untouched");
+    assert!(
+        !after.labels.contains_key(&1),
+        "frame 1 is before the range"
+    );
+    // Frame 3 follows frame 2's (wrong, uniform) labels, not frame 0's.
+    let id = before.labels[&2].0.ids[0];
+    let share = after.labels[&3].0.ids.iter().filter(|&&v| v == id).count() as f64
+        / after.labels[&3]
+            .0
+            .ids
+            .iter()
+            .filter(|&&v| v != 0)
+            .count()
+            .max(1) as f64;
+    assert!(share > 0.9, "frame 3 carries frame 2's labels: {share}");
+
+    // The keyframe flag can be cleared and set again, each one undo step.
+    h.get_by_label("Clear keyframe").click();
+    h.run_steps(2);
+    assert!(!data(&h).labels[&2].1);
+    h.get_by_label("Make keyframe").click();
+    h.run_steps(2);
+    assert!(data(&h).labels[&2].1);
+    h.get_by_label("Undo").click();
+    h.run_steps(1);
+    h.get_by_label("Undo").click();
+    h.run_steps(1);
+    h.get_by_label("Undo").click();
+    h.run_steps(2);
+    let undone = data(&h);
+    assert!(
+        undone.labels == before.labels,
+        "three undos restore the start"
+    );
+    assert_eq!(undone.confidence, before.confidence);
+}
+
+#[test]
+fn cancelled_propagation_leaves_the_document_unchanged() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let (proj, _) = setup_propagation(tmp.path());
+    let mut h = harness(&proj);
+    let before = data(&h);
+    h.get_by_label("Propagate all frames").click();
+    h.run_steps(2);
+    // No result lands before Cancel has been on screen for a frame, so a
+    // Cancel in the very next frame always wins. A pointer click spans
+    // three frames (move, press, release); the accessibility action is
+    // one, which makes it that next frame.
+    h.get_by_label("Cancel propagation").click_accesskit();
+    h.step();
+    wait_for_propagation(&mut h);
+    assert!(data(&h) == before, "{:?}", h.state().message());
+    assert!(!h.state().document().expect("open").can_undo());
+    let msg = h.state().message().unwrap_or_default().to_string();
+    assert!(msg.contains("cancelled"), "{msg}");
+}
+
+#[test]
+fn propagation_without_a_keyframe_explains_what_to_do() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let proj = setup(tmp.path());
+    let mut h = harness(&proj);
+    h.get_by_label("Propagate all frames").click();
+    h.run_steps(2);
+    assert!(!h.state().propagating());
+    let msg = h.state().message().unwrap_or_default().to_string();
+    assert!(msg.contains("No keyframe yet"), "{msg}");
 }

@@ -25,7 +25,7 @@
 //! | `uv_size` | side of every (square) label map, in texels |
 //! | `generation` | counts saves; names this save's label files |
 //! | `materials` | `[{ "id": 1..=255, "name", "colour": [r, g, b], "visible", "locked" }]` in display order; ids unique |
-//! | `frames` | `[{ "frame", "keyframe", "labels": path relative to the project folder }]` sorted by frame |
+//! | `frames` | `[{ "frame", "keyframe", "labels": path relative to the project folder, "confidence" }]` sorted by frame; `confidence` (0..=1, how sure label propagation was of the frame) is optional and absent on frames never propagated |
 //! | `settings` | `{ "overlay_opacity", "brush_radius", "brush_hardness", "fill_tolerance", "snap_tolerance" }`; optional, and a missing field takes its default (0.5, 12, 0.8, 0.08, 0.1) |
 //! | `view` | `{ "frame", "zoom", "pan": [x, y], "orbit_yaw", "orbit_pitch", "orbit_distance" }`; optional, a missing field is 0 |
 //! | `saved_at_unix_ms` | when it was written (milliseconds since 1970); later saves always have larger values |
@@ -102,6 +102,10 @@ pub struct FrameEntry {
     pub keyframe: bool,
     /// The label PNG, relative to the project folder, `/` separators.
     pub labels: String,
+    /// Propagation's confidence in these labels, 0..=1; absent when the
+    /// frame was never propagated (files without it stay loadable).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub confidence: Option<f32>,
 }
 
 /// Where the artist last looked.
@@ -188,6 +192,9 @@ pub struct ProjectData {
     pub materials: Vec<MaterialEntry>,
     /// Label map and keyframe flag per frame.
     pub labels: BTreeMap<usize, (LabelMap, bool)>,
+    /// Propagation's confidence (0..=1) per frame, for frames whose labels
+    /// it produced; saved only for frames that are keys of `labels`.
+    pub confidence: BTreeMap<usize, f32>,
     /// Editor settings.
     pub settings: Settings,
     /// Last view.
@@ -315,6 +322,13 @@ pub fn load(dir: &Path, slot: Slot) -> Result<ProjectData, ProjectError> {
             return Err(invalid(&path, format!("frame {} is listed twice", f.frame)));
         }
     }
+    let mut confidence = BTreeMap::new();
+    for f in &file.frames {
+        if let Some(c) = f.confidence {
+            check_confidence(&path, f.frame, c)?;
+            confidence.insert(f.frame, c);
+        }
+    }
     let ids = material_ids(&file.materials);
     let maps: Vec<(usize, (LabelMap, bool))> = file
         .frames
@@ -335,12 +349,17 @@ pub fn load(dir: &Path, slot: Slot) -> Result<ProjectData, ProjectError> {
             check_map(&full, f.frame, &map, file.uv_size, &ids)?;
             Ok((f.frame, (map, f.keyframe)))
         })
+        // Collected in order first, so the error reported is always the
+        // first frame's, whatever thread finished first.
+        .collect::<Vec<_>>()
+        .into_iter()
         .collect::<Result<_, ProjectError>>()?;
     Ok(ProjectData {
         scene: file.scene,
         uv_size: file.uv_size,
         materials: file.materials,
         labels: maps.into_iter().collect(),
+        confidence,
         settings: file.settings,
         view: file.view,
     })
@@ -585,6 +604,18 @@ fn check_header(path: &Path, f: &ProjectFile) -> Result<(), ProjectError> {
     Ok(())
 }
 
+/// A confidence must be a finite number in 0..=1.
+fn check_confidence(path: &Path, frame: usize, c: f32) -> Result<(), ProjectError> {
+    if (0.0..=1.0).contains(&c) {
+        Ok(())
+    } else {
+        Err(invalid(
+            path,
+            format!("confidence of frame {frame} is {c}, not a number in 0..=1"),
+        ))
+    }
+}
+
 /// Checks one label map against the project.
 fn check_map(
     path: &Path,
@@ -742,6 +773,13 @@ fn save_steps(
     for (&frame, (map, _)) in &data.labels {
         check_map(&json_path, frame, map, data.uv_size, &ids)?;
     }
+    // A confidence is stored with its frame's entry: one of a frame
+    // without a label map describes labels that are gone, and is not saved.
+    for (&frame, &c) in &data.confidence {
+        if data.labels.contains_key(&frame) {
+            check_confidence(&json_path, frame, c)?;
+        }
+    }
 
     let main = read_header(&dir.join(Slot::Main.json()));
     if slot == Slot::Main
@@ -807,6 +845,7 @@ fn save_steps(
                 frame: *frame,
                 keyframe: *keyframe,
                 labels: format!("{}/{name}", slot.folder()),
+                confidence: data.confidence.get(frame).copied(),
             })
             .collect(),
         saved_at_unix_ms: saved_at,
@@ -891,6 +930,7 @@ mod tests {
                 material(2, "hair"),
             ],
             labels,
+            confidence: BTreeMap::new(),
             settings: Settings {
                 brush_radius: 3.5 + f32::from(seed),
                 ..Settings::default()
@@ -1232,6 +1272,54 @@ mod tests {
     }
 
     #[test]
+    fn confidence_is_optional_per_frame_and_checked() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let dir = tmp.path();
+        let mut d = data(0);
+        d.confidence.insert(3, 0.75);
+        save(dir, &d, Slot::Main).expect("save");
+        assert_eq!(load(dir, Slot::Main).expect("load"), d);
+        let text = std::fs::read_to_string(dir.join("project.json")).expect("read");
+        let f: ProjectFile = serde_json::from_str(&text).expect("schema");
+        let by_frame: Vec<(usize, Option<f32>)> =
+            f.frames.iter().map(|e| (e.frame, e.confidence)).collect();
+        assert_eq!(by_frame, [(0, None), (3, Some(0.75)), (12345, None)]);
+        // Only the frame that has one writes the field.
+        assert_eq!(text.matches("\"confidence\"").count(), 1);
+
+        // A file written before confidences existed loads without them.
+        let mut v: serde_json::Value = serde_json::from_str(&text).expect("json");
+        for e in v["frames"].as_array_mut().expect("frames") {
+            e.as_object_mut().expect("entry").remove("confidence");
+        }
+        std::fs::write(dir.join("project.json"), v.to_string()).expect("write");
+        let old = load(dir, Slot::Main).expect("old file loads");
+        assert!(old.confidence.is_empty());
+        assert_eq!(old.labels, d.labels);
+
+        v["frames"][1]["confidence"] = 1.5.into();
+        std::fs::write(dir.join("project.json"), v.to_string()).expect("write");
+        let e = load(dir, Slot::Main).expect_err("out of range");
+        assert!(e.to_string().contains("confidence of frame 3"), "{e}");
+
+        // A confidence without its label map is not saved; a non-finite
+        // one is refused.
+        let mut stray = d.clone();
+        stray.confidence.insert(7, f32::NAN);
+        save(dir, &stray, Slot::Recovery).expect("save");
+        assert_eq!(
+            load(dir, Slot::Recovery).expect("load").confidence,
+            d.confidence
+        );
+        let mut bad = d.clone();
+        bad.confidence.insert(0, f32::NAN);
+        assert!(matches!(
+            save(dir, &bad, Slot::Recovery),
+            Err(ProjectError::Invalid { .. })
+        ));
+    }
+
+    #[test]
     fn scene_paths_are_relative_and_resolve_back() {
         let tmp = tempfile::tempdir().expect("tempdir");
         let root = tmp.path();
@@ -1296,6 +1384,12 @@ mod tests {
             .prop_map(|(materials, uv, frames, s, (frame, v), scene)| {
                 let mut palette = vec![0u8];
                 palette.extend(materials.iter().map(|m| m.id));
+                // Propagated frames carry a confidence; keyframes may not.
+                let confidence = frames
+                    .iter()
+                    .filter(|(_, (_, key))| !key)
+                    .map(|(&f, (seed, _))| (f, (seed >> 40) as f32 / (1u64 << 24) as f32))
+                    .collect();
                 let labels = frames
                     .into_iter()
                     .map(|(f, (seed, key))| {
@@ -1313,6 +1407,7 @@ mod tests {
                     uv_size: uv,
                     materials,
                     labels,
+                    confidence,
                     settings: Settings {
                         overlay_opacity: s[0],
                         brush_radius: s[1],

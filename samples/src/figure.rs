@@ -13,6 +13,7 @@ use std::sync::OnceLock;
 use glam::{Affine3A, Quat, Vec2, Vec3};
 
 use fvv_core::mesh::Topology;
+use rayon::prelude::*;
 
 /// What a part is; decides its materials.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -456,7 +457,6 @@ pub(crate) mod drift {
 #[derive(Debug, Clone)]
 pub struct Figure {
     parts: [Part; 13],
-    #[cfg(test)]
     charts: Vec<Chart>,
     topology: Topology,
     rest: Vec<Vec3>,
@@ -605,7 +605,6 @@ impl Figure {
         };
         Self {
             parts,
-            #[cfg(test)]
             charts,
             topology,
             rest: b.rest,
@@ -748,6 +747,49 @@ impl Figure {
             .map(|(&st, &part)| {
                 // The seam copy at s = 1 drifts like its vertex at s = 0: the field is periodic.
                 st + drift::offset(part as usize, st, frame)
+            })
+            .collect()
+    }
+
+    /// The true motion of the proxy's texture in UV space between two
+    /// frames, on a `size`² texel grid: for every texel of frame `from`, the
+    /// displacement (dx, dy) in texels to the texel of frame `to` that shows
+    /// the same surface point (the [`fvv_core::flow::Flow`] convention).
+    /// `None` outside the charts and where the point leaves its chart
+    /// (across the s seam or past a pole). Zero everywhere for the exact
+    /// mesh, whose texture never slides.
+    #[must_use]
+    pub fn proxy_uv_flow(&self, from: usize, to: usize, size: u32) -> Vec<Option<[f32; 2]>> {
+        let topo = &self.topology;
+        let vb = fvv_core::raster::rasterize_uv(&topo.uvs, &topo.tri_uvs, size, size);
+        (0..vb.tri.len())
+            .into_par_iter()
+            .map(|i| {
+                let ti = vb.tri[i];
+                if ti == fvv_core::raster::NO_TRI {
+                    return None;
+                }
+                let part = self.tri_part[ti as usize] as usize;
+                let b = vb.bary3(i);
+                let tu = topo.tri_uvs[ti as usize];
+                // Surface parameters of the texel's texture coordinate.
+                let st = self.uv_st[tu[0] as usize] * b[0]
+                    + self.uv_st[tu[1] as usize] * b[1]
+                    + self.uv_st[tu[2] as usize] * b[2];
+                let seen = st + drift::offset(part, st, from);
+                // Solve st' + offset(st', to) = seen; the drift is small and
+                // smooth, so the fixed point converges in a few steps.
+                let mut st2 = seen - drift::offset(part, seen, to);
+                for _ in 0..8 {
+                    st2 = seen - drift::offset(part, st2, to);
+                }
+                if !(0.0..=1.0).contains(&st2.x) || !(0.0..=1.0).contains(&st2.y) {
+                    return None;
+                }
+                let chart = self.charts[part];
+                let t0 = fvv_core::raster::uv_to_texel(chart.uv(st), size, size);
+                let t1 = fvv_core::raster::uv_to_texel(chart.uv(st2), size, size);
+                Some([t1.x - t0.x, t1.y - t0.y])
             })
             .collect()
     }

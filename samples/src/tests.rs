@@ -77,6 +77,45 @@ fn proxy_labels_drift_slowly() {
 }
 
 #[test]
+fn proxy_uv_flow_carries_the_labels() {
+    let fig = Figure::new();
+    let size = 512;
+    let (from, to) = (10, 150);
+    let a = label_map(&fig, &fig.proxy_uv_st(from), size);
+    let b = label_map(&fig, &fig.proxy_uv_st(to), size);
+    let flow = fig.proxy_uv_flow(from, to, size);
+    assert!(
+        fig.proxy_uv_flow(7, 7, size)
+            .iter()
+            .flatten()
+            .all(|d| d[0].abs() < 1e-3 && d[1].abs() < 1e-3)
+    );
+    // Where the label under a texel changed between the frames, following
+    // the flow must find the old label again; staying put, by definition,
+    // does not.
+    let (mut moved, mut changed, mut found, mut total) = (0.0f64, 0, 0, 0);
+    for (i, d) in flow.iter().enumerate() {
+        let Some([dx, dy]) = *d else { continue };
+        total += 1;
+        moved += f64::from(dx.hypot(dy));
+        if b.ids[i] == a.ids[i] {
+            continue;
+        }
+        changed += 1;
+        let x = ((i as u32 % size) as f32 + dx).round() as u32;
+        let y = ((i as u32 / size) as f32 + dy).round() as u32;
+        found += usize::from(x < size && y < size && b.ids[(y * size + x) as usize] == a.ids[i]);
+    }
+    let covered = a.ids.iter().filter(|&&v| v != 0).count();
+    assert!(total as f64 > 0.9 * covered as f64, "{total} of {covered}");
+    assert!(changed > 500, "{changed} labels changed");
+    let found = found as f64 / changed as f64;
+    assert!(found > 0.9, "flow recovers {found} of the changed labels");
+    let moved = moved / f64::from(total);
+    assert!(moved > 1.0 && moved < 10.0, "mean motion {moved}");
+}
+
+#[test]
 fn tiny_sample_reads_back() {
     let dir = tempfile::tempdir().expect("tempdir");
     let calls = std::sync::Mutex::new(Vec::new());

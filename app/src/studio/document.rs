@@ -2,7 +2,12 @@
 //! with an undo stack. Panels never change it directly: they push
 //! [`Command`]s, and [`Document::apply`] is the one place that changes
 //! state, so undo, redo, dirty tracking and autosave all live here.
+//!
+//! Keyframes are the frames the artist vouches for: painting a frame makes
+//! it one, and propagation never writes over one. Every other labelled
+//! frame came from propagation and carries its confidence.
 
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use glam::Vec2;
@@ -66,6 +71,36 @@ pub enum Command {
     SetFrame(usize),
     /// Change editor settings (not an undo step: preferences of the view).
     Settings(Settings),
+    /// Set or clear a labelled frame's keyframe flag.
+    SetKeyframe(usize, bool),
+    /// Land the results of a propagation run (one undo step).
+    ApplyPropagation(Propagation),
+}
+
+/// What a propagation run produced, ready to land in the document.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Propagation {
+    /// Labels and confidence of the frames that were not keyframes when
+    /// the run started. Frames that are keyframes when the results land
+    /// (the artist painted them meanwhile) are skipped.
+    pub frames: Vec<PropagatedFrame>,
+    /// mIoU against the scene's ground truth, per frame of the run, when
+    /// the scene has `labels_uv`.
+    pub iou: BTreeMap<usize, f32>,
+    /// The frame the run started from, made a keyframe with the results
+    /// ("propagate from this frame on").
+    pub promote: Option<usize>,
+}
+
+/// One frame of a [`Propagation`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct PropagatedFrame {
+    /// The frame.
+    pub frame: usize,
+    /// Its labels.
+    pub labels: LabelMap,
+    /// Mean over chart texels of the winning label's probability, 0..=1.
+    pub confidence: f32,
 }
 
 /// One undo step.
@@ -76,13 +111,43 @@ enum Edit {
         edit: LabelEdit,
         /// The frame had no label map before this edit.
         created: bool,
+        /// The edit made a propagated frame a keyframe; its confidence before.
+        promoted: Option<Option<f32>>,
     },
+    /// Whole-frame changes: a propagation run, a keyframe flag.
+    Frames(Vec<FrameChange>),
     Materials {
         before: Vec<MaterialEntry>,
         after: Vec<MaterialEntry>,
         /// Texels cleared by a delete, per frame.
         cleared: Vec<(usize, LabelEdit)>,
     },
+}
+
+/// One frame's state before (`[0]`) and after (`[1]`) an [`Edit::Frames`].
+#[derive(Debug, Clone, PartialEq)]
+struct FrameChange {
+    frame: usize,
+    labels: LabelsChange,
+    keyframe: [bool; 2],
+    confidence: [Option<f32>; 2],
+    iou: [Option<f32>; 2],
+}
+
+/// How a frame's label map changed.
+#[derive(Debug, Clone, PartialEq)]
+enum LabelsChange {
+    Same,
+    /// The frame had no map. The map is held here while the change is
+    /// undone and handed back to the document on redo, so the history
+    /// never keeps a second copy of it.
+    Created(Option<LabelMap>),
+    /// The texels that differ: index, before, after. Propagation mostly
+    /// moves boundaries, so this is usually far smaller than a map.
+    Diff(Vec<(u32, u8, u8)>),
+    /// The other map (after while undone, before while done), swapped
+    /// with the document's: cheaper than a diff when most texels change.
+    Swap(LabelMap),
 }
 
 /// What changed, so the views redraw only that.
@@ -105,6 +170,9 @@ pub struct Document {
     pub data: ProjectData,
     /// The material painted with.
     pub selected: Option<u8>,
+    /// mIoU of each frame's labels against the scene's ground truth, as
+    /// measured by the propagation run that produced them (not saved).
+    pub truth_iou: BTreeMap<usize, f32>,
     undo: Vec<Edit>,
     redo: Vec<Edit>,
     stroke: Option<(usize, Stroke, bool)>,
@@ -125,6 +193,7 @@ impl Document {
             project_dir,
             data,
             selected,
+            truth_iou: BTreeMap::new(),
             undo: Vec::new(),
             redo: Vec::new(),
             stroke: None,
@@ -186,6 +255,12 @@ impl Document {
     #[must_use]
     pub fn stroking(&self) -> bool {
         self.stroke.is_some()
+    }
+
+    /// `frame` has labels and is a keyframe.
+    #[must_use]
+    pub fn is_keyframe(&self, frame: usize) -> bool {
+        self.data.labels.get(&frame).is_some_and(|(_, k)| *k)
     }
 
     /// The label map of the current frame, if it has one.
@@ -426,15 +501,7 @@ impl Document {
                     && let Some((map, _)) = self.data.labels.get(&f)
                 {
                     let edit = stroke.finish(map);
-                    if edit.is_empty() && created {
-                        self.data.labels.remove(&f);
-                    } else if !edit.is_empty() {
-                        self.push(Edit::Labels {
-                            frame: f,
-                            edit,
-                            created,
-                        });
-                    }
+                    self.finish_edit(f, edit, created);
                 }
             }
             Command::Fill(p) => {
@@ -482,8 +549,8 @@ impl Document {
                     return Ok(ch);
                 }
                 self.merging_recolour = None;
-                if let Some(e) = self.undo.pop() {
-                    ch = self.revert(&e, true);
+                if let Some(mut e) = self.undo.pop() {
+                    ch = self.revert(&mut e, true);
                     self.redo.push(e);
                     self.revision += 1;
                 }
@@ -492,8 +559,8 @@ impl Document {
                 if self.stroke.is_some() {
                     return Ok(ch);
                 }
-                if let Some(e) = self.redo.pop() {
-                    ch = self.revert(&e, false);
+                if let Some(mut e) = self.redo.pop() {
+                    ch = self.revert(&mut e, false);
                     self.undo.push(e);
                     self.revision += 1;
                 }
@@ -510,6 +577,13 @@ impl Document {
                 }
                 self.data.settings = s;
             }
+            Command::SetKeyframe(f, on) => {
+                if self.stroke.is_some() {
+                    return Ok(ch);
+                }
+                ch = self.set_keyframe(f, on)?;
+            }
+            Command::ApplyPropagation(p) => ch = self.apply_propagation(p)?,
         }
         Ok(ch)
     }
@@ -520,23 +594,222 @@ impl Document {
                 self.data.labels.remove(&f);
             }
         } else {
+            let promoted = self.promote(f);
             self.push(Edit::Labels {
                 frame: f,
                 edit,
                 created,
+                promoted,
             });
         }
     }
 
+    /// Makes a propagated frame a keyframe once the artist has changed it,
+    /// so the next propagation keeps the correction; returns its
+    /// confidence before, for undo (None when it was a keyframe already).
+    fn promote(&mut self, f: usize) -> Option<Option<f32>> {
+        match self.data.labels.get_mut(&f) {
+            Some((_, key)) if !*key => {
+                *key = true;
+                Some(self.data.confidence.remove(&f))
+            }
+            _ => None,
+        }
+    }
+
+    fn set_keyframe(&mut self, f: usize, on: bool) -> Result<Changes, String> {
+        let Some((_, key)) = self.data.labels.get(&f) else {
+            return Err(format!(
+                "frame {f} has no labels yet: paint it, and it becomes a keyframe"
+            ));
+        };
+        if *key == on {
+            return Ok(Changes::default());
+        }
+        let confidence = self.data.confidence.get(&f).copied();
+        let iou = self.truth_iou.get(&f).copied();
+        let mut e = Edit::Frames(vec![FrameChange {
+            frame: f,
+            labels: LabelsChange::Same,
+            keyframe: [!on, on],
+            // A keyframe is the artist's word, not an estimate.
+            confidence: [confidence, if on { None } else { confidence }],
+            iou: [iou, iou],
+        }]);
+        let ch = self.revert(&mut e, false);
+        self.push(e);
+        Ok(ch)
+    }
+
+    fn apply_propagation(&mut self, p: Propagation) -> Result<Changes, String> {
+        if self.stroke.is_some() {
+            return Err("finish the stroke before propagated labels land".into());
+        }
+        let size = self.data.uv_size;
+        if let Some(bad) = p
+            .frames
+            .iter()
+            .find(|r| r.labels.width != size || r.labels.height != size)
+        {
+            return Err(format!(
+                "propagated labels of frame {} are {}x{}, the project's labels are {size}²",
+                bad.frame, bad.labels.width, bad.labels.height
+            ));
+        }
+        // A material deleted while the run was going: its texels become
+        // unlabelled, as the delete did everywhere else.
+        let mut known = [false; 256];
+        known[0] = true;
+        for m in &self.data.materials {
+            known[m.id as usize] = true;
+        }
+        let mut changes = Vec::new();
+        let mut touched = std::collections::BTreeSet::new();
+        for r in p.frames {
+            let f = r.frame;
+            let mut labels = r.labels;
+            for v in &mut labels.ids {
+                if !known[*v as usize] {
+                    *v = 0;
+                }
+            }
+            // NaN and values out of range cannot be saved.
+            let c = if r.confidence.is_finite() {
+                r.confidence.clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let change = match self.data.labels.get(&f) {
+                Some((_, true)) => continue,
+                Some((old, false)) => {
+                    let n = old
+                        .ids
+                        .iter()
+                        .zip(&labels.ids)
+                        .filter(|(a, b)| a != b)
+                        .count();
+                    if n == 0 {
+                        LabelsChange::Same
+                    } else if n * std::mem::size_of::<(u32, u8, u8)>() < old.ids.len() {
+                        LabelsChange::Diff(
+                            old.ids
+                                .iter()
+                                .zip(&labels.ids)
+                                .enumerate()
+                                .filter(|(_, (a, b))| a != b)
+                                .map(|(i, (&a, &b))| (i as u32, a, b))
+                                .collect(),
+                        )
+                    } else {
+                        LabelsChange::Swap(labels)
+                    }
+                }
+                None => LabelsChange::Created(Some(labels)),
+            };
+            touched.insert(f);
+            changes.push(FrameChange {
+                frame: f,
+                labels: change,
+                keyframe: [false, false],
+                confidence: [self.data.confidence.get(&f).copied(), Some(c)],
+                iou: [self.truth_iou.get(&f).copied(), p.iou.get(&f).copied()],
+            });
+        }
+        if let Some(f) = p.promote
+            && let Some((_, false)) = self.data.labels.get(&f)
+            && !touched.contains(&f)
+        {
+            touched.insert(f);
+            let confidence = self.data.confidence.get(&f).copied();
+            let iou = self.truth_iou.get(&f).copied();
+            changes.push(FrameChange {
+                frame: f,
+                labels: LabelsChange::Same,
+                keyframe: [false, true],
+                confidence: [confidence, None],
+                iou: [iou, p.iou.get(&f).copied().or(iou)],
+            });
+        }
+        // Scores of the keyframes the run measured.
+        for (&f, &v) in &p.iou {
+            if !touched.contains(&f) && self.is_keyframe(f) {
+                let before = self.truth_iou.get(&f).copied();
+                if before != Some(v) {
+                    let confidence = self.data.confidence.get(&f).copied();
+                    changes.push(FrameChange {
+                        frame: f,
+                        labels: LabelsChange::Same,
+                        keyframe: [true, true],
+                        confidence: [confidence, confidence],
+                        iou: [before, Some(v)],
+                    });
+                }
+            }
+        }
+        if changes.is_empty() {
+            return Ok(Changes::default());
+        }
+        let mut e = Edit::Frames(changes);
+        let ch = self.revert(&mut e, false);
+        self.push(e);
+        Ok(ch)
+    }
+
     /// Undoes (`back`) or redoes an edit; returns what to redraw.
-    fn revert(&mut self, e: &Edit, back: bool) -> Changes {
+    fn revert(&mut self, e: &mut Edit, back: bool) -> Changes {
         let mut ch = Changes::default();
         match e {
+            Edit::Frames(changes) => {
+                let side = usize::from(!back);
+                for c in changes {
+                    let f = c.frame;
+                    match &mut c.labels {
+                        LabelsChange::Same => {}
+                        LabelsChange::Created(held) => {
+                            if back {
+                                *held = self.data.labels.remove(&f).map(|(m, _)| m);
+                            } else if let Some(m) = held.take() {
+                                self.data.labels.insert(f, (m, c.keyframe[1]));
+                            }
+                        }
+                        LabelsChange::Swap(other) => {
+                            if let Some((m, _)) = self.data.labels.get_mut(&f) {
+                                std::mem::swap(m, other);
+                            }
+                        }
+                        LabelsChange::Diff(texels) => {
+                            if let Some((m, _)) = self.data.labels.get_mut(&f) {
+                                for &(i, before, after) in texels.iter() {
+                                    if let Some(v) = m.ids.get_mut(i as usize) {
+                                        *v = if back { before } else { after };
+                                    }
+                                }
+                            }
+                        }
+                    }
+                    if let Some((_, key)) = self.data.labels.get_mut(&f) {
+                        *key = c.keyframe[side];
+                    }
+                    set_or_remove(&mut self.data.confidence, f, c.confidence[side]);
+                    set_or_remove(&mut self.truth_iou, f, c.iou[side]);
+                    if f == self.data.view.frame {
+                        ch.all = true;
+                    }
+                }
+            }
             Edit::Labels {
                 frame,
                 edit,
                 created,
+                promoted,
             } => {
+                if let Some(confidence) = promoted {
+                    if let Some((_, key)) = self.data.labels.get_mut(frame) {
+                        *key = !back;
+                    }
+                    let c = if back { *confidence } else { None };
+                    set_or_remove(&mut self.data.confidence, *frame, c);
+                }
                 if back && *created {
                     self.data.labels.remove(frame);
                 } else {
@@ -575,6 +848,17 @@ impl Document {
             }
         }
         ch
+    }
+}
+
+fn set_or_remove(map: &mut BTreeMap<usize, f32>, k: usize, v: Option<f32>) {
+    match v {
+        Some(v) => {
+            map.insert(k, v);
+        }
+        None => {
+            map.remove(&k);
+        }
     }
 }
 
@@ -625,10 +909,177 @@ mod tests {
                 uv_size: 32,
                 materials: Vec::new(),
                 labels: BTreeMap::new(),
+                confidence: BTreeMap::new(),
                 settings: Settings::default(),
                 view: ViewState::default(),
             },
         )
+    }
+
+    /// A map of the test size with `id` on texels `range`.
+    fn filled(id: u8, range: std::ops::Range<usize>) -> LabelMap {
+        let mut m = LabelMap::new(32, 32);
+        for v in &mut m.ids[range] {
+            *v = id;
+        }
+        m
+    }
+
+    /// Material 1, a keyframe at frame 0 and a propagated frame 2.
+    fn propagated_doc() -> Document {
+        let mut d = doc();
+        d.apply(Command::AddMaterial, None).expect("add");
+        d.data.labels.insert(0, (filled(1, 0..100), true));
+        d.data.labels.insert(2, (filled(1, 50..150), false));
+        d.data.confidence.insert(2, 0.5);
+        d
+    }
+
+    fn run(frames: &[(usize, LabelMap, f32)], promote: Option<usize>) -> Command {
+        Command::ApplyPropagation(Propagation {
+            frames: frames
+                .iter()
+                .map(|(f, l, c)| PropagatedFrame {
+                    frame: *f,
+                    labels: l.clone(),
+                    confidence: *c,
+                })
+                .collect(),
+            iou: frames.iter().map(|(f, _, _)| (*f, 0.25)).collect(),
+            promote,
+        })
+    }
+
+    #[test]
+    fn propagation_is_one_step_that_never_touches_keyframes() {
+        let mut d = propagated_doc();
+        let before = d.data.clone();
+        let steps_before = d.undo.len();
+        let new = filled(1, 10..20);
+        d.apply(
+            run(
+                &[
+                    (0, new.clone(), 0.9),
+                    (1, new.clone(), 0.8),
+                    (2, new.clone(), 0.7),
+                ],
+                None,
+            ),
+            None,
+        )
+        .expect("apply");
+        assert_eq!(d.undo.len(), steps_before + 1, "one undo step");
+        assert!(
+            matches!(
+                d.undo.last(),
+                Some(Edit::Frames(c)) if matches!(c[1].labels, LabelsChange::Diff(_))
+            ),
+            "frame 2 changed few texels: held as a diff"
+        );
+        assert_eq!(d.data.labels[&0], before.labels[&0], "keyframe kept");
+        assert_eq!(d.data.labels[&1], (new.clone(), false));
+        assert_eq!(d.data.labels[&2], (new.clone(), false));
+        assert_eq!(
+            d.data.confidence,
+            BTreeMap::from([(1, 0.8), (2, 0.7)]),
+            "keyframes have no confidence"
+        );
+        assert_eq!(d.truth_iou.get(&1), Some(&0.25));
+        d.apply(Command::Undo, None).expect("undo");
+        assert_eq!(d.data, before, "labels, flags and confidences restored");
+        assert!(d.truth_iou.is_empty());
+        d.apply(Command::Redo, None).expect("redo");
+        assert_eq!(d.data.labels[&1], (new.clone(), false));
+        assert_eq!(d.data.labels[&2], (new, false));
+        assert_eq!(d.data.confidence.get(&2), Some(&0.7));
+    }
+
+    #[test]
+    fn propagation_replacing_most_texels_undoes_exactly() {
+        let mut d = propagated_doc();
+        let before = d.data.clone();
+        // Nearly every texel of frame 2 changes: held as a whole map.
+        let new = filled(1, 300..1024);
+        d.apply(run(&[(2, new.clone(), 0.6)], None), None)
+            .expect("apply");
+        assert!(matches!(
+            d.undo.last(),
+            Some(Edit::Frames(c)) if matches!(c[0].labels, LabelsChange::Swap(_))
+        ));
+        assert_eq!(d.data.labels[&2], (new.clone(), false));
+        d.apply(Command::Undo, None).expect("undo");
+        assert_eq!(d.data, before);
+        d.apply(Command::Redo, None).expect("redo");
+        assert_eq!(d.data.labels[&2], (new, false));
+        d.apply(Command::Undo, None).expect("undo again");
+        assert_eq!(d.data, before);
+    }
+
+    #[test]
+    fn propagation_from_a_frame_promotes_it_and_cleans_unknown_ids() {
+        let mut d = propagated_doc();
+        let before = d.data.clone();
+        // Id 7 is no material (deleted while the run went on); NaN is no confidence.
+        let odd = filled(7, 0..10);
+        d.apply(run(&[(3, odd, f32::NAN)], Some(2)), None)
+            .expect("apply");
+        assert_eq!(d.data.labels[&3], (LabelMap::new(32, 32), false));
+        assert_eq!(d.data.confidence.get(&3), Some(&0.0));
+        assert!(d.is_keyframe(2), "the start frame became a keyframe");
+        assert_eq!(
+            d.data.labels[&2].0, before.labels[&2].0,
+            "and kept its labels"
+        );
+        assert_eq!(d.data.confidence.get(&2), None);
+        d.apply(Command::Undo, None).expect("undo");
+        assert_eq!(d.data, before);
+    }
+
+    #[test]
+    fn painting_a_propagated_frame_makes_it_a_keyframe() {
+        let mut d = propagated_doc();
+        d.apply(Command::SetFrame(2), None).expect("frame");
+        d.apply(
+            Command::StrokeBegin(Tool::Brush, Vec2::new(20.0, 20.0)),
+            None,
+        )
+        .expect("begin");
+        d.apply(Command::StrokeEnd, None).expect("end");
+        assert!(d.is_keyframe(2));
+        assert_eq!(d.data.confidence.get(&2), None);
+        d.apply(Command::Undo, None).expect("undo");
+        assert!(!d.is_keyframe(2), "undo gives the flag back");
+        assert_eq!(d.data.confidence.get(&2), Some(&0.5));
+        assert_eq!(d.data.labels[&2].0, filled(1, 50..150));
+        // A stroke that changes nothing leaves the frame as it was.
+        d.apply(Command::SetLocked(1, true), None).expect("lock");
+        d.apply(
+            Command::StrokeBegin(Tool::Eraser, Vec2::new(20.0, 3.0)),
+            None,
+        )
+        .expect("begin");
+        d.apply(Command::StrokeEnd, None).expect("end");
+        assert!(!d.is_keyframe(2));
+    }
+
+    #[test]
+    fn keyframe_flag_toggles_as_one_step() {
+        let mut d = propagated_doc();
+        d.apply(Command::SetKeyframe(0, false), None)
+            .expect("clear");
+        assert!(!d.is_keyframe(0));
+        assert!(d.data.labels.contains_key(&0), "labels stay");
+        d.apply(Command::SetKeyframe(2, true), None).expect("set");
+        assert!(d.is_keyframe(2));
+        assert_eq!(d.data.confidence.get(&2), None);
+        d.apply(Command::Undo, None).expect("undo");
+        assert_eq!(d.data.confidence.get(&2), Some(&0.5));
+        d.apply(Command::Undo, None).expect("undo");
+        assert!(d.is_keyframe(0));
+        let e = d
+            .apply(Command::SetKeyframe(5, true), None)
+            .expect_err("no labels");
+        assert!(e.contains("frame 5"), "{e}");
     }
 
     #[test]

@@ -3,14 +3,17 @@
 //! The app holds a [`Document`] (materials, label maps, settings) with an
 //! undo stack. Panels read the document and push [`Command`]s; `apply_queue`
 //! is the one place that applies them each frame, then redraws only what
-//! changed. Long jobs (building the top layers, autosave) run on named
-//! worker threads. The 3D view uses wgpu when eframe provides it; without
-//! it the app still runs, with the UV canvas only.
+//! changed. Long jobs (building the top layers, propagating labels,
+//! autosave) run on named worker threads. The 3D view uses wgpu when
+//! eframe provides it; without it the app still runs, with the UV canvas
+//! only.
 
 pub mod document;
 pub mod jobs;
 pub mod view3d;
 
+use std::collections::BTreeMap;
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::mpsc::Receiver;
@@ -23,14 +26,15 @@ use egui::{
 use glam::{Vec2, Vec3};
 use image::RgbaImage;
 
+use fvv_core::flow::Preset;
 use fvv_core::labels::LabelMap;
 use fvv_core::paint::{Rect, compose_overlay};
 use fvv_core::project::{self, ProjectData, Settings, Slot, ViewState};
 use fvv_core::raster::pick;
 use fvv_core::scene::Scene;
 
-pub use document::{Command, Document, Tool};
-use jobs::{LayerJob, LayerMsg};
+pub use document::{Command, Document, PropagatedFrame, Propagation, Tool};
+use jobs::{LayerJob, LayerMsg, PropagateJob, PropagateMsg, PropagateOutcome, PropagateRequest};
 use view3d::{MeshCallback, MeshResources, Orbit, Pending, SharedPending};
 
 /// How often unsaved changes are copied to the recovery file.
@@ -84,6 +88,32 @@ impl CanvasView {
     }
 }
 
+/// The propagation presets offered, fastest first.
+const PRESETS: [(Preset, &str); 3] = [
+    (Preset::Fast, "Fast"),
+    (Preset::Medium, "Medium"),
+    (Preset::Accurate, "Accurate"),
+];
+
+/// A propagation run and what it has shown so far.
+struct PropagationRun {
+    job: PropagateJob,
+    /// The keyframes it started from.
+    keyframes: Arc<BTreeMap<usize, LabelMap>>,
+    /// Made a keyframe when the results land ("from this frame on").
+    promote: Option<usize>,
+    preset: Preset,
+    started: Instant,
+    /// The UI frame that first showed its Cancel button.
+    cancel_shown_on: Option<u64>,
+    /// Confidence and IoU of the frames finished so far.
+    live: BTreeMap<usize, (f32, Option<f32>)>,
+    /// The artist pressed Cancel: whatever still comes back is dropped.
+    cancelled: bool,
+    /// Results waiting for a stroke in progress to end.
+    ready: Option<Propagation>,
+}
+
 /// An open project and everything derived from it.
 struct Open {
     doc: Document,
@@ -97,6 +127,9 @@ struct Open {
     positions: Option<(usize, Vec<Vec3>)>,
     empty_guide: RgbaImage,
     empty_labels: LabelMap,
+    propagation: Option<PropagationRun>,
+    /// The frame the last propagation run finished last, and its preview.
+    preview: Option<(usize, egui::TextureHandle)>,
 }
 
 /// The studio application.
@@ -120,6 +153,8 @@ pub struct StudioApp {
     autosave_rx: Option<Receiver<Result<u64, String>>>,
     last_autosave: Instant,
     queue: Vec<Command>,
+    /// Propagation speed against accuracy.
+    preset: Preset,
 }
 
 impl StudioApp {
@@ -160,6 +195,7 @@ impl StudioApp {
             autosave_rx: None,
             last_autosave: Instant::now(),
             queue: Vec::new(),
+            preset: Preset::Medium,
         };
         if let Some(p) = path {
             app.open_path(p);
@@ -189,6 +225,12 @@ impl StudioApp {
         })
     }
 
+    /// A propagation run is going, or its results have not landed yet.
+    #[must_use]
+    pub fn propagating(&self) -> bool {
+        self.open.as_ref().is_some_and(|o| o.propagation.is_some())
+    }
+
     /// The UV canvas transform of the last frame.
     #[must_use]
     pub fn canvas(&self) -> CanvasView {
@@ -211,7 +253,7 @@ impl StudioApp {
         let uv = data.uv_size;
         let frames = scene.frames();
         let frame = data.view.frame.min(frames.saturating_sub(1));
-        let job = LayerJob::start(scene.clone(), uv, dir.join("cache").join("layers"), frame);
+        let job = LayerJob::start(scene.clone(), uv, layer_cache(&dir), frame);
         if let Err(e) = &job {
             self.message = Some(format!("could not start the layer builder: {e}"));
         }
@@ -241,6 +283,8 @@ impl StudioApp {
             positions: None,
             empty_guide: RgbaImage::new(uv, uv),
             empty_labels: LabelMap::new(uv, uv),
+            propagation: None,
+            preview: None,
         });
         if let Ok(mut p) = self.pending3d.lock() {
             *p = Pending::default();
@@ -667,46 +711,347 @@ impl StudioApp {
             return;
         };
         let frames = o.scene.frames();
-        let mut f = o.doc.data.view.frame;
+        let cur = o.doc.data.view.frame;
+        let now = ui.ctx().cumulative_frame_nr();
+        let running = o.propagation.is_some();
+        let mut cmds = Vec::new();
+        let mut start = None;
+        let mut cancel = false;
+        let mut cancel_shown = false;
+        // Fixed rows, so nothing moves under the pointer as frames change.
         ui.horizontal(|ui| {
             ui.label("Frame");
+            let mut f = cur;
             let r = ui.add(
                 egui::Slider::new(&mut f, 0..=frames.saturating_sub(1)).text("of the sequence"),
             );
             if r.changed() {
-                self.queue.push(Command::SetFrame(f));
+                cmds.push(Command::SetFrame(f));
+            }
+            let least = o
+                .doc
+                .data
+                .confidence
+                .iter()
+                .min_by(|a, b| a.1.total_cmp(b.1))
+                .map(|(&f, _)| f);
+            if ui
+                .add_enabled(least.is_some(), egui::Button::new("Least confident frame"))
+                .on_hover_text("Jump to the propagated frame that most needs a look")
+                .clicked()
+                && let Some(f) = least
+            {
+                cmds.push(Command::SetFrame(f));
+            }
+            ui.separator();
+            match o.doc.data.labels.get(&cur) {
+                Some((_, true)) => {
+                    ui.label("Keyframe");
+                    if ui
+                        .button("Clear keyframe")
+                        .on_hover_text("The next propagation may then replace this frame's labels")
+                        .clicked()
+                    {
+                        cmds.push(Command::SetKeyframe(cur, false));
+                    }
+                }
+                Some((_, false)) => {
+                    match o.doc.data.confidence.get(&cur) {
+                        Some(c) => ui.label(format!("Propagated, confidence {c:.3}")),
+                        None => ui.label("Not a keyframe"),
+                    };
+                    if ui
+                        .button("Make keyframe")
+                        .on_hover_text("Keep these labels: propagation never changes a keyframe (painting a frame makes it one too)")
+                        .clicked()
+                    {
+                        cmds.push(Command::SetKeyframe(cur, true));
+                    }
+                }
+                None => {
+                    ui.weak("No labels on this frame");
+                }
             }
         });
-        // Marks: labelled frames (thin) and keyframes (tall).
-        let (rect, _) =
-            ui.allocate_exact_size(UiVec2::new(ui.available_width(), 14.0), Sense::hover());
-        let painter = ui.painter_at(rect);
-        painter.rect_filled(rect, 2.0, Color32::from_gray(40));
-        let x = |fr: usize| rect.left() + rect.width() * (fr as f32 + 0.5) / frames.max(1) as f32;
-        for (&fr, (_, key)) in &o.doc.data.labels {
-            let h = if *key {
-                rect.height()
-            } else {
-                rect.height() * 0.5
-            };
-            let col = if *key {
-                Color32::from_rgb(250, 200, 60)
-            } else {
-                Color32::from_rgb(120, 160, 220)
-            };
-            painter.line_segment(
-                [
-                    Pos2::new(x(fr), rect.bottom() - h),
-                    Pos2::new(x(fr), rect.bottom()),
-                ],
-                UiStroke::new(2.0, col),
-            );
+        ui.horizontal(|ui| {
+            ui.add_enabled_ui(!running, |ui| {
+                egui::ComboBox::from_label("Preset")
+                    .selected_text(preset_name(self.preset))
+                    .show_ui(ui, |ui| {
+                        for (p, name) in PRESETS {
+                            ui.selectable_value(&mut self.preset, p, name);
+                        }
+                    })
+                    .response
+                    .on_hover_text("Fast is for a first look; Accurate follows boundaries best");
+            });
+            if ui
+                .add_enabled(!running, egui::Button::new("Propagate all frames"))
+                .on_hover_text(
+                    "Carry the keyframes' labels to every other frame; keyframes are never changed",
+                )
+                .clicked()
+            {
+                start = Some(None);
+            }
+            if ui
+                .add_enabled(!running, egui::Button::new("Propagate from this frame on"))
+                .on_hover_text("Make this frame a keyframe and redo the frames after it")
+                .clicked()
+            {
+                start = Some(Some(cur));
+            }
+            if let Some(run) = &o.propagation {
+                let done = run.job.done.load(std::sync::atomic::Ordering::Relaxed);
+                ui.add(
+                    egui::ProgressBar::new(done as f32 / run.job.total.max(1) as f32)
+                        .desired_width(160.0)
+                        .text(format!("Propagating {done}/{}", run.job.total)),
+                );
+                if run.cancelled {
+                    ui.add_enabled(false, egui::Button::new("Cancelling…"));
+                } else {
+                    cancel_shown = run.cancel_shown_on.is_none();
+                    if ui
+                        .button("Cancel propagation")
+                        .on_hover_text("Stop; the document stays as it is")
+                        .clicked()
+                    {
+                        cancel = true;
+                    }
+                }
+            }
+        });
+        ui.horizontal(|ui| {
+            let w = ui.available_width() - PREVIEW_SIDE - ui.spacing().item_spacing.x;
+            if let Some(f) = timeline_strip(ui, o, w.max(100.0)) {
+                cmds.push(Command::SetFrame(f));
+            }
+            let (rect, resp) = ui.allocate_exact_size(UiVec2::splat(PREVIEW_SIDE), Sense::click());
+            if let Some((f, tex)) = &o.preview {
+                let painter = ui.painter_at(rect);
+                painter.rect_filled(rect, 2.0, Color32::from_gray(30));
+                let size = tex.size_vec2();
+                let s = (rect.width() / size.x).min(rect.height() / size.y);
+                let img = egui::Rect::from_center_size(rect.center(), size * s);
+                painter.image(
+                    tex.id(),
+                    img,
+                    egui::Rect::from_min_max(Pos2::ZERO, Pos2::new(1.0, 1.0)),
+                    Color32::WHITE,
+                );
+                painter.text(
+                    rect.left_bottom() + UiVec2::new(3.0, -2.0),
+                    egui::Align2::LEFT_BOTTOM,
+                    format!("{f}"),
+                    egui::FontId::proportional(10.0),
+                    Color32::WHITE,
+                );
+                if resp
+                    .on_hover_text(format!(
+                        "Frame {f} as propagation left it; click to go there"
+                    ))
+                    .clicked()
+                {
+                    cmds.push(Command::SetFrame(*f));
+                }
+            }
+        });
+        self.queue.extend(cmds);
+        if let Some(run) = self.open.as_mut().and_then(|o| o.propagation.as_mut()) {
+            if cancel_shown {
+                run.cancel_shown_on = Some(now);
+            }
+            if cancel {
+                run.cancelled = true;
+                run.job.cancel();
+            }
         }
-        painter.circle_filled(
-            Pos2::new(x(o.doc.data.view.frame), rect.center().y),
-            3.0,
-            Color32::WHITE,
-        );
+        if let Some(from) = start {
+            self.start_propagation(from, ui.ctx());
+        }
+    }
+
+    /// Starts a propagation run over every frame (`from` None) or from
+    /// `from` on, which then becomes a keyframe. Explains instead when
+    /// there is nothing to propagate.
+    fn start_propagation(&mut self, from: Option<usize>, ctx: &egui::Context) {
+        let Some(o) = &mut self.open else {
+            return;
+        };
+        if o.propagation.is_some() {
+            return;
+        }
+        let frames = o.scene.frames();
+        let mut keyframes: BTreeMap<usize, LabelMap> = o
+            .doc
+            .data
+            .labels
+            .iter()
+            .filter(|(_, (_, key))| *key)
+            .map(|(&f, (m, _))| (f, m.clone()))
+            .collect();
+        let (range, promote): (Range<usize>, Option<usize>) = match from {
+            None => (0..frames, None),
+            Some(f) => {
+                let Some((m, key)) = o.doc.data.labels.get(&f) else {
+                    self.message = Some(format!(
+                        "Frame {f} has no labels to propagate from: paint it first (it becomes a keyframe), or use Propagate all frames."
+                    ));
+                    return;
+                };
+                keyframes.insert(f, m.clone());
+                (f..frames, (!key).then_some(f))
+            }
+        };
+        if keyframes.is_empty() {
+            self.message = Some(
+                "No keyframe yet: paint the materials on one frame (a painted frame becomes a keyframe), then propagate them to the others."
+                    .into(),
+            );
+            return;
+        }
+        if keyframes.values().all(|m| m.ids.iter().all(|&v| v == 0)) {
+            self.message = Some(
+                "The keyframes have no painted texels yet: paint some materials first.".into(),
+            );
+            return;
+        }
+        if range.clone().all(|f| keyframes.contains_key(&f)) {
+            self.message = Some(
+                "Every frame in range is a keyframe, so there is nothing to propagate. Clear a frame's keyframe flag to let propagation redo it."
+                    .into(),
+            );
+            return;
+        }
+        let keyframes = Arc::new(keyframes);
+        let req = PropagateRequest {
+            scene: o.scene.clone(),
+            uv_size: o.doc.data.uv_size,
+            range,
+            keyframes: keyframes.clone(),
+            preset: self.preset,
+            tops: o.tops.clone(),
+            cache_dir: layer_cache(&o.doc.project_dir),
+            palette: o.doc.palette(),
+            opacity: o.doc.data.settings.overlay_opacity,
+        };
+        match PropagateJob::start(req) {
+            Ok(job) => {
+                o.propagation = Some(PropagationRun {
+                    job,
+                    keyframes,
+                    promote,
+                    preset: self.preset,
+                    started: Instant::now(),
+                    cancel_shown_on: None,
+                    live: BTreeMap::new(),
+                    cancelled: false,
+                    ready: None,
+                });
+                ctx.request_repaint();
+            }
+            Err(e) => self.message = Some(format!("Could not start propagation: {e}")),
+        }
+    }
+
+    /// Takes what the propagation job reported. Runs after the panels, so
+    /// a Cancel clicked this frame wins over results that arrived
+    /// meanwhile; and not before the frame after the one that first showed
+    /// Cancel, so the artist can always stop a run before it lands.
+    fn poll_propagation(&mut self, ctx: &egui::Context) {
+        let Some(o) = &mut self.open else {
+            return;
+        };
+        let Some(run) = &mut o.propagation else {
+            return;
+        };
+        if run
+            .cancel_shown_on
+            .is_none_or(|f| f >= ctx.cumulative_frame_nr())
+            && !run.cancelled
+        {
+            ctx.request_repaint();
+            return;
+        }
+        let mut finished = false;
+        for msg in run.job.poll() {
+            match msg {
+                PropagateMsg::Frame(m) => {
+                    run.live.insert(m.frame, (m.confidence, m.iou));
+                    let size = [m.preview.width() as usize, m.preview.height() as usize];
+                    let img = egui::ColorImage::from_rgba_unmultiplied(size, m.preview.as_raw());
+                    match &mut o.preview {
+                        Some((f, t)) => {
+                            *f = m.frame;
+                            t.set(img, egui::TextureOptions::LINEAR);
+                        }
+                        None => {
+                            let t = ctx.load_texture(
+                                "propagation-preview",
+                                img,
+                                egui::TextureOptions::LINEAR,
+                            );
+                            o.preview = Some((m.frame, t));
+                        }
+                    }
+                }
+                PropagateMsg::Finished(outcome) => {
+                    finished = true;
+                    match outcome {
+                        _ if run.cancelled => {
+                            self.message =
+                                Some("Propagation cancelled; the document is unchanged.".into());
+                        }
+                        PropagateOutcome::Cancelled => {
+                            self.message =
+                                Some("Propagation cancelled; the document is unchanged.".into());
+                        }
+                        PropagateOutcome::Failed(e) => {
+                            self.message =
+                                Some(format!("Propagation failed, nothing was changed: {e}"));
+                        }
+                        PropagateOutcome::Done(results) => {
+                            let start = run.job.range.start;
+                            run.ready = Some(Propagation {
+                                frames: results
+                                    .into_iter()
+                                    .enumerate()
+                                    .map(|(i, r)| (start + i, r))
+                                    .filter(|(f, _)| !run.keyframes.contains_key(f))
+                                    .map(|(frame, r)| PropagatedFrame {
+                                        frame,
+                                        labels: r.labels,
+                                        confidence: r.confidence,
+                                    })
+                                    .collect(),
+                                iou: run
+                                    .live
+                                    .iter()
+                                    .filter_map(|(&f, &(_, iou))| Some((f, iou?)))
+                                    .collect(),
+                                promote: run.promote,
+                            });
+                        }
+                    }
+                }
+            }
+        }
+        if let Some(p) = run.ready.take() {
+            if o.doc.stroking() {
+                // Land after the stroke: it holds undo records of its frame.
+                run.ready = Some(p);
+                ctx.request_repaint_after(Duration::from_millis(50));
+                return;
+            }
+            self.message = Some(landing_summary(&o.doc, run, &p));
+            self.queue.push(Command::ApplyPropagation(p));
+            o.propagation = None;
+        } else if finished {
+            o.propagation = None;
+        } else {
+            ctx.request_repaint_after(Duration::from_millis(50));
+        }
     }
 
     fn uv_canvas(&mut self, ui: &mut egui::Ui, rect: egui::Rect) {
@@ -1068,6 +1413,318 @@ fn describe_age(unix_ms: u64) -> String {
     }
 }
 
+/// Side of the live preview beside the timeline, points.
+const PREVIEW_SIDE: f32 = STRIP_H + 4.0 + PLOT_H;
+/// Height of the timeline's per-frame strip, points.
+const STRIP_H: f32 = 16.0;
+/// Height of the confidence plot under it, points.
+const PLOT_H: f32 = 56.0;
+const KEY_COLOUR: Color32 = Color32::from_rgb(250, 200, 60);
+/// Labelled frames that no propagation scored (a cleared keyframe).
+const UNSCORED_COLOUR: Color32 = Color32::from_rgb(120, 160, 220);
+const CONFIDENCE_LINE: Color32 = Color32::from_rgb(140, 190, 255);
+const IOU_LINE: Color32 = Color32::from_rgb(110, 220, 130);
+
+fn preset_name(p: Preset) -> &'static str {
+    PRESETS
+        .iter()
+        .find(|(q, _)| *q == p)
+        .map_or("Medium", |(_, n)| n)
+}
+
+/// A propagated frame's confidence as a colour, on a log scale of the
+/// doubt left (1 − confidence): green up to 0.005, amber about 0.02, red
+/// from 0.1. Confidence is a mean over every chart texel and most texels
+/// are sure, so the frames that need a look differ in the second or
+/// third decimal.
+fn confidence_colour(c: f32) -> Color32 {
+    const RED: [f32; 3] = [215.0, 60.0, 50.0];
+    const AMBER: [f32; 3] = [235.0, 175.0, 50.0];
+    const GREEN: [f32; 3] = [70.0, 185.0, 90.0];
+    let c = if c.is_finite() { c } else { 0.0 };
+    let doubt = (1.0 - c).clamp(1e-6, 1.0).log10();
+    let (worst, best) = (0.1f32.log10(), 0.005f32.log10());
+    let t = ((doubt - worst) / (best - worst)).clamp(0.0, 1.0);
+    let (a, b, u) = if t < 0.5 {
+        (RED, AMBER, t * 2.0)
+    } else {
+        (AMBER, GREEN, t * 2.0 - 1.0)
+    };
+    let m = |i: usize| (a[i] + (b[i] - a[i]) * u).round() as u8;
+    Color32::from_rgb(m(0), m(1), m(2))
+}
+
+/// The lower end of the plot's y axis: 1 minus a round span a little
+/// wider than the lowest value's distance from 1.
+fn plot_floor(lowest: f32) -> f32 {
+    let need = (1.0 - lowest).max(0.0) * 1.25;
+    let span = [0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0]
+        .into_iter()
+        .find(|&s| s >= need)
+        .unwrap_or(1.0);
+    1.0 - span
+}
+
+/// What the timeline shows of one frame.
+struct FrameInfo {
+    labelled: bool,
+    key: bool,
+    /// 1 on keyframes.
+    confidence: Option<f32>,
+    iou: Option<f32>,
+    /// From the run in progress, not landed yet.
+    pending: bool,
+}
+
+fn frame_info(o: &Open, f: usize) -> FrameInfo {
+    let key = o.doc.is_keyframe(f);
+    let labelled = o.doc.data.labels.contains_key(&f);
+    let live = o
+        .propagation
+        .as_ref()
+        .and_then(|r| r.live.get(&f))
+        .filter(|_| !key);
+    match live {
+        Some(&(c, iou)) => FrameInfo {
+            labelled,
+            key,
+            confidence: Some(c),
+            iou,
+            pending: true,
+        },
+        None => FrameInfo {
+            labelled,
+            key,
+            confidence: if key {
+                Some(1.0)
+            } else {
+                o.doc.data.confidence.get(&f).copied()
+            },
+            iou: o.doc.truth_iou.get(&f).copied(),
+            pending: false,
+        },
+    }
+}
+
+/// The timeline: a cell per frame (keyframes tall and gold, propagated
+/// frames coloured by confidence, unlabelled frames empty) over a plot of
+/// confidence and, where the scene has ground truth, IoU. Clicking or
+/// dragging picks a frame, which is returned.
+fn timeline_strip(ui: &mut egui::Ui, o: &Open, width: f32) -> Option<usize> {
+    let frames = o.scene.frames().max(1);
+    let cur = o.doc.data.view.frame;
+    let (rect, resp) = ui.allocate_exact_size(
+        UiVec2::new(width, STRIP_H + 4.0 + PLOT_H),
+        Sense::click_and_drag(),
+    );
+    resp.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Group, true, "Timeline"));
+    let painter = ui.painter_at(rect);
+    let strip = egui::Rect::from_min_size(rect.min, UiVec2::new(rect.width(), STRIP_H));
+    let plot = egui::Rect::from_min_max(Pos2::new(rect.left(), strip.bottom() + 4.0), rect.max);
+    let x = |f: usize| rect.left() + rect.width() * f as f32 / frames as f32;
+    let centre = |f: usize| rect.left() + rect.width() * (f as f32 + 0.5) / frames as f32;
+    let frame_at = |px: f32| {
+        (((px - rect.left()) / rect.width().max(1.0) * frames as f32).floor() as i64)
+            .clamp(0, frames as i64 - 1) as usize
+    };
+    let infos: Vec<FrameInfo> = (0..frames).map(|f| frame_info(o, f)).collect();
+
+    painter.rect_filled(strip, 2.0, Color32::from_gray(40));
+    let gap = if rect.width() / frames as f32 > 4.0 {
+        0.5
+    } else {
+        0.0
+    };
+    for (f, info) in infos.iter().enumerate() {
+        let colour = if info.key {
+            KEY_COLOUR
+        } else if let Some(c) = info.confidence {
+            let c = confidence_colour(c);
+            if info.pending {
+                c.gamma_multiply(0.55)
+            } else {
+                c
+            }
+        } else if info.labelled {
+            UNSCORED_COLOUR
+        } else {
+            continue;
+        };
+        let top = if info.key {
+            strip.top()
+        } else {
+            strip.top() + 4.0
+        };
+        let cell = egui::Rect::from_min_max(
+            Pos2::new(x(f) + gap, top),
+            Pos2::new(x(f + 1) - gap, strip.bottom()),
+        );
+        painter.rect_filled(cell, 0.0, colour);
+    }
+    let cur_cell = egui::Rect::from_min_max(
+        Pos2::new(x(cur), strip.top()),
+        Pos2::new(x(cur + 1), strip.bottom()),
+    );
+    painter.rect_stroke(
+        cur_cell,
+        1.0,
+        UiStroke::new(1.5, Color32::WHITE),
+        egui::StrokeKind::Outside,
+    );
+
+    // The plot, scaled to the values shown.
+    painter.rect_filled(plot, 2.0, Color32::from_gray(30));
+    let lowest = infos
+        .iter()
+        .flat_map(|i| [i.confidence, i.iou])
+        .flatten()
+        .fold(1.0f32, f32::min);
+    let lo = plot_floor(lowest);
+    let y = |v: f32| plot.bottom() - 4.0 - (v - lo) / (1.0 - lo) * (plot.height() - 8.0);
+    let small = egui::FontId::proportional(10.0);
+    let digits = if 1.0 - lo < 0.1 { 2 } else { 1 };
+    for v in [1.0, lo] {
+        let label = format!("{v:.digits$}");
+        painter.line_segment(
+            [Pos2::new(plot.left(), y(v)), Pos2::new(plot.right(), y(v))],
+            UiStroke::new(1.0, Color32::from_gray(55)),
+        );
+        painter.text(
+            Pos2::new(plot.left() + 2.0, y(v)),
+            egui::Align2::LEFT_CENTER,
+            label,
+            small.clone(),
+            Color32::from_gray(140),
+        );
+    }
+    let mut any_iou = false;
+    for (values, colour) in [
+        (
+            infos.iter().map(|i| i.confidence).collect::<Vec<_>>(),
+            CONFIDENCE_LINE,
+        ),
+        (infos.iter().map(|i| i.iou).collect(), IOU_LINE),
+    ] {
+        any_iou |= colour == IOU_LINE && values.iter().any(Option::is_some);
+        for (f, v) in values.iter().enumerate() {
+            let Some(v) = *v else { continue };
+            let p = Pos2::new(centre(f), y(v.clamp(lo, 1.0)));
+            if let Some(Some(n)) = values.get(f + 1) {
+                painter.line_segment(
+                    [p, Pos2::new(centre(f + 1), y(n.clamp(lo, 1.0)))],
+                    UiStroke::new(1.5, colour),
+                );
+            }
+            painter.circle_filled(p, 1.8, colour);
+        }
+    }
+    // The legend sits in the plot's lower right corner on its own
+    // backing, as the lines crowd the top when propagation is sure.
+    let mut lx = plot.right() - 4.0;
+    let legend: &[(&str, Color32)] = if any_iou {
+        &[
+            ("IoU vs ground truth", IOU_LINE),
+            ("confidence", CONFIDENCE_LINE),
+        ]
+    } else {
+        &[("confidence", CONFIDENCE_LINE)]
+    };
+    for (text, colour) in legend {
+        let galley = painter.layout_no_wrap((*text).to_string(), small.clone(), *colour);
+        let r = egui::Rect::from_min_size(
+            Pos2::new(lx - galley.size().x, plot.bottom() - 3.0 - galley.size().y),
+            galley.size(),
+        );
+        painter.rect_filled(r.expand(2.0), 2.0, Color32::from_black_alpha(170));
+        painter.galley(r.min, galley, *colour);
+        lx = r.left() - 10.0;
+    }
+    painter.line_segment(
+        [
+            Pos2::new(centre(cur), plot.top()),
+            Pos2::new(centre(cur), plot.bottom()),
+        ],
+        UiStroke::new(1.0, Color32::from_white_alpha(120)),
+    );
+
+    let picked = if resp.clicked() || resp.dragged() {
+        resp.interact_pointer_pos().map(|p| frame_at(p.x))
+    } else {
+        None
+    };
+    if let Some(p) = resp.hover_pos() {
+        let f = frame_at(p.x);
+        let i = &infos[f];
+        let mut text = format!("Frame {f}");
+        if i.key {
+            text.push_str(" · keyframe");
+        } else if let Some(c) = i.confidence {
+            text.push_str(&format!(" · confidence {c:.3}"));
+        } else if i.labelled {
+            text.push_str(" · labelled, not propagated");
+        } else {
+            text.push_str(" · no labels");
+        }
+        if let Some(v) = i.iou {
+            text.push_str(&format!(" · IoU {v:.3}"));
+        }
+        if i.pending {
+            text.push_str(" (propagating)");
+        }
+        resp.on_hover_text_at_pointer(text);
+    }
+    picked
+}
+
+/// The message shown when a run's results land.
+fn landing_summary(doc: &Document, run: &PropagationRun, p: &Propagation) -> String {
+    let landing: Vec<&PropagatedFrame> = p
+        .frames
+        .iter()
+        .filter(|r| !doc.is_keyframe(r.frame))
+        .collect();
+    let n = landing.len();
+    let mut s = format!(
+        "Propagated {n} frame{} in {:.1} s ({})",
+        if n == 1 { "" } else { "s" },
+        run.started.elapsed().as_secs_f32(),
+        preset_name(run.preset)
+    );
+    if let Some(worst) = landing
+        .iter()
+        .min_by(|a, b| a.confidence.total_cmp(&b.confidence))
+    {
+        s.push_str(&format!(
+            "; lowest confidence {:.3} at frame {}",
+            worst.confidence, worst.frame
+        ));
+    }
+    if let Some(f) = p.promote {
+        s.push_str(&format!("; frame {f} is now a keyframe"));
+    }
+    let kept = p.frames.len() - n;
+    if kept > 0 {
+        s.push_str(&format!(
+            "; {kept} frame{} painted meanwhile kept as painted",
+            if kept == 1 { "" } else { "s" }
+        ));
+    }
+    let stale = run
+        .keyframes
+        .iter()
+        .any(|(f, m)| doc.data.labels.get(f).is_none_or(|(l, _)| l != m));
+    if stale {
+        s.push_str(". Keyframes were edited while it ran: propagate again to carry those edits");
+    }
+    s.push_str(". Undo reverts it.");
+    s
+}
+
+/// The layer job's cache folder of a project.
+fn layer_cache(project_dir: &Path) -> PathBuf {
+    project_dir.join("cache").join("layers")
+}
+
 /// Resolves what `fvv studio <path>` opens: the project folder, its data and its scene.
 fn open_project(path: &Path) -> Result<(PathBuf, ProjectData, Arc<Scene>), String> {
     if path.join("project.json").exists()
@@ -1094,6 +1751,7 @@ fn open_project(path: &Path) -> Result<(PathBuf, ProjectData, Arc<Scene>), Strin
         uv_size: DEFAULT_UV_SIZE,
         materials: Vec::new(),
         labels: Default::default(),
+        confidence: Default::default(),
         settings: Settings::default(),
         view: ViewState::default(),
     };
@@ -1155,6 +1813,7 @@ impl eframe::App for StudioApp {
                 self.view_3d(ui, r);
             }
         });
+        self.poll_propagation(&ctx);
         self.apply_queue();
         self.refresh_overlay(&ctx);
         self.dialogs(&ctx);
@@ -1175,4 +1834,33 @@ pub fn run(path: Option<PathBuf>) -> anyhow::Result<()> {
         Box::new(move |cc| Ok(Box::new(StudioApp::new(cc, path.as_deref())))),
     )
     .map_err(|e| anyhow::anyhow!("the studio window could not start: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plot_floor_leaves_room_below_the_lowest_value() {
+        assert!((plot_floor(1.0) - 0.99).abs() < 1e-6);
+        assert!((plot_floor(0.984) - 0.98).abs() < 1e-6);
+        assert!((plot_floor(0.93) - 0.9).abs() < 1e-6);
+        assert_eq!(plot_floor(0.3), 0.0);
+        for v in [0.0, 0.2, 0.5, 0.91, 0.999] {
+            assert!(plot_floor(v) <= v, "{v}");
+        }
+    }
+
+    #[test]
+    fn confidence_colours_run_from_red_to_green() {
+        let c = |v: f32| confidence_colour(v).to_array();
+        let (sure, unsure, wrong) = (c(0.999), c(0.98), c(0.8));
+        assert!(sure[1] > sure[0], "sure is green: {sure:?}");
+        assert!(wrong[0] > 2 * wrong[1], "wrong is red: {wrong:?}");
+        assert!(
+            unsure[0] > sure[0] && unsure[1] > wrong[1],
+            "amber between: {unsure:?}"
+        );
+        assert_eq!(c(f32::NAN), c(0.0), "no value is no confidence");
+    }
 }
