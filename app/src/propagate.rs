@@ -15,7 +15,7 @@ use fvv_core::camera::Camera;
 use fvv_core::flow::{flow_with_confidence, gray_from_rgba};
 use fvv_core::labels::{LabelMap, read_label_png, write_label_png};
 use fvv_core::layers::{LayerParams, UvAtlas, build_layers, seam_pairs};
-use fvv_core::metrics::label_scores;
+use fvv_core::metrics::{LabelScores, label_scores};
 use fvv_core::propagate::{PropagateParams, hard_warp, propagate};
 use fvv_core::raster::NO_TRI;
 use fvv_core::scene::Scene;
@@ -75,16 +75,28 @@ pub(crate) fn charts(scene: &Scene, size: u32) -> Result<Charts, String> {
     })
 }
 
-/// Scores of one method over the frames.
-fn summary(per_frame: &[(usize, f64, f64)]) -> serde_json::Value {
-    let last = per_frame.last().copied().unwrap_or((0, 0.0, 0.0));
+/// Scores of one method over the frames: per frame, and at the last frame
+/// also per material (IoU by material id).
+fn summary(per_frame: &[(usize, LabelScores)]) -> serde_json::Value {
+    let n = per_frame.len().max(1) as f64;
+    let last = per_frame.last().map(|(f, s)| {
+        let materials: serde_json::Map<String, serde_json::Value> = s
+            .per_material
+            .iter()
+            .map(|(id, iou)| (id.to_string(), json!(iou)))
+            .collect();
+        json!({"frame": f, "miou": s.miou, "boundary_f": s.boundary_f, "per_material": materials})
+    });
     json!({
-        "last_frame": {"frame": last.0, "miou": last.1, "boundary_f": last.2},
+        "last_frame": last,
         "mean": {
-            "miou": per_frame.iter().map(|p| p.1).sum::<f64>() / per_frame.len().max(1) as f64,
-            "boundary_f": per_frame.iter().map(|p| p.2).sum::<f64>() / per_frame.len().max(1) as f64,
+            "miou": per_frame.iter().map(|p| p.1.miou).sum::<f64>() / n,
+            "boundary_f": per_frame.iter().map(|p| p.1.boundary_f).sum::<f64>() / n,
         },
-        "per_frame": per_frame.iter().map(|(f, m, b)| json!({"frame": f, "miou": m, "boundary_f": b})).collect::<Vec<_>>(),
+        "per_frame": per_frame
+            .iter()
+            .map(|(f, s)| json!({"frame": f, "miou": s.miou, "boundary_f": s.boundary_f}))
+            .collect::<Vec<_>>(),
     })
 }
 
@@ -195,11 +207,11 @@ pub fn run(a: &PropagateArgs) -> Result<serde_json::Value> {
             }
             prev_top = Some(cur);
             let s = label_scores(&r.labels, &truth, 2)?;
-            ours.push((f, s.miou, s.boundary_f));
+            ours.push((f, s));
             let s = label_scores(&first, &truth, 2)?;
-            copy.push((f, s.miou, s.boundary_f));
+            copy.push((f, s));
             let s = label_scores(&hard, &truth, 2)?;
-            warp.push((f, s.miou, s.boundary_f));
+            warp.push((f, s));
             pb.inc(1);
         }
         pb.finish_and_clear();
@@ -278,6 +290,34 @@ pub fn bench(frames: usize, uv_size: u32, out: &std::path::Path) -> Result<serde
             get("hard_warp", "boundary_f"),
         ));
         points.push((ms, get("ours", "miou")));
+    }
+    // IoU per material at the last frame, ours beside the copy baseline.
+    if let Some(first) = rows.first() {
+        let ids: Vec<String> = first["ours"]["last_frame"]["per_material"]
+            .as_object()
+            .map(|m| m.keys().cloned().collect())
+            .unwrap_or_default();
+        table.push_str(&format!(
+            "\nLast-frame IoU per material id:\n\n| preset | method | {} |\n|---|---|{}\n",
+            ids.join(" | "),
+            "---|".repeat(ids.len())
+        ));
+        for r in &rows {
+            for method in ["ours", "copy"] {
+                let cells: Vec<String> = ids
+                    .iter()
+                    .map(|id| {
+                        let v = r[method]["last_frame"]["per_material"][id].as_f64();
+                        v.map_or("–".into(), |v| format!("{v:.4}"))
+                    })
+                    .collect();
+                table.push_str(&format!(
+                    "| {} | {method} | {} |\n",
+                    r["preset"].as_str().unwrap_or("?"),
+                    cells.join(" | ")
+                ));
+            }
+        }
     }
     std::fs::write(out.join("table.md"), &table)?;
     plot(&points).save(out.join("plot.png"))?;

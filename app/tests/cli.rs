@@ -179,3 +179,86 @@ fn bad_input_gives_clear_errors() {
         "{err}"
     );
 }
+
+#[test]
+fn propagate_writes_every_frame_and_scores_the_contract_fields() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let scene = tmp.path().join("s");
+    sample(&scene, &["--proxy"]);
+    let out = tmp.path().join("labels");
+    let key = scene.join("labels_uv/frame_0000.png");
+    let (ok, stdout, err) = fvv(&[
+        "propagate",
+        scene.to_str().expect("utf8"),
+        "--keyframe",
+        &format!("0={}", key.display()),
+        "--out",
+        out.to_str().expect("utf8"),
+        "--preset",
+        "fast",
+        "--score",
+    ]);
+    assert!(ok, "propagate failed: {err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("stdout is one JSON object");
+    let truth_ids: std::collections::BTreeSet<u8> = fvv_core::labels::read_label_png(&key)
+        .expect("key")
+        .ids
+        .into_iter()
+        .collect();
+    for f in 0..3 {
+        let m = fvv_core::labels::read_label_png(&out.join(format!("frame_{f:04}.png")))
+            .expect("a label map per frame");
+        assert_eq!((m.width, m.height), (256, 256), "keyframe size");
+        assert!(
+            m.ids.iter().all(|l| truth_ids.contains(l)),
+            "no invented label"
+        );
+    }
+    for method in ["ours", "copy", "hard_warp"] {
+        let last = &v[method]["last_frame"];
+        let miou = last["miou"].as_f64().expect("miou");
+        let bf = last["boundary_f"].as_f64().expect("boundary_f");
+        assert!(
+            (0.0..=1.0).contains(&miou) && (0.0..=1.0).contains(&bf),
+            "{method}"
+        );
+        assert_eq!(v[method]["per_frame"].as_array().map(Vec::len), Some(3));
+        assert!(
+            last["per_material"]
+                .as_object()
+                .is_some_and(|m| m.len() == 5)
+        );
+    }
+    // Three frames of drift barely move the labels: ours stays close to the truth.
+    assert!(
+        v["ours"]["last_frame"]["miou"].as_f64() > Some(0.97),
+        "{}",
+        v["ours"]
+    );
+    assert!(v["ms_per_frame"].as_f64().is_some_and(|m| m > 0.0));
+    assert_eq!(v["confidence"].as_array().map(Vec::len), Some(3));
+
+    // No ground truth to score against: a clear error.
+    let plain = tmp.path().join("plain");
+    sample(&plain, &[]);
+    std::fs::remove_dir_all(plain.join("labels_uv")).expect("rm");
+    let json = std::fs::read_to_string(plain.join("scene.json")).expect("read");
+    let v: serde_json::Value = serde_json::from_str(&json).expect("json");
+    let mut o = v.as_object().cloned().expect("object");
+    o.remove("labels_uv");
+    std::fs::write(
+        plain.join("scene.json"),
+        serde_json::to_string(&o).expect("json"),
+    )
+    .expect("write");
+    let (ok, _, err) = fvv(&[
+        "propagate",
+        plain.to_str().expect("utf8"),
+        "--keyframe",
+        &format!("0={}", key.display()),
+        "--out",
+        out.to_str().expect("utf8"),
+        "--score",
+    ]);
+    assert!(!ok && err.contains("labels_uv"), "{err}");
+}

@@ -2143,11 +2143,16 @@ fn fixed_point_step(lv: &Level, i0: &[f32], i1: &[f32], params: &FlowParams, wor
                     let b1 = su - wb * az * ax - wg * (xx * xz * dn1 + xy * yz * dn2);
                     let b2 = sv - wb * az * ay - wg * (xy * xz * dn1 + yy * yz * dn2);
                     // A fixed texel keeps a zero increment (unit diagonal, no
-                    // coupling); its edge weights are already 0.
-                    let keep = if valid[x] { 1.0 } else { 0.0 };
-                    o0[x] = if valid[x] { 1.0 / a11 } else { 1.0 };
+                    // coupling); its edge weights are already 0. So does a
+                    // valid texel with no valid neighbour: without the
+                    // smoothness term its data term alone, which on flat
+                    // texture is rounding noise, would move it anywhere;
+                    // it keeps the densified flow.
+                    let free = valid[x] && ks > 0.0;
+                    let keep = if free { 1.0 } else { 0.0 };
+                    o0[x] = if free { 1.0 / a11 } else { 1.0 };
                     o1[x] = keep * a12;
-                    o2[x] = if valid[x] { 1.0 / a22 } else { 1.0 };
+                    o2[x] = if free { 1.0 / a22 } else { 1.0 };
                     o3[x] = keep * b1;
                     o4[x] = keep * b2;
                     (o5[x], o6[x], o7[x], o8[x]) = (keep * kl, keep * kr, keep * ku, keep * kd);

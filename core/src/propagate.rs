@@ -112,7 +112,10 @@ impl PropagateParams {
     #[must_use]
     pub fn preset(p: Preset) -> Self {
         let base = Self {
-            flow: FlowParams::preset(Preset::Fast),
+            flow: FlowParams {
+                coarsest_scale: Some(3),
+                ..FlowParams::preset(Preset::Fast)
+            },
             floor: 0.01,
             motion_levels: 1,
             motion_window: 3,
@@ -129,7 +132,10 @@ impl PropagateParams {
         };
         match p {
             Preset::UltraFast | Preset::Fast => Self {
-                flow: FlowParams::preset(Preset::UltraFast),
+                flow: FlowParams {
+                    coarsest_scale: Some(3),
+                    ..FlowParams::preset(Preset::UltraFast)
+                },
                 anchor_every: 8,
                 expansion: ExpansionParams {
                     max_cycles: 1,
@@ -145,7 +151,10 @@ impl PropagateParams {
                 ..base
             },
             Preset::Accurate => Self {
-                flow: FlowParams::preset(Preset::Medium),
+                flow: FlowParams {
+                    coarsest_scale: Some(3),
+                    ..FlowParams::preset(Preset::Medium)
+                },
                 motion_levels: 0,
                 anchor_every: 2,
                 band_dilate: 2,

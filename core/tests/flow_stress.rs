@@ -110,13 +110,6 @@ fn usable(g: &Gray, valid: &[bool]) -> Vec<bool> {
         .collect()
 }
 
-/// Whether texel `i` of a `w`×`h` mask has a set 4-neighbour. A set texel
-/// without one is "isolated" (see `isolated_texels_on_flat_images_stay_put`).
-fn has_neighbour(m: &[bool], w: usize, h: usize, i: usize) -> bool {
-    let (x, y) = (i % w, i / w);
-    (x > 0 && m[i - 1]) || (x + 1 < w && m[i + 1]) || (y > 0 && m[i - w]) || (y + 1 < h && m[i + w])
-}
-
 /// `dis_flow`'s documented confidence: 1 where `a` has data and the flow
 /// lands inside the image on a texel (nearest) where `b` has data, else 0.
 fn landing(f: &Flow, a_ok: &[bool], b_ok: &[bool]) -> Vec<f32> {
@@ -134,8 +127,7 @@ fn landing(f: &Flow, a_ok: &[bool], b_ok: &[bool]) -> Vec<f32> {
 
 /// Checks the shape and values of one result (`case` names it): finite
 /// flow, confidence in [0, 1] and 0 where `a` has no data. With `flat_pair`
-/// the flow must stay at its zero start wherever a texel of `a` with data
-/// has a neighbour with data.
+/// the flow must stay at its zero start everywhere.
 fn check(case: &str, f: &Flow, a: &Gray, a_ok: &[bool], flat_pair: bool) {
     let (w, h) = (a.width as usize, a.height as usize);
     let n = w * h;
@@ -143,21 +135,17 @@ fn check(case: &str, f: &Flow, a: &Gray, a_ok: &[bool], flat_pair: bool) {
     assert_eq!(f.uv.len(), n, "{case}: uv length");
     assert_eq!(f.confidence.len(), n, "{case}: confidence length");
     // A displacement longer than the image diagonal cannot be a match.
-    // Isolated texels are exempt here and below: they are the known defect
-    // that `isolated_texels_on_flat_images_stay_put` pins down.
     let diag = ((w * w + h * h) as f32).sqrt();
     for (i, d) in f.uv.iter().enumerate() {
         assert!(
             d[0].is_finite() && d[1].is_finite(),
             "{case}: texel {i} flow {d:?}"
         );
-        if !a_ok[i] || has_neighbour(a_ok, w, h, i) {
-            assert!(
-                d[0].hypot(d[1]) <= diag + 1.0,
-                "{case}: texel {i} flow {d:?} longer than the image diagonal {diag}"
-            );
-        }
-        if flat_pair && (!a_ok[i] || has_neighbour(a_ok, w, h, i)) {
+        assert!(
+            d[0].hypot(d[1]) <= diag + 1.0,
+            "{case}: texel {i} flow {d:?} longer than the image diagonal {diag}"
+        );
+        if flat_pair {
             // Nothing to lock onto: the flow must stay at its zero start.
             assert!(
                 d[0].abs() < 0.01 && d[1].abs() < 0.01,
@@ -418,14 +406,12 @@ fn warp_by_non_finite_flow_stays_finite() {
     }
 }
 
-/// Known defect of `flow.rs` (reported with issue 4, not fixed here): a
-/// valid texel of `a` whose four neighbours are all invalid gets no
-/// smoothness term in the variational refinement, so its increment comes
-/// from the data term alone; on a flat image the locally normalised images
-/// differ only by rounding, the 2×2 system is near singular and such texels
-/// move by up to about two texels. Run with `--ignored` to check a fix.
+/// A valid texel of `a` whose four neighbours are all invalid gets no
+/// smoothness term in the variational refinement; on a flat image its data
+/// term is rounding noise, so the refinement must leave it at the
+/// densified flow instead of moving it (it once moved such texels by up to
+/// five texels).
 #[test]
-#[ignore = "known defect: isolated valid texels drift in the variational refinement"]
 fn isolated_texels_on_flat_images_stay_put() {
     let (w, h) = (40u32, 40u32);
     let n = (w * h) as usize;
