@@ -17,7 +17,7 @@ use fvv_core::labels::{LabelMap, read_label_png, write_label_png};
 use fvv_core::layers::{LayerParams, UvAtlas, build_layers, seam_pairs};
 use fvv_core::metrics::{LabelScores, label_scores};
 use fvv_core::propagate::{PropagateParams, hard_warp, propagate};
-use fvv_core::raster::NO_TRI;
+use fvv_core::raster::{NO_TRI, rasterize_uv};
 use fvv_core::scene::Scene;
 
 use crate::cli::{PropagateArgs, load_capture, progress_bar};
@@ -44,34 +44,102 @@ pub fn top_layer(
         .ok_or_else(|| "empty layer stack".to_string())
 }
 
-/// What [`propagate`] needs of a scene's UV layout at one size (the
-/// studio's propagation job builds it with this).
+/// What [`propagate`] needs of a scene's UV layout on a label grid of
+/// `width` × `height` texels (the studio's propagation job builds it with
+/// this too).
 pub(crate) struct Charts {
     /// The capture cameras, in capture order.
     pub cams: Vec<Camera>,
-    /// The atlas the top layers are built on.
+    /// The atlas the top layers are built on: square, the grid's larger
+    /// side.
     pub atlas: UvAtlas,
-    /// Texels inside a UV chart.
+    /// Label grid width.
+    pub width: u32,
+    /// Label grid height.
+    pub height: u32,
+    /// Texels of the label grid inside a UV chart.
     pub covered: Vec<bool>,
-    /// Texel pairs that are neighbours across UV seams.
+    /// Texel pairs of the label grid that are neighbours across UV seams.
     pub seams: Vec<(u32, u32)>,
 }
 
-/// The UV layout of `scene` at `size`² texels.
-pub(crate) fn charts(scene: &Scene, size: u32) -> Result<Charts, String> {
+impl Charts {
+    /// Frame f's top layer on the label grid: built on the atlas, then,
+    /// when the grid is not square, resampled to it ([`resample_layer`]).
+    pub fn top(&self, scene: &Scene, f: usize) -> Result<RgbaImage, String> {
+        let top = top_layer(scene, &self.atlas, &self.cams, f)?;
+        Ok(if top.dimensions() == (self.width, self.height) {
+            top
+        } else {
+            resample_layer(&top, self.width, self.height)
+        })
+    }
+}
+
+/// The UV layout of `scene` on a `width` × `height` label grid.
+pub(crate) fn charts(scene: &Scene, width: u32, height: u32) -> Result<Charts, String> {
     let cams = scene
         .capture
         .iter()
         .map(|&i| scene.cameras[i].clone())
         .collect();
-    let atlas = UvAtlas::new(&scene.topology, size, 8).map_err(|e| e.to_string())?;
-    let covered = atlas.texels.tri.iter().map(|&t| t != NO_TRI).collect();
-    let seams = seam_pairs(&scene.topology, size);
+    let atlas = UvAtlas::new(&scene.topology, width.max(height), 8).map_err(|e| e.to_string())?;
+    let covered = if width == height {
+        atlas.texels.tri.iter().map(|&t| t != NO_TRI).collect()
+    } else {
+        rasterize_uv(&scene.topology.uvs, &scene.topology.tri_uvs, width, height)
+            .tri
+            .iter()
+            .map(|&t| t != NO_TRI)
+            .collect()
+    };
+    let seams = seam_pairs(&scene.topology, width, height);
     Ok(Charts {
         cams,
         atlas,
+        width,
+        height,
         covered,
         seams,
+    })
+}
+
+/// A top layer resampled to `width` × `height` over the same UV square:
+/// colour bilinear over the taps with data, alpha (the camera map) from
+/// the tap with data nearest the sample; alpha 0 where no tap has data.
+fn resample_layer(src: &RgbaImage, width: u32, height: u32) -> RgbaImage {
+    let (sw, sh) = (src.width() as f32, src.height() as f32);
+    let (mx, my) = (src.width() - 1, src.height() - 1);
+    RgbaImage::from_fn(width, height, |x, y| {
+        let fx = ((x as f32 + 0.5) * sw / width as f32 - 0.5).clamp(0.0, mx as f32);
+        let fy = ((y as f32 + 0.5) * sh / height as f32 - 0.5).clamp(0.0, my as f32);
+        let (x0, y0) = (fx.floor() as u32, fy.floor() as u32);
+        let (tx, ty) = (fx - x0 as f32, fy - y0 as f32);
+        let mut rgb = [0.0f32; 3];
+        let (mut wsum, mut best, mut alpha) = (0.0f32, 0.0f32, 0u8);
+        for (dx, dy, wt) in [
+            (0, 0, (1.0 - tx) * (1.0 - ty)),
+            (1, 0, tx * (1.0 - ty)),
+            (0, 1, (1.0 - tx) * ty),
+            (1, 1, tx * ty),
+        ] {
+            let p = src.get_pixel((x0 + dx).min(mx), (y0 + dy).min(my)).0;
+            if p[3] == 0 {
+                continue;
+            }
+            for (c, v) in rgb.iter_mut().zip(p) {
+                *c += wt * f32::from(v);
+            }
+            wsum += wt;
+            if wt >= best {
+                (best, alpha) = (wt, p[3]);
+            }
+        }
+        if wsum <= 0.0 {
+            return image::Rgba([0, 0, 0, 0]);
+        }
+        let c = rgb.map(|v| (v / wsum).round().clamp(0.0, 255.0) as u8);
+        image::Rgba([c[0], c[1], c[2], alpha])
     })
 }
 
@@ -109,21 +177,16 @@ pub fn run(a: &PropagateArgs) -> Result<serde_json::Value> {
         let m = read_label_png(p)?;
         keyframes.insert(*f, m);
     }
-    let Some(size) = keyframes.values().next().map(|k| k.width) else {
+    let Some((width, height)) = keyframes.values().next().map(|k| (k.width, k.height)) else {
         bail!("give at least one --keyframe");
     };
     if keyframes
         .values()
-        .any(|k| k.width != size || k.height != size)
+        .any(|k| k.width != width || k.height != height)
     {
-        bail!("keyframe label maps must be square and all the same size");
+        bail!("keyframe label maps must all be the same size");
     }
-    let Charts {
-        cams,
-        atlas,
-        covered,
-        seams,
-    } = charts(&scene, size).map_err(anyhow::Error::msg)?;
+    let layout = charts(&scene, width, height).map_err(anyhow::Error::msg)?;
     let params = PropagateParams::preset(a.preset.preset());
     let frames = scene.frames();
     let pb = progress_bar(frames, "propagate");
@@ -132,7 +195,7 @@ pub fn run(a: &PropagateArgs) -> Result<serde_json::Value> {
     let layer_time = std::sync::Mutex::new(0.0f64);
     let top = |f: usize| {
         let t = Instant::now();
-        let r = top_layer(&scene, &atlas, &cams, f);
+        let r = layout.top(&scene, f);
         *layer_time
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner) += t.elapsed().as_secs_f64();
@@ -143,8 +206,8 @@ pub fn run(a: &PropagateArgs) -> Result<serde_json::Value> {
         frames,
         0..frames,
         &top,
-        &covered,
-        &seams,
+        &layout.covered,
+        &layout.seams,
         &keyframes,
         &params,
         &|_, _| pb.inc(1),
@@ -163,7 +226,8 @@ pub fn run(a: &PropagateArgs) -> Result<serde_json::Value> {
     let mut report = json!({
         "scene": a.scene.display().to_string(),
         "frames": frames,
-        "uv_size": size,
+        "uv_size": width.max(height),
+        "label_size": [width, height],
         "preset": format!("{:?}", a.preset).to_lowercase(),
         "ms_per_frame": ms,
         "layers_ms_per_frame": layers_ms,
@@ -174,7 +238,7 @@ pub fn run(a: &PropagateArgs) -> Result<serde_json::Value> {
             .values()
             .next()
             .cloned()
-            .unwrap_or_else(|| LabelMap::new(size, size));
+            .unwrap_or_else(|| LabelMap::new(width, height));
         let mut ours = Vec::new();
         let mut copy = Vec::new();
         let mut warp = Vec::new();
@@ -186,9 +250,9 @@ pub fn run(a: &PropagateArgs) -> Result<serde_json::Value> {
             let Some(truth) = scene.load_labels(f)? else {
                 bail!("the scene has no labels_uv ground truth to score against");
             };
-            if truth.width != size || truth.height != size {
+            if truth.width != width || truth.height != height {
                 bail!(
-                    "labels_uv is {}x{} but the keyframes are {size}²",
+                    "labels_uv is {}x{} but the keyframes are {width}x{height}",
                     truth.width,
                     truth.height
                 );
@@ -199,7 +263,7 @@ pub fn run(a: &PropagateArgs) -> Result<serde_json::Value> {
                 let (pg, pv) = gray_from_rgba(p);
                 let flow = flow_with_confidence(&cg, &cv, &pg, &pv, &flow_params)?;
                 hard = hard_warp(&hard, &flow);
-                for (h, &c) in hard.ids.iter_mut().zip(&covered) {
+                for (h, &c) in hard.ids.iter_mut().zip(&layout.covered) {
                     if !c {
                         *h = 0;
                     }
@@ -363,4 +427,31 @@ fn plot(points: &[(f64, f64)]) -> RgbaImage {
         }
     }
     img
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resampling_keeps_colours_and_camera_ids_and_skips_empty_texels() {
+        // Left half camera 3 in red, right half camera 5 in blue, one empty column.
+        let src = RgbaImage::from_fn(8, 8, |x, _| match x {
+            0..=3 => image::Rgba([200, 0, 0, 3]),
+            4 => image::Rgba([0, 0, 0, 0]),
+            _ => image::Rgba([0, 0, 200, 5]),
+        });
+        let out = resample_layer(&src, 4, 3);
+        assert_eq!(out.dimensions(), (4, 3));
+        for y in 0..3 {
+            assert_eq!(out.get_pixel(0, y).0, [200, 0, 0, 3]);
+            assert_eq!(out.get_pixel(3, y).0, [0, 0, 200, 5]);
+            // Straddles the empty column: only texels with data blend.
+            let p = out.get_pixel(2, y).0;
+            assert!(p[3] == 3 || p[3] == 5, "{p:?}");
+            assert_eq!(p[1], 0);
+        }
+        let empty = resample_layer(&RgbaImage::new(8, 8), 3, 5);
+        assert!(empty.pixels().all(|p| p.0 == [0, 0, 0, 0]));
+    }
 }

@@ -262,3 +262,38 @@ fn propagate_writes_every_frame_and_scores_the_contract_fields() {
     ]);
     assert!(!ok && err.contains("labels_uv"), "{err}");
 }
+
+/// The path-traced proxy sequence, when `../shared/data` is present: its
+/// tracked mesh slides over the true surface, and propagation must follow
+/// the labels better than copying frame 0 (measured: mIoU 0.962 against
+/// 0.939 at frame 16; the bounds catch regressions). Its label maps are not
+/// square, which the command must take as they are.
+#[test]
+fn propagate_follows_the_sliding_faerie_proxy() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/faerie-proxy");
+    if !dir.join("scene.json").exists() {
+        eprintln!("skipping: ../shared/data/faerie-proxy is not present");
+        return;
+    }
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let key = dir.join("labels_uv/frame_0000.png");
+    let (ok, stdout, err) = fvv(&[
+        "propagate",
+        dir.to_str().expect("utf8"),
+        "--keyframe",
+        &format!("0={}", key.display()),
+        "--out",
+        tmp.path().to_str().expect("utf8"),
+        "--preset",
+        "fast",
+        "--score",
+    ]);
+    assert!(ok, "propagate failed: {err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("one JSON object");
+    let last = |m: &str, k: &str| v[m]["last_frame"][k].as_f64().expect("score");
+    let (ours, copy) = (last("ours", "miou"), last("copy", "miou"));
+    assert!(ours > copy + 0.015, "ours {ours} copy {copy}");
+    assert!(last("ours", "boundary_f") > last("copy", "boundary_f"));
+    let m = fvv_core::labels::read_label_png(&tmp.path().join("frame_0016.png")).expect("map");
+    assert_eq!((m.width, m.height), (220, 193));
+}

@@ -150,18 +150,20 @@ impl UvAtlas {
 /// Texel pairs that are neighbours on the surface but apart in the atlas:
 /// along every edge shared by two triangles whose texture coordinates
 /// differ (a UV seam), the texels under the same surface point on either
-/// side. Labels must not tear across these.
+/// side, on a `width` × `height` texel grid. Labels must not tear across
+/// these.
 #[must_use]
-pub fn seam_pairs(topo: &Topology, size: u32) -> Vec<(u32, u32)> {
+pub fn seam_pairs(topo: &Topology, width: u32, height: u32) -> Vec<(u32, u32)> {
     use std::collections::HashMap;
     let mut first: HashMap<(u32, u32), (glam::Vec2, glam::Vec2)> = HashMap::new();
     let mut out = Vec::new();
     let texel = |uv: glam::Vec2| -> Option<u32> {
-        let p = crate::raster::uv_to_texel(uv, size, size);
+        let p = crate::raster::uv_to_texel(uv, width, height);
         let (x, y) = (p.x.floor(), p.y.floor());
-        (x >= 0.0 && y >= 0.0 && x < size as f32 && y < size as f32)
-            .then(|| y as u32 * size + x as u32)
+        (x >= 0.0 && y >= 0.0 && x < width as f32 && y < height as f32)
+            .then(|| y as u32 * width + x as u32)
     };
+    let size = width.max(height);
     for (t, tu) in topo.tris.iter().zip(&topo.tri_uvs) {
         for k in 0..3 {
             let (a, b) = (t[k], t[(k + 1) % 3]);
@@ -621,7 +623,7 @@ mod tests {
              f 1/1 2/2 3/3\nf 3/4 2/5 4/6\n",
         )
         .expect("valid");
-        let pairs = seam_pairs(&obj.topology, 20);
+        let pairs = seam_pairs(&obj.topology, 20, 20);
         assert!(pairs.len() >= 8, "{pairs:?}");
         // Every pair joins the first chart (lower-left) to the second (upper-right).
         for &(a, b) in &pairs {
@@ -631,7 +633,7 @@ mod tests {
         }
         // A mesh without seams has none.
         let (topo, _) = quad();
-        assert!(seam_pairs(&topo, 32).is_empty());
+        assert!(seam_pairs(&topo, 32, 32).is_empty());
     }
 
     proptest! {

@@ -122,7 +122,7 @@ impl PropagateParams {
             diffusion: 0.5,
             anchor: 0.2,
             anchor_every: 4,
-            appearance: 0.5,
+            appearance: 0.25,
             band: 0.95,
             band_dilate: 1,
             smooth: 1.5,
@@ -245,16 +245,19 @@ fn bin(px: [u8; 4]) -> usize {
 }
 
 impl Appearance {
-    /// Learns the models from a labelled top layer (texels with data only).
+    /// Learns the models from labelled top layers (texels with data only),
+    /// pooled: every keyframe the artist painted adds its lighting.
     #[must_use]
-    pub fn learn(top: &RgbaImage, labels: &LabelMap, set: &[u8]) -> Self {
+    pub fn learn(examples: &[(&RgbaImage, &LabelMap)], set: &[u8]) -> Self {
         let mut counts = vec![1.0f32; set.len() * APP_BINS];
-        for (px, &id) in top.pixels().zip(&labels.ids) {
-            if px.0[3] == 0 {
-                continue;
-            }
-            if let Some(k) = set.iter().position(|&l| l == id) {
-                counts[k * APP_BINS + bin(px.0)] += 1.0;
+        for (top, labels) in examples {
+            for (px, &id) in top.pixels().zip(&labels.ids) {
+                if px.0[3] == 0 {
+                    continue;
+                }
+                if let Some(k) = set.iter().position(|&l| l == id) {
+                    counts[k * APP_BINS + bin(px.0)] += 1.0;
+                }
             }
         }
         let loglik = counts
@@ -367,11 +370,15 @@ pub fn propagate(
             Ok(())
         }
     };
-    // Colour models from the first keyframe, which the artist painted.
+    // Colour models from every keyframe.
     let keys: Vec<usize> = keyframes.keys().copied().collect();
-    let first_top = load(keys[0])?;
-    let appearance = Appearance::learn(&first_top, &keyframes[&keys[0]], &set);
-    let mut key_tops = BTreeMap::from([(keys[0], first_top)]);
+    let mut key_tops = BTreeMap::new();
+    for &f in &keys {
+        key_tops.insert(f, load(f)?);
+    }
+    let examples: Vec<(&RgbaImage, &LabelMap)> =
+        keys.iter().map(|f| (&key_tops[f], &keyframes[f])).collect();
+    let appearance = Appearance::learn(&examples, &set);
 
     let mut results: Vec<Option<FrameResult>> = vec![None; range.len()];
     let mut emit = |f: usize, r: FrameResult| {
@@ -390,14 +397,6 @@ pub fn propagate(
             );
         }
     }
-    let mut key_top = |f: usize| -> Result<RgbaImage, PropagateError> {
-        if let Some(t) = key_tops.get(&f) {
-            return Ok(t.clone());
-        }
-        let t = load(f)?;
-        key_tops.insert(f, t.clone());
-        Ok(t)
-    };
     // Segments: before the first keyframe (backward only), between two
     // keyframes (both ways, blended), after the last (forward only).
     for (ki, &kf) in keys.iter().enumerate() {
@@ -408,7 +407,7 @@ pub fn propagate(
         if lo >= hi {
             continue;
         }
-        let key = make_key(&key_top(kf)?, &keyframes[&kf], &set, params.motion_levels);
+        let key = make_key(&key_tops[&kf], &keyframes[&kf], &set, params.motion_levels);
         // Forward from kf up to hi; soft results are kept when a backward
         // pass will blend with them.
         let mut forward: Vec<Sparse> = Vec::new();
@@ -435,7 +434,7 @@ pub fn propagate(
             state = t.next;
         }
         let Some(nk) = next else { continue };
-        let nkey = make_key(&key_top(nk)?, &keyframes[&nk], &set, params.motion_levels);
+        let nkey = make_key(&key_tops[&nk], &keyframes[&nk], &set, params.motion_levels);
         let mut state = State::start(&nkey, &keyframes[&nk]);
         for f in (lo..nk).rev() {
             check()?;
@@ -481,7 +480,7 @@ pub fn propagate(
     // Frames before the first keyframe: backwards from it.
     let kf = keys[0];
     if range.start < kf {
-        let key = make_key(&key_top(kf)?, &keyframes[&kf], &set, params.motion_levels);
+        let key = make_key(&key_tops[&kf], &keyframes[&kf], &set, params.motion_levels);
         let mut state = State::start(&key, &keyframes[&kf]);
         for f in (range.start..kf).rev() {
             check()?;
@@ -1408,7 +1407,7 @@ mod tests {
             let set = label_set(&BTreeMap::from([(0, labels.clone())])).expect("test input is valid");
             let params = PropagateParams::preset(Preset::Fast);
             let key = make_key(&a, &labels, &set, params.motion_levels);
-            let app = Appearance::learn(&a, &labels, &set);
+            let app = Appearance::learn(&[(&a, &labels)], &set);
             let t = step(State::start(&key, &labels), &b, &key, 4, &covered, &[], &app, &params, true).expect("test input is valid");
             let k = set.len();
             for p in [&t.next.carry, &t.post.as_ref().expect("kept").dense(params.floor)] {

@@ -311,7 +311,7 @@ fn run_propagation(
         frame: req.range.start,
         message,
     };
-    let charts = crate::propagate::charts(scene, size).map_err(setup)?;
+    let charts = crate::propagate::charts(scene, size, size).map_err(setup)?;
     let names: Vec<String> = charts.cams.iter().map(|c| c.name.clone()).collect();
     let cache = valid_cache(&req.cache_dir, size, &names);
     // The last few layers the run loaded, for the previews: every frame's
