@@ -353,7 +353,12 @@ pub fn bench(frames: usize, uv_size: u32, out: &std::path::Path) -> Result<serde
             get("hard_warp", "miou"),
             get("hard_warp", "boundary_f"),
         ));
-        points.push((ms, get("ours", "miou")));
+        points.push((
+            r["preset"].as_str().unwrap_or("?").to_string(),
+            ms,
+            get("ours", "miou"),
+            get("copy", "miou"),
+        ));
     }
     // IoU per material at the last frame, ours beside the copy baseline.
     if let Some(first) = rows.first() {
@@ -394,39 +399,142 @@ pub fn bench(frames: usize, uv_size: u32, out: &std::path::Path) -> Result<serde
     Ok(report)
 }
 
-/// Run time against accuracy: x = ms/frame from 0 to the largest, y = mIoU
-/// from the smallest (or 0.9) to 1. Axes in grey, presets as red dots.
-fn plot(points: &[(f64, f64)]) -> RgbaImage {
-    let (w, h, m) = (480u32, 320u32, 30.0f64);
-    let mut img = RgbaImage::from_pixel(w, h, image::Rgba([255, 255, 255, 255]));
-    let xmax = points.iter().map(|p| p.0).fold(1.0, f64::max) * 1.1;
-    let ymin = points.iter().map(|p| p.1).fold(0.9, f64::min);
-    let sx = |x: f64| (m + x / xmax * (w as f64 - 2.0 * m)) as i64;
-    let sy =
-        |y: f64| (h as f64 - m - (y - ymin) / (1.0 - ymin).max(1e-9) * (h as f64 - 2.0 * m)) as i64;
-    let mut put = |x: i64, y: i64, c: [u8; 4]| {
-        if x >= 0 && y >= 0 && (x as u32) < w && (y as u32) < h {
-            img.put_pixel(x as u32, y as u32, image::Rgba(c));
-        }
+/// Run time against accuracy, one labelled red dot per preset (name, x =
+/// ms/frame, y = last-frame mIoU), with the copy baseline's mIoU as a grey
+/// line; axes with ticks.
+fn plot(points: &[(String, f64, f64, f64)]) -> RgbaImage {
+    let (w, h) = (640i64, 400i64);
+    let (left, right, top, bottom) = (70i64, 20i64, 30i64, 50i64);
+    let mut img = RgbaImage::from_pixel(w as u32, h as u32, image::Rgba([255, 255, 255, 255]));
+    let xmax = nice_ceil(points.iter().map(|p| p.1).fold(1.0, f64::max) * 1.1);
+    let copy = points.first().map_or(f64::NAN, |p| p.3);
+    let lowest = points.iter().map(|p| p.2).fold(copy, f64::min);
+    let ymin = ((lowest - 0.002) * 200.0).floor() / 200.0;
+    let ymin = if ymin.is_finite() {
+        ymin.min(0.995)
+    } else {
+        0.9
     };
-    for x in sx(0.0)..=sx(xmax) {
-        put(x, sy(ymin), [120, 120, 120, 255]);
-        put(x, sy(1.0), [220, 220, 220, 255]);
+    let sx = |x: f64| left + (x / xmax * (w - left - right) as f64) as i64;
+    let sy = |y: f64| h - bottom - ((y - ymin) / (1.0 - ymin) * (h - top - bottom) as f64) as i64;
+    let grey = [120, 120, 120, 255];
+    let light = [225, 225, 225, 255];
+    for i in 0..=4 {
+        let x = xmax * f64::from(i) / 4.0;
+        let y = ymin + (1.0 - ymin) * f64::from(i) / 4.0;
+        line(&mut img, (sx(x), top), (sx(x), h - bottom), light);
+        line(&mut img, (left, sy(y)), (w - right, sy(y)), light);
+        text(
+            &mut img,
+            sx(x) - 8,
+            h - bottom + 8,
+            &format!("{x:.0}"),
+            grey,
+        );
+        text(&mut img, 8, sy(y) - 5, &format!("{y:.3}"), grey);
     }
-    for y in sy(1.0)..=sy(ymin) {
-        put(sx(0.0), y, [120, 120, 120, 255]);
+    line(&mut img, (left, h - bottom), (w - right, h - bottom), grey);
+    line(&mut img, (left, top), (left, h - bottom), grey);
+    text(&mut img, w / 2 - 40, h - 22, "MS/FRAME", grey);
+    text(&mut img, 8, 8, "LAST-FRAME MIOU", grey);
+    if copy.is_finite() && copy >= ymin {
+        let y = sy(copy);
+        for x in (left..w - right).step_by(8) {
+            line(&mut img, (x, y), (x + 4, y), grey);
+        }
+        text(&mut img, w - right - 40, y - 14, "COPY", grey);
     }
-    for &(x, y) in points {
-        let (cx, cy) = (sx(x), sy(y));
+    for (n, (name, x, y, _)) in points.iter().enumerate() {
+        let (cx, cy) = (sx(*x), sy(*y));
         for dy in -4..=4 {
             for dx in -4..=4 {
                 if dx * dx + dy * dy <= 16 {
-                    put(cx + dx, cy + dy, [210, 40, 40, 255]);
+                    put(&mut img, cx + dx, cy + dy, [210, 40, 40, 255]);
+                }
+            }
+        }
+        // Labels alternate below and above their dots, so close presets stay legible.
+        let ly = if n % 2 == 0 { cy + 8 } else { cy - 18 };
+        text(
+            &mut img,
+            cx + 8,
+            ly,
+            &name.to_uppercase(),
+            [150, 20, 20, 255],
+        );
+    }
+    img
+}
+
+/// A round number (1, 2 or 5 times a power of ten) at or above `v`.
+fn nice_ceil(v: f64) -> f64 {
+    let p = 10f64.powf(v.max(1e-9).log10().floor());
+    [1.0, 2.0, 5.0, 10.0]
+        .into_iter()
+        .map(|m| m * p)
+        .find(|&c| c >= v)
+        .unwrap_or(10.0 * p)
+}
+
+fn put(img: &mut RgbaImage, x: i64, y: i64, c: [u8; 4]) {
+    if x >= 0 && y >= 0 && x < i64::from(img.width()) && y < i64::from(img.height()) {
+        img.put_pixel(x as u32, y as u32, image::Rgba(c));
+    }
+}
+
+/// Axis-aligned lines only.
+fn line(img: &mut RgbaImage, a: (i64, i64), b: (i64, i64), c: [u8; 4]) {
+    for y in a.1.min(b.1)..=a.1.max(b.1) {
+        for x in a.0.min(b.0)..=a.0.max(b.0) {
+            put(img, x, y, c);
+        }
+    }
+}
+
+/// Text in a 3×5 pixel font drawn at twice its size (digits, `.`, `/`,
+/// `-`, space and the capitals the plot uses; others draw as blanks).
+fn text(img: &mut RgbaImage, x: i64, y: i64, s: &str, c: [u8; 4]) {
+    for (n, ch) in s.chars().enumerate() {
+        let rows: [u8; 5] = match ch {
+            '0' | 'O' => [7, 5, 5, 5, 7],
+            '1' => [2, 6, 2, 2, 7],
+            '2' => [7, 1, 7, 4, 7],
+            '3' => [7, 1, 7, 1, 7],
+            '4' => [5, 5, 7, 1, 1],
+            '5' | 'S' => [7, 4, 7, 1, 7],
+            '6' => [7, 4, 7, 5, 7],
+            '7' => [7, 1, 1, 1, 1],
+            '8' => [7, 5, 7, 5, 7],
+            '9' => [7, 5, 7, 1, 7],
+            '.' => [0, 0, 0, 0, 2],
+            '/' => [1, 1, 2, 4, 4],
+            '-' => [0, 0, 7, 0, 0],
+            'A' => [2, 5, 7, 5, 5],
+            'C' => [7, 4, 4, 4, 7],
+            'D' => [6, 5, 5, 5, 6],
+            'E' => [7, 4, 7, 4, 7],
+            'F' => [7, 4, 7, 4, 4],
+            'I' => [7, 2, 2, 2, 7],
+            'L' => [4, 4, 4, 4, 7],
+            'M' => [5, 7, 7, 5, 5],
+            'P' => [7, 5, 7, 4, 4],
+            'R' => [6, 5, 6, 5, 5],
+            'T' => [7, 2, 2, 2, 2],
+            'U' => [5, 5, 5, 5, 7],
+            'Y' => [5, 5, 2, 2, 2],
+            _ => [0; 5],
+        };
+        let x0 = x + 8 * n as i64;
+        for (ry, bits) in rows.iter().enumerate() {
+            for rx in 0..3 {
+                if bits & (4 >> rx) != 0 {
+                    for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                        put(img, x0 + 2 * rx + dx, y + 2 * ry as i64 + dy, c);
+                    }
                 }
             }
         }
     }
-    img
 }
 
 #[cfg(test)]
@@ -453,5 +561,27 @@ mod tests {
         }
         let empty = resample_layer(&RgbaImage::new(8, 8), 3, 5);
         assert!(empty.pixels().all(|p| p.0 == [0, 0, 0, 0]));
+    }
+
+    #[test]
+    fn plot_axes_round_up_and_dots_land_where_their_values_say() {
+        assert_eq!(nice_ceil(26.0), 50.0);
+        assert_eq!(nice_ceil(264.0 * 1.1), 500.0);
+        assert_eq!(nice_ceil(1.0), 1.0);
+        let points = vec![
+            ("fast".to_string(), 25.0, 0.997, 0.984),
+            ("accurate".to_string(), 250.0, 0.999, 0.984),
+        ];
+        let img = plot(&points);
+        let red = |x: u32, y: u32| img.get_pixel(x, y).0 == [210, 40, 40, 255];
+        // x: 0..500 over 70..620; y: 0.980..1 over 350..30.
+        let (sx, sy) = (
+            |x: f64| 70 + (x / 500.0 * 550.0) as u32,
+            |y: f64| 350 - ((y - 0.98) / 0.02 * 320.0) as u32,
+        );
+        assert!(red(sx(25.0), sy(0.997)) && red(sx(250.0), sy(0.999)));
+        assert!(!red(sx(250.0), sy(0.997)));
+        // Some text was drawn: the axis title's grey pixels near the top left.
+        assert!((8..60).any(|x| img.get_pixel(x, 10).0 == [120, 120, 120, 255]));
     }
 }

@@ -1,13 +1,16 @@
 //! Label propagation through a sequence by probabilistic motion diffusion
 //! (after Wang & Collomosse, IEEE TMM 2012): per frame, soft per-material
-//! probabilities are carried from the previous frame by dense motion,
-//! spread where the motion is unsure, anchored to the keyframe, fused with
-//! per-material colour models near boundaries, and cut into labels by a
-//! multi-label graph cut restricted to the uncertain band.
+//! probabilities are carried from the previous frame by a mixture of two
+//! motions (the dense flow, weighted by how much of the change between the
+//! frames it explains, and standing still), diffused, anchored to the
+//! keyframe, fused with per-material colour models in the band where they
+//! are unsure, and cut into labels by a multi-label graph cut in that band.
 //!
 //! Probabilities are carried forward soft; only the output of each frame is
 //! hard. Everything happens in UV space on the top texture layers, whose
 //! chart layout never changes: texels outside the charts stay label 0.
+//! Only texels near a label boundary can change from one frame to the
+//! next, so each step works on those alone.
 
 use std::collections::BTreeMap;
 use std::ops::Range;
@@ -111,6 +114,9 @@ impl PropagateParams {
     /// A preset trading time for accuracy.
     #[must_use]
     pub fn preset(p: Preset) -> Self {
+        // The motion search starts at pyramid level 3 at most: texture
+        // slides a few texels at most between frames, and coarser levels
+        // only find false matches in flat, shaded texture.
         let base = Self {
             flow: FlowParams {
                 coarsest_scale: Some(3),
