@@ -336,6 +336,22 @@ pub struct PropagateArgs {
     /// Score every frame against the scene's labels_uv and print one JSON object.
     #[arg(long)]
     pub score: bool,
+    /// Weight (0..=1) of the keyframe anchor instead of the preset's: higher
+    /// holds labels to the keyframe (right for a well tracked mesh), lower
+    /// follows texture that slides over it.
+    #[arg(long, value_parser = parse_unit)]
+    pub anchor: Option<f32>,
+    /// Estimate the keyframe anchor every this many frames instead of the
+    /// preset's (0 = never).
+    #[arg(long)]
+    pub anchor_every: Option<usize>,
+}
+
+fn parse_unit(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(v) if (0.0..=1.0).contains(&v) => Ok(v),
+        _ => Err(format!("{s} is not a number between 0 and 1")),
+    }
 }
 
 /// Runs a parsed command line.

@@ -187,7 +187,13 @@ pub fn run(a: &PropagateArgs) -> Result<serde_json::Value> {
         bail!("keyframe label maps must all be the same size");
     }
     let layout = charts(&scene, width, height).map_err(anyhow::Error::msg)?;
-    let params = PropagateParams::preset(a.preset.preset());
+    let mut params = PropagateParams::preset(a.preset.preset());
+    if let Some(w) = a.anchor {
+        params.anchor = w;
+    }
+    if let Some(n) = a.anchor_every {
+        params.anchor_every = n;
+    }
     let frames = scene.frames();
     let pb = progress_bar(frames, "propagate");
     // Building the top layers is the layer builder's work, not the
@@ -229,6 +235,8 @@ pub fn run(a: &PropagateArgs) -> Result<serde_json::Value> {
         "uv_size": width.max(height),
         "label_size": [width, height],
         "preset": format!("{:?}", a.preset).to_lowercase(),
+        "anchor": params.anchor,
+        "anchor_every": params.anchor_every,
         "ms_per_frame": ms,
         "layers_ms_per_frame": layers_ms,
         "confidence": results.iter().map(|r| r.confidence).collect::<Vec<_>>(),
@@ -333,6 +341,8 @@ pub fn bench(frames: usize, uv_size: u32, out: &std::path::Path) -> Result<serde
             out: out.join(format!("labels-{preset:?}").to_lowercase()),
             preset,
             score: true,
+            anchor: None,
+            anchor_every: None,
         };
         rows.push(run(&args)?);
     }

@@ -237,6 +237,35 @@ fn propagate_writes_every_frame_and_scores_the_contract_fields() {
     );
     assert!(v["ms_per_frame"].as_f64().is_some_and(|m| m > 0.0));
     assert_eq!(v["confidence"].as_array().map(Vec::len), Some(3));
+    // The anchor can be set; out of range is refused by name.
+    let (ok, stdout, err) = fvv(&[
+        "propagate",
+        scene.to_str().expect("utf8"),
+        "--keyframe",
+        &format!("0={}", key.display()),
+        "--out",
+        out.to_str().expect("utf8"),
+        "--anchor",
+        "0.8",
+        "--anchor-every",
+        "1",
+        "--score",
+    ]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("one JSON object");
+    assert_eq!(v["anchor"].as_f64().map(|a| (a * 10.0).round()), Some(8.0));
+    assert_eq!(v["anchor_every"].as_u64(), Some(1));
+    let (ok, _, err) = fvv(&[
+        "propagate",
+        scene.to_str().expect("utf8"),
+        "--keyframe",
+        &format!("0={}", key.display()),
+        "--out",
+        out.to_str().expect("utf8"),
+        "--anchor",
+        "2",
+    ]);
+    assert!(!ok && err.contains("between 0 and 1"), "{err}");
 
     // No ground truth to score against: a clear error.
     let plain = tmp.path().join("plain");
