@@ -33,6 +33,21 @@ fn sample(dir: &Path, extra: &[&str]) {
     assert!(ok, "sample failed: {err}");
 }
 
+/// `fvv propagate <scene> --keyframe 0=<key> --out <out> <extra…>`.
+fn propagate(scene: &Path, key: &Path, out: &Path, extra: &[&str]) -> (bool, String, String) {
+    let keyframe = format!("0={}", key.display());
+    let mut args = vec![
+        "propagate",
+        scene.to_str().expect("utf8"),
+        "--keyframe",
+        &keyframe,
+        "--out",
+        out.to_str().expect("utf8"),
+    ];
+    args.extend_from_slice(extra);
+    fvv(&args)
+}
+
 #[test]
 fn eval_json_carries_the_contract_fields() {
     let tmp = tempfile::tempdir().expect("tempdir");
@@ -187,17 +202,7 @@ fn propagate_writes_every_frame_and_scores_the_contract_fields() {
     sample(&scene, &["--proxy"]);
     let out = tmp.path().join("labels");
     let key = scene.join("labels_uv/frame_0000.png");
-    let (ok, stdout, err) = fvv(&[
-        "propagate",
-        scene.to_str().expect("utf8"),
-        "--keyframe",
-        &format!("0={}", key.display()),
-        "--out",
-        out.to_str().expect("utf8"),
-        "--preset",
-        "fast",
-        "--score",
-    ]);
+    let (ok, stdout, err) = propagate(&scene, &key, &out, &["--preset", "fast", "--score"]);
     assert!(ok, "propagate failed: {err}");
     let v: serde_json::Value = serde_json::from_str(&stdout).expect("stdout is one JSON object");
     let truth_ids: std::collections::BTreeSet<u8> = fvv_core::labels::read_label_png(&key)
@@ -238,33 +243,17 @@ fn propagate_writes_every_frame_and_scores_the_contract_fields() {
     assert!(v["ms_per_frame"].as_f64().is_some_and(|m| m > 0.0));
     assert_eq!(v["confidence"].as_array().map(Vec::len), Some(3));
     // The anchor can be set; out of range is refused by name.
-    let (ok, stdout, err) = fvv(&[
-        "propagate",
-        scene.to_str().expect("utf8"),
-        "--keyframe",
-        &format!("0={}", key.display()),
-        "--out",
-        out.to_str().expect("utf8"),
-        "--anchor",
-        "0.8",
-        "--anchor-every",
-        "1",
-        "--score",
-    ]);
+    let (ok, stdout, err) = propagate(
+        &scene,
+        &key,
+        &out,
+        &["--anchor", "0.8", "--anchor-every", "1", "--score"],
+    );
     assert!(ok, "{err}");
     let v: serde_json::Value = serde_json::from_str(&stdout).expect("one JSON object");
     assert_eq!(v["anchor"].as_f64().map(|a| (a * 10.0).round()), Some(8.0));
     assert_eq!(v["anchor_every"].as_u64(), Some(1));
-    let (ok, _, err) = fvv(&[
-        "propagate",
-        scene.to_str().expect("utf8"),
-        "--keyframe",
-        &format!("0={}", key.display()),
-        "--out",
-        out.to_str().expect("utf8"),
-        "--anchor",
-        "2",
-    ]);
+    let (ok, _, err) = propagate(&scene, &key, &out, &["--anchor", "2"]);
     assert!(!ok && err.contains("between 0 and 1"), "{err}");
 
     // No ground truth to score against: a clear error.
@@ -280,15 +269,7 @@ fn propagate_writes_every_frame_and_scores_the_contract_fields() {
         serde_json::to_string(&o).expect("json"),
     )
     .expect("write");
-    let (ok, _, err) = fvv(&[
-        "propagate",
-        plain.to_str().expect("utf8"),
-        "--keyframe",
-        &format!("0={}", key.display()),
-        "--out",
-        out.to_str().expect("utf8"),
-        "--score",
-    ]);
+    let (ok, _, err) = propagate(&plain, &key, &out, &["--score"]);
     assert!(!ok && err.contains("labels_uv"), "{err}");
 }
 
@@ -306,17 +287,7 @@ fn propagate_follows_the_sliding_faerie_proxy() {
     }
     let tmp = tempfile::tempdir().expect("tempdir");
     let key = dir.join("labels_uv/frame_0000.png");
-    let (ok, stdout, err) = fvv(&[
-        "propagate",
-        dir.to_str().expect("utf8"),
-        "--keyframe",
-        &format!("0={}", key.display()),
-        "--out",
-        tmp.path().to_str().expect("utf8"),
-        "--preset",
-        "fast",
-        "--score",
-    ]);
+    let (ok, stdout, err) = propagate(&dir, &key, tmp.path(), &["--preset", "fast", "--score"]);
     assert!(ok, "propagate failed: {err}");
     let v: serde_json::Value = serde_json::from_str(&stdout).expect("one JSON object");
     let last = |m: &str, k: &str| v[m]["last_frame"][k].as_f64().expect("score");

@@ -403,6 +403,23 @@ pub fn propagate(
             );
         }
     }
+    // One tracking step from `state` to frame f, `since` frames from `key`.
+    let advance = |state: State, f: usize, key: &Keyframe, since: usize, keep: bool| {
+        check()?;
+        let cur = load(f)?;
+        let t = step(
+            state,
+            &cur,
+            key,
+            since,
+            covered,
+            seams,
+            &appearance,
+            params,
+            keep,
+        )?;
+        Ok::<_, PropagateError>((t, cur))
+    };
     // Segments: before the first keyframe (backward only), between two
     // keyframes (both ways, blended), after the last (forward only).
     for (ki, &kf) in keys.iter().enumerate() {
@@ -419,19 +436,7 @@ pub fn propagate(
         let mut forward: Vec<Sparse> = Vec::new();
         let mut state = State::start(&key, &keyframes[&kf]);
         for f in kf + 1..hi {
-            check()?;
-            let cur = load(f)?;
-            let t = step(
-                state,
-                &cur,
-                &key,
-                f - kf,
-                covered,
-                seams,
-                &appearance,
-                params,
-                next.is_some(),
-            )?;
+            let (t, _) = advance(state, f, &key, f - kf, next.is_some())?;
             if let Some(post) = t.post {
                 forward.push(post);
             } else if f >= lo {
@@ -443,19 +448,7 @@ pub fn propagate(
         let nkey = make_key(&key_tops[&nk], &keyframes[&nk], &set, params.motion_levels);
         let mut state = State::start(&nkey, &keyframes[&nk]);
         for f in (lo..nk).rev() {
-            check()?;
-            let cur = load(f)?;
-            let back = step(
-                state,
-                &cur,
-                &nkey,
-                nk - f,
-                covered,
-                seams,
-                &appearance,
-                params,
-                f < hi,
-            )?;
+            let (back, cur) = advance(state, f, &nkey, nk - f, f < hi)?;
             if let Some(bpost) = &back.post {
                 // The nearer keyframe weighs more.
                 let a = (nk - f) as f32 / (nk - kf) as f32;
@@ -489,19 +482,7 @@ pub fn propagate(
         let key = make_key(&key_tops[&kf], &keyframes[&kf], &set, params.motion_levels);
         let mut state = State::start(&key, &keyframes[&kf]);
         for f in (range.start..kf).rev() {
-            check()?;
-            let cur = load(f)?;
-            let t = step(
-                state,
-                &cur,
-                &key,
-                kf - f,
-                covered,
-                seams,
-                &appearance,
-                params,
-                false,
-            )?;
+            let (t, _) = advance(state, f, &key, kf - f, false)?;
             if f < range.end {
                 emit(f, t.result);
             }
