@@ -862,8 +862,9 @@ fn row_of<T>(v: &[T], w: usize, y: usize) -> Option<&[T]> {
     v.get(y * w..y * w + w)
 }
 
-/// Bilinear sample, border-clamped (non-finite coordinates read texel 0).
-fn sample_clamped(v: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
+/// The four taps and the fractions of a border-clamped bilinear sample at
+/// (x, y); a non-finite coordinate reads column or row 0.
+fn clamped_taps(w: usize, h: usize, x: f32, y: f32) -> (usize, usize, usize, usize, f32, f32) {
     let fin = |c: f32, n: usize| {
         if c.is_finite() {
             c.clamp(0.0, (n - 1) as f32)
@@ -874,7 +875,12 @@ fn sample_clamped(v: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
     let (x, y) = (fin(x, w), fin(y, h));
     let (x0, y0) = (x as usize, y as usize);
     let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
-    let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+    (x0, y0, x1, y1, x - x0 as f32, y - y0 as f32)
+}
+
+/// Bilinear sample, border-clamped (non-finite coordinates read texel 0).
+fn sample_clamped(v: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
+    let (x0, y0, x1, y1, fx, fy) = clamped_taps(w, h, x, y);
     let at = |xx: usize, yy: usize| v.get(yy * w + xx).copied().unwrap_or(0.0);
     let top = at(x0, y0) + fx * (at(x1, y0) - at(x0, y0));
     let bot = at(x0, y1) + fx * (at(x1, y1) - at(x0, y1));
@@ -903,17 +909,7 @@ fn sample_checked(v: &[f32], m: &[bool], w: usize, h: usize, x: f32, y: f32) -> 
 
 /// Bilinear sample of a flow field, border-clamped.
 fn sample_flow(f: &[[f32; 2]], w: usize, h: usize, x: f32, y: f32) -> [f32; 2] {
-    let fin = |c: f32, n: usize| {
-        if c.is_finite() {
-            c.clamp(0.0, (n - 1) as f32)
-        } else {
-            0.0
-        }
-    };
-    let (x, y) = (fin(x, w), fin(y, h));
-    let (x0, y0) = (x as usize, y as usize);
-    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
-    let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+    let (x0, y0, x1, y1, fx, fy) = clamped_taps(w, h, x, y);
     let at = |xx: usize, yy: usize| f.get(yy * w + xx).copied().unwrap_or([0.0; 2]);
     let (a, b, c, d) = (at(x0, y0), at(x1, y0), at(x0, y1), at(x1, y1));
     let lerp = |k: usize| {

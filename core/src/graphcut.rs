@@ -1509,6 +1509,45 @@ mod tests {
         );
     }
 
+    /// The parts a problem strategy draws, as one problem and a start
+    /// labelling: labels 3, 7, 9, 11 (the first `k`); a start pick past
+    /// the candidates is the first label on a masked texel and an outside
+    /// label (200) on a fixed one.
+    #[allow(clippy::type_complexity, reason = "the tuple a strategy draws")]
+    fn assemble(
+        ((width, height, k), costs, mask, right, down, extra, pick): (
+            (u32, u32, usize),
+            Vec<f32>,
+            Vec<bool>,
+            Vec<f32>,
+            Vec<f32>,
+            Vec<(u32, u32, f32)>,
+            Vec<usize>,
+        ),
+    ) -> (Owned, Vec<u8>) {
+        let labels = [3u8, 7, 9, 11][..k].to_vec();
+        let start = pick
+            .iter()
+            .zip(&mask)
+            .map(|(&c, &m)| match (labels.get(c), m) {
+                (Some(&l), _) => l,
+                (None, true) => labels[0],
+                (None, false) => 200,
+            })
+            .collect();
+        let o = Owned {
+            width,
+            height,
+            labels,
+            costs,
+            mask,
+            right,
+            down,
+            extra,
+        };
+        (o, start)
+    }
+
     /// Problems of at most 3×3 texels and 3 labels; fixed texels sometimes
     /// hold a label outside the candidates.
     fn tiny_problem(
@@ -1528,31 +1567,7 @@ mod tests {
                     vec(0..=k, n),
                 )
             })
-            .prop_map(
-                |((width, height, k), costs, mask, right, down, extra, pick)| {
-                    let labels = [3u8, 7, 9][..k].to_vec();
-                    let start = pick
-                        .iter()
-                        .zip(&mask)
-                        .map(|(&c, &m)| match (labels.get(c), m) {
-                            (Some(&l), _) => l,
-                            (None, true) => labels[0],
-                            (None, false) => 200,
-                        })
-                        .collect();
-                    let o = Owned {
-                        width,
-                        height,
-                        labels,
-                        costs,
-                        mask,
-                        right,
-                        down,
-                        extra,
-                    };
-                    (o, start)
-                },
-            )
+            .prop_map(assemble)
     }
 
     /// The result's basic promises, whatever the input.
@@ -1733,31 +1748,7 @@ mod tests {
                     vec(0..=k, n),
                 )
             })
-            .prop_map(
-                |((width, height, k), costs, mask, right, down, extra, pick)| {
-                    let labels = [3u8, 7, 9, 11][..k].to_vec();
-                    let start = pick
-                        .iter()
-                        .zip(&mask)
-                        .map(|(&c, &m)| match (labels.get(c), m) {
-                            (Some(&l), _) => l,
-                            (None, true) => labels[0],
-                            (None, false) => 200,
-                        })
-                        .collect();
-                    let o = Owned {
-                        width,
-                        height,
-                        labels,
-                        costs,
-                        mask,
-                        right,
-                        down,
-                        extra,
-                    };
-                    (o, start)
-                },
-            )
+            .prop_map(assemble)
     }
 
     proptest! {
