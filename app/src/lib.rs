@@ -2,10 +2,11 @@
 //!
 //! Rule: this crate may depend on every other crate of the workspace; no
 //! crate depends on it. Algorithms live in `fvv-core`; this crate parses
-//! arguments, shows progress and formats reports.
+//! arguments, shows progress and formats reports. Inside it, modules point
+//! one way: [`cli`] → [`report`] and [`studio`] → [`console`]; the studio
+//! and the reports never import from the command line.
 
-pub mod bench;
 pub mod cli;
-pub mod flowbench;
-pub mod propagate;
+pub mod console;
+pub mod report;
 pub mod studio;

@@ -3,6 +3,7 @@
 //! reopen. Every step asserts on the label map's texels.
 
 use std::path::Path;
+use std::sync::Arc;
 use std::time::Duration;
 
 use egui::{Key, Modifiers, Pos2};
@@ -39,6 +40,20 @@ fn harness(project: &Path) -> Harness<'static, StudioApp> {
     );
     h.run_steps(3);
     h
+}
+
+/// Steps until the save started by the last input has been written.
+fn wait_for_save(h: &mut Harness<'_, StudioApp>) {
+    h.run_steps(1);
+    for _ in 0..1000 {
+        if !h.state().saving() {
+            break;
+        }
+        h.step();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert!(!h.state().saving(), "the save did not finish");
+    h.run_steps(1);
 }
 
 fn labels(h: &Harness<'_, StudioApp>) -> LabelMap {
@@ -186,14 +201,14 @@ fn paint_fill_undo_redo_save_reopen() {
 
     // Save with Ctrl+S, then reopen in a fresh app.
     h.key_press_modifiers(Modifiers::COMMAND, Key::S);
-    h.run_steps(2);
+    wait_for_save(&mut h);
     assert!(
         !h.state().document().expect("open").is_dirty(),
         "{:?}",
         h.state().message()
     );
     let on_disk = project::load(&proj, Slot::Main).expect("saved project loads");
-    assert_eq!(on_disk.labels.get(&0).map(|(m, _)| m), Some(&filled));
+    assert_eq!(on_disk.labels.get(&0).map(|(m, _)| &**m), Some(&filled));
     drop(h);
     let h2 = harness(&proj);
     let doc = h2.state().document().expect("reopened");
@@ -274,7 +289,7 @@ fn autosaved_work_is_offered_back_after_a_crash() {
     for v in &mut map.ids[100..400] {
         *v = 1;
     }
-    data.labels.insert(0, (map.clone(), true));
+    data.labels.insert(0, (Arc::new(map.clone()), true));
     project::save(&proj, &data, Slot::Recovery).expect("recovery");
     assert!(project::recovery_available(&proj).is_some());
 
@@ -306,13 +321,13 @@ fn autosaved_work_is_offered_back_after_a_crash() {
     assert!(doc.is_dirty(), "restored work still needs a save");
     // Saving makes it the project and retires the recovery copy.
     h.get_by_label("Save").click();
-    h.run_steps(2);
+    wait_for_save(&mut h);
     assert_eq!(
         project::load(&proj, Slot::Main)
             .expect("saved")
             .labels
             .get(&0)
-            .map(|(m, _)| m),
+            .map(|(m, _)| &**m),
         Some(&map)
     );
     assert!(project::recovery_available(&proj).is_none());
@@ -348,8 +363,8 @@ fn setup_propagation(dir: &Path) -> (std::path::PathBuf, Vec<LabelMap>) {
         .collect();
     let mut wrong = LabelMap::new(UV, UV);
     wrong.ids.fill(ids[0]);
-    data.labels.insert(0, (truth[0].clone(), true));
-    data.labels.insert(2, (wrong, false));
+    data.labels.insert(0, (Arc::new(truth[0].clone()), true));
+    data.labels.insert(2, (Arc::new(wrong), false));
     data.confidence.insert(2, 0.25);
     project::save(&proj, &data, Slot::Main).expect("project");
     (proj, truth)
@@ -471,7 +486,7 @@ fn propagate_all_frames_lands_as_one_undo_step() {
 
     // Confidences survive a save.
     h.key_press_modifiers(Modifiers::COMMAND, Key::S);
-    h.run_steps(2);
+    wait_for_save(&mut h);
     let on_disk = project::load(&proj, Slot::Main).expect("saved");
     assert_eq!(on_disk.confidence, painted.confidence);
     assert!(on_disk.labels == painted.labels, "labels and flags saved");

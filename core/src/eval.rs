@@ -8,17 +8,18 @@
 //! the method's Table 3), the same for λ = 1..λ_max (Table 1) and for the
 //! best-camera baseline (Fig. 3), and the λ chosen by the held-out rule.
 
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use rayon::prelude::*;
 use serde::Serialize;
 use thiserror::Error;
 
-use crate::layers::{LayerError, LayerParams, LayerStack, UvAtlas, build_layers};
+use crate::layers::{LayerError, LayerStack};
 use crate::metrics::{ErrorSum, MaskParams, MetricError, masked_error};
+use crate::progress::Progress;
 use crate::render::{BlendMode, RenderError, RenderParams, ViewGeometry, render_view};
-use crate::scene::{Scene, SceneError};
+use crate::scene::SceneError;
+use crate::sequence::{Sequence, SequenceError};
 use crate::texture::LinearImage;
 
 /// Why an evaluation stopped.
@@ -36,9 +37,12 @@ pub enum EvalError {
     /// Images could not be compared.
     #[error(transparent)]
     Metric(#[from] MetricError),
-    /// Parameters make no sense.
-    #[error("{0}")]
-    Params(String),
+    /// Loading a frame or building its layers.
+    #[error(transparent)]
+    Sequence(#[from] SequenceError),
+    /// `layers_max` is zero.
+    #[error("layers_max must be at least 1")]
+    NoLayers,
     /// The caller cancelled.
     #[error("cancelled")]
     Cancelled,
@@ -51,10 +55,6 @@ pub struct EvalParams {
     pub layers_max: usize,
     /// UV texture size of the layers.
     pub uv_size: u32,
-    /// Gutter width around UV charts in texels.
-    pub gutter: u32,
-    /// Layer building parameters (its `layers` is replaced by `layers_max`).
-    pub layer: LayerParams,
     /// k and γ of Eq. 1 (its `layers` and `mode` are set per row).
     pub render: RenderParams,
     /// Foreground mask of the PSNR.
@@ -73,8 +73,6 @@ impl Default for EvalParams {
         Self {
             layers_max: 4,
             uv_size: 1024,
-            gutter: 8,
-            layer: LayerParams::default(),
             render: RenderParams::default(),
             mask: MaskParams::default(),
             frame_step: 1,
@@ -200,30 +198,24 @@ pub fn choose_layers(psnr: &[f64], min_gain: f64) -> usize {
 /// Errors of one frame: `[setup][camera]`, setups being λ = 1..=max then best camera.
 type FrameErrors = Vec<Vec<ErrorSum>>;
 
-/// Runs the evaluation. `progress(done, total)` is called after each frame;
-/// setting `cancel` stops at the next frame.
+/// Runs the evaluation on the layers `seq` builds. `progress` counts
+/// frames and is checked for cancellation before each.
 pub fn evaluate(
-    scene: &Scene,
+    seq: &Sequence,
     params: &EvalParams,
-    progress: &(dyn Fn(usize, usize) + Sync),
-    cancel: &AtomicBool,
+    progress: &Progress,
 ) -> Result<EvalReport, EvalError> {
     let start = Instant::now();
     if params.layers_max == 0 {
-        return Err(EvalError::Params("layers_max must be at least 1".into()));
+        return Err(EvalError::NoLayers);
     }
+    let scene = seq.scene();
     let frames = frame_list(scene.frames(), params.frame_step, params.max_frames);
-    let atlas = UvAtlas::new(&scene.topology, params.uv_size, params.gutter)?;
-    let cams: Vec<_> = scene
-        .capture
-        .iter()
-        .map(|&i| scene.cameras[i].clone())
-        .collect();
-    let lp = LayerParams {
-        layers: params.layers_max.min(cams.len()),
-        ..params.layer.clone()
-    };
-    let nsetups = lp.layers + 1;
+    // The atlas is built once, outside the per-frame timing.
+    seq.atlas(params.uv_size)?;
+    let cams = seq.cameras();
+    let layers = params.layers_max.min(cams.len());
+    let nsetups = layers + 1;
     let views: Vec<usize> = scene
         .capture
         .iter()
@@ -234,25 +226,18 @@ pub fn evaluate(
     let mut layer_ms = 0.0;
     let mut render_ms = 0.0;
     let mut renders = 0usize;
-    let mut fill = vec![0.0f32; lp.layers];
-    for (n, &f) in frames.iter().enumerate() {
-        if cancel.load(Ordering::Relaxed) {
-            return Err(EvalError::Cancelled);
-        }
+    let mut fill = vec![0.0f32; layers];
+    progress.start(frames.len());
+    for &f in &frames {
+        progress.check().map_err(|_| EvalError::Cancelled)?;
         let positions = scene.load_positions(f)?;
         let images: Vec<LinearImage> = views
             .par_iter()
             .map(|&c| scene.load_image(c, f))
             .collect::<Result<_, _>>()?;
         let t = Instant::now();
-        let stack: LayerStack = build_layers(
-            &atlas,
-            &scene.topology,
-            &positions,
-            &cams,
-            &images[..cams.len()],
-            &lp,
-        )?;
+        let stack: LayerStack =
+            seq.build_stack_from(params.uv_size, layers, &positions, &images[..cams.len()])?;
         layer_ms += t.elapsed().as_secs_f64() * 1e3;
         for (a, b) in fill.iter_mut().zip(stack.fill_ratio()) {
             *a += b;
@@ -261,7 +246,7 @@ pub fn evaluate(
         for (vi, &c) in views.iter().enumerate() {
             let geom = ViewGeometry::new(&scene.cameras[c], &scene.topology, &positions)?;
             for (s, errs) in errors.iter_mut().enumerate() {
-                let rp = if s < lp.layers {
+                let rp = if s < layers {
                     RenderParams {
                         layers: s + 1,
                         mode: BlendMode::Blend,
@@ -274,14 +259,14 @@ pub fn evaluate(
                     }
                 };
                 let t = Instant::now();
-                let img = render_view(&geom, &stack, &cams, &rp)?;
+                let img = render_view(&geom, &stack, cams, &rp)?;
                 render_ms += t.elapsed().as_secs_f64() * 1e3;
                 renders += 1;
                 errs.push(masked_error(&images[vi], &img, &params.mask)?);
             }
         }
         per_frame.push(errors);
-        progress(n + 1, frames.len());
+        progress.advance();
     }
 
     let ncap = cams.len();
@@ -305,7 +290,7 @@ pub fn evaluate(
         capture: group(s, 0..ncap),
         heldout: group(s, ncap..views.len()),
     };
-    let per_layers: Vec<LayerRow> = (0..lp.layers)
+    let per_layers: Vec<LayerRow> = (0..layers)
         .map(|s| LayerRow {
             layers: s + 1,
             scores: pair(s),
@@ -335,13 +320,13 @@ pub fn evaluate(
         k: params.render.k,
         gamma: params.render.gamma,
         layers: chosen_layers,
-        layers_max: lp.layers,
+        layers_max: layers,
         layers_rule: format!(
             "smallest λ after which one more layer raises mean {criterion} PSNR by less than {} dB",
             params.auto_min_gain_db
         ),
         chosen: per_layers[chosen_layers - 1].scores.clone(),
-        best_camera: pair(lp.layers),
+        best_camera: pair(layers),
         per_layers,
         layer_fill: fill.into_iter().map(|v| v / nf).collect(),
         mask: format!(

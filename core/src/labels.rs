@@ -58,6 +58,26 @@ impl LabelMap {
             ids: vec![0; width as usize * height as usize],
         }
     }
+
+    /// The map at another size, nearest texel (ids stay intact).
+    #[must_use]
+    pub fn resampled_nearest(&self, width: u32, height: u32) -> LabelMap {
+        if self.width == width && self.height == height {
+            return self.clone();
+        }
+        let mut out = LabelMap::new(width, height);
+        if self.width == 0 || self.height == 0 || self.ids.is_empty() {
+            return out;
+        }
+        for y in 0..height {
+            let sy = (u64::from(y) * u64::from(self.height) / u64::from(height)) as usize;
+            for x in 0..width {
+                let sx = (u64::from(x) * u64::from(self.width) / u64::from(width)) as usize;
+                out.ids[(y * width + x) as usize] = self.ids[sy * self.width as usize + sx];
+            }
+        }
+        out
+    }
 }
 
 /// Preview colour of material `id` in written palettes: a fixed, distinct
@@ -163,6 +183,22 @@ pub fn write_label_png(path: &Path, map: &LabelMap) -> Result<(), LabelError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn nearest_resampling_keeps_ids() {
+        let m = LabelMap {
+            width: 2,
+            height: 2,
+            ids: vec![1, 2, 3, 4],
+        };
+        let big = m.resampled_nearest(4, 4);
+        assert_eq!(
+            big.ids,
+            vec![1, 1, 2, 2, 1, 1, 2, 2, 3, 3, 4, 4, 3, 3, 4, 4]
+        );
+        assert_eq!(big.resampled_nearest(2, 2), m);
+        assert_eq!(LabelMap::new(0, 0).resampled_nearest(2, 1).ids, vec![0, 0]);
+    }
 
     #[test]
     fn indexed_round_trip_keeps_ids() {

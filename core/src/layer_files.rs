@@ -63,6 +63,10 @@ pub struct LayersManifest {
     pub cameras: Vec<String>,
     /// Frames present.
     pub frames: Vec<usize>,
+    /// The builder's parameters the layers were made with, when recorded
+    /// (a cache is valid only for the same ones).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub build: Option<String>,
 }
 
 /// Folder of one frame's layers.
@@ -135,11 +139,23 @@ pub fn write_stack(dir: &Path, frame: usize, stack: &LayerStack) -> Result<(), L
         path: fd.clone(),
         cause,
     })?;
+    // Each layer goes to a file of its own name first and is renamed into
+    // place, so a reader (or a second writer of the same frame) never sees
+    // half a file.
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     for (k, layer) in stack.layers.iter().enumerate() {
         let path = layer_path(dir, frame, k);
-        layer.save(&path).map_err(|e| LayerFileError::Image {
+        let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let tmp = path.with_extension(format!("{}-{n}.tmp.png", std::process::id()));
+        layer
+            .save_with_format(&tmp, image::ImageFormat::Png)
+            .map_err(|e| LayerFileError::Image {
+                path: path.clone(),
+                message: e.to_string(),
+            })?;
+        std::fs::rename(&tmp, &path).map_err(|cause| LayerFileError::Io {
             path: path.clone(),
-            message: e.to_string(),
+            cause,
         })?;
     }
     Ok(())
@@ -206,6 +222,7 @@ mod tests {
             uv_size: 4,
             cameras: vec!["a".into(), "b".into()],
             frames: vec![3],
+            build: None,
         };
         write_manifest(dir.path(), &m).expect("manifest");
         write_stack(dir.path(), 3, &stack).expect("stack");

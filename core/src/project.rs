@@ -66,6 +66,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::Write;
 use std::path::{Component, Path, PathBuf};
+use std::sync::Arc;
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -106,6 +107,11 @@ pub struct FrameEntry {
     /// frame was never propagated (files without it stay loadable).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub confidence: Option<f32>,
+    /// Digest of the label map's texels ([`label_digest`]); a later save
+    /// of the same slot keeps the file of a map whose digest is unchanged
+    /// instead of writing it again. Absent in older files.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub digest: Option<String>,
 }
 
 /// Where the artist last looked.
@@ -190,8 +196,10 @@ pub struct ProjectData {
     pub uv_size: u32,
     /// Materials in display order.
     pub materials: Vec<MaterialEntry>,
-    /// Label map and keyframe flag per frame.
-    pub labels: BTreeMap<usize, (LabelMap, bool)>,
+    /// Label map and keyframe flag per frame. Maps are shared, so a
+    /// snapshot of the project (for a save on another thread) costs no
+    /// copy; change one through [`Arc::make_mut`].
+    pub labels: BTreeMap<usize, (Arc<LabelMap>, bool)>,
     /// Propagation's confidence (0..=1) per frame, for frames whose labels
     /// it produced; saved only for frames that are keys of `labels`.
     pub confidence: BTreeMap<usize, f32>,
@@ -330,7 +338,7 @@ pub fn load(dir: &Path, slot: Slot) -> Result<ProjectData, ProjectError> {
         }
     }
     let ids = material_ids(&file.materials);
-    let maps: Vec<(usize, (LabelMap, bool))> = file
+    let maps: Vec<(usize, (Arc<LabelMap>, bool))> = file
         .frames
         .par_iter()
         .map(|f| {
@@ -347,7 +355,7 @@ pub fn load(dir: &Path, slot: Slot) -> Result<ProjectData, ProjectError> {
             }
             let map = read_label_png(&full)?;
             check_map(&full, f.frame, &map, file.uv_size, &ids)?;
-            Ok((f.frame, (map, f.keyframe)))
+            Ok((f.frame, (Arc::new(map), f.keyframe)))
         })
         // Collected in order first, so the error reported is always the
         // first frame's, whatever thread finished first.
@@ -743,6 +751,63 @@ impl Steps {
     }
 }
 
+/// One frame's label file in a save.
+struct Planned {
+    frame: usize,
+    keyframe: bool,
+    /// File name inside the slot's folder.
+    name: String,
+    /// False when an earlier save's file with the same texels is kept.
+    write: bool,
+    digest: String,
+}
+
+/// A digest of a label map's size and texels (64-bit, hexadecimal): equal
+/// maps give equal digests, and a change of any texel changes it but for
+/// chance collisions (about 2⁻⁶⁴). It only decides whether a file is
+/// rewritten, so it need not resist deliberate collisions.
+#[must_use]
+pub fn label_digest(map: &LabelMap) -> String {
+    const K: u64 = 0x9e37_79b9_7f4a_7c15;
+    let mix = |h: u64, v: u64| (h ^ v).wrapping_mul(K).rotate_left(29);
+    let mut h = mix(
+        mix(0x6676_7631, u64::from(map.width)),
+        u64::from(map.height),
+    );
+    let words = map.ids.chunks_exact(8);
+    let tail = words.remainder();
+    for w in words {
+        let mut b = [0u8; 8];
+        b.copy_from_slice(w);
+        h = mix(h, u64::from_le_bytes(b));
+    }
+    let mut b = [0u8; 8];
+    b[..tail.len()].copy_from_slice(tail);
+    h = mix(mix(h, u64::from_le_bytes(b)), map.ids.len() as u64);
+    format!("{h:016x}")
+}
+
+/// The label files the slot's JSON references now, by frame: (digest,
+/// file name), for entries that have a digest and whose file is present.
+fn previous_files(json: &Path, folder: &Path, slot: Slot) -> BTreeMap<usize, (String, String)> {
+    let Ok(bytes) = std::fs::read(json) else {
+        return BTreeMap::new();
+    };
+    let Ok(file) = parse(json, &bytes) else {
+        return BTreeMap::new();
+    };
+    let prefix = format!("{}/", slot.folder());
+    file.frames
+        .into_iter()
+        .filter_map(|f| {
+            let name = f.labels.strip_prefix(&prefix)?.to_string();
+            let digest = f.digest?;
+            let ok = is_ours(&name) && !name.contains('/') && folder.join(&name).is_file();
+            ok.then_some((f.frame, (digest, name)))
+        })
+        .collect()
+}
+
 /// [`save`], stopping before step `stop_after` (counted from 0) when given;
 /// returns whether it ran to the end.
 fn save_steps(
@@ -809,10 +874,26 @@ fn save_steps(
         cause,
     })?;
 
-    let names: Vec<(usize, bool, String)> = data
+    // Maps whose texels are those of a file this slot already references
+    // keep that file: a save writes only what changed since the last one.
+    let previous = previous_files(&json_path, &folder, slot);
+    let plan: Vec<Planned> = data
         .labels
-        .iter()
-        .map(|(&f, (_, key))| (f, *key, label_name(f, generation)))
+        .par_iter()
+        .map(|(&frame, (map, keyframe))| {
+            let digest = label_digest(map);
+            let kept = previous
+                .get(&frame)
+                .filter(|(d, _)| *d == digest)
+                .map(|(_, name)| name.clone());
+            Planned {
+                frame,
+                keyframe: *keyframe,
+                write: kept.is_none(),
+                name: kept.unwrap_or_else(|| label_name(frame, generation)),
+                digest,
+            }
+        })
         .collect();
     // Encoding the PNGs is the slow part of a save; do it in parallel. The
     // temporaries are referenced by nothing, so any subset of them written
@@ -820,32 +901,34 @@ fn save_steps(
     if !steps.go() {
         return Ok(false);
     }
-    data.labels
-        .par_iter()
-        .map(|(&f, (map, _))| {
-            write_label_tmp(
-                &folder.join(format!("{}.tmp", label_name(f, generation))),
-                map,
-            )
+    plan.par_iter()
+        .filter(|p| p.write)
+        .map(|p| {
+            let map = &data.labels[&p.frame].0;
+            write_label_tmp(&folder.join(format!("{}.tmp", p.name)), map)
         })
         .collect::<Result<(), ProjectError>>()?;
-    for (_, _, name) in &names {
+    for p in plan.iter().filter(|p| p.write) {
         if !steps.go() {
             return Ok(false);
         }
-        rename(&folder.join(format!("{name}.tmp")), &folder.join(name))?;
+        rename(
+            &folder.join(format!("{}.tmp", p.name)),
+            &folder.join(&p.name),
+        )?;
     }
     sync_dir(&folder);
 
     let file = ProjectFile {
         generation,
-        frames: names
+        frames: plan
             .iter()
-            .map(|(frame, keyframe, name)| FrameEntry {
-                frame: *frame,
-                keyframe: *keyframe,
-                labels: format!("{}/{name}", slot.folder()),
-                confidence: data.confidence.get(frame).copied(),
+            .map(|p| FrameEntry {
+                frame: p.frame,
+                keyframe: p.keyframe,
+                labels: format!("{}/{}", slot.folder(), p.name),
+                confidence: data.confidence.get(&p.frame).copied(),
+                digest: Some(p.digest.clone()),
             })
             .collect(),
         saved_at_unix_ms: saved_at,
@@ -875,7 +958,7 @@ fn save_steps(
         }
         let _ = remove_recovery(dir);
     }
-    let keep: BTreeSet<&str> = names.iter().map(|(_, _, n)| n.as_str()).collect();
+    let keep: BTreeSet<&str> = plan.iter().map(|p| p.name.as_str()).collect();
     if let Ok(entries) = std::fs::read_dir(&folder) {
         for entry in entries.flatten() {
             let name = entry.file_name();
@@ -916,11 +999,18 @@ mod tests {
         m
     }
 
+    /// The label files a slot's JSON references, as `files` lists them.
+    fn referenced_files(dir: &Path, slot: Slot) -> BTreeSet<String> {
+        let text = std::fs::read_to_string(dir.join(slot.json())).expect("read");
+        let f: ProjectFile = serde_json::from_str(&text).expect("schema");
+        f.frames.into_iter().map(|e| e.labels).collect()
+    }
+
     fn data(seed: u8) -> ProjectData {
         let mut labels = BTreeMap::new();
-        labels.insert(0, (map(6, seed, &[0, 1, 2]), true));
-        labels.insert(3, (map(6, seed + 1, &[1, 5]), false));
-        labels.insert(12345, (map(6, seed + 2, &[0]), true));
+        labels.insert(0, (Arc::new(map(6, seed, &[0, 1, 2])), true));
+        labels.insert(3, (Arc::new(map(6, seed + 1, &[1, 5])), false));
+        labels.insert(12345, (Arc::new(map(6, seed + 2, &[0])), true));
         ProjectData {
             scene: "../scene".into(),
             uv_size: 6,
@@ -982,8 +1072,10 @@ mod tests {
                 "project.json"
             ]
         );
-        // The next save is generation 2 and removes generation 1's files,
-        // but keeps files that are not its own.
+        // The next save is generation 2: it writes the maps that changed
+        // under its own names, keeps the file of the one that did not
+        // (frame 12345), removes the rest of generation 1's files, and
+        // keeps files that are not its own.
         std::fs::write(dir.join("labels/notes.txt"), "mine").expect("write");
         let mut d2 = data(1);
         d2.labels.remove(&3);
@@ -993,7 +1085,7 @@ mod tests {
             files(&dir),
             [
                 "labels/frame_0000.g2.png",
-                "labels/frame_12345.g2.png",
+                "labels/frame_12345.g1.png",
                 "labels/notes.txt",
                 "project.json"
             ]
@@ -1001,7 +1093,40 @@ mod tests {
         let text = std::fs::read_to_string(dir.join("project.json")).expect("read");
         let f: ProjectFile = serde_json::from_str(&text).expect("schema");
         assert_eq!((f.format.as_str(), f.version, f.generation), (FORMAT, 1, 2));
-        assert_eq!(f.frames[1].labels, "labels/frame_12345.g2.png");
+        assert_eq!(f.frames[1].labels, "labels/frame_12345.g1.png");
+        assert_eq!(f.frames[1].digest, Some(label_digest(&d2.labels[&12345].0)));
+    }
+
+    #[test]
+    fn a_save_writes_only_the_maps_that_changed() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let dir = tmp.path();
+        let mut d = data(0);
+        save(dir, &d, Slot::Main).expect("save");
+        let before = files(dir);
+        // Change one texel of frame 3 only.
+        let three = Arc::make_mut(&mut d.labels.get_mut(&3).expect("frame 3").0);
+        three.ids[0] = if three.ids[0] == 1 { 5 } else { 1 };
+        save(dir, &d, Slot::Main).expect("save");
+        let after = files(dir);
+        assert_eq!(load(dir, Slot::Main).expect("load"), d);
+        assert!(after.contains(&"labels/frame_0003.g2.png".to_string()));
+        for kept in ["labels/frame_0000.g1.png", "labels/frame_12345.g1.png"] {
+            assert!(before.contains(&kept.to_string()) && after.contains(&kept.to_string()));
+        }
+        assert!(!after.contains(&"labels/frame_0003.g1.png".to_string()));
+        // An unchanged map whose file went missing is written again.
+        std::fs::remove_file(dir.join("labels/frame_0000.g1.png")).expect("rm");
+        save(dir, &d, Slot::Main).expect("save");
+        assert!(files(dir).contains(&"labels/frame_0000.g3.png".to_string()));
+        assert_eq!(load(dir, Slot::Main).expect("load"), d);
+        // Digests tell maps apart by size and by any texel.
+        let m = LabelMap::new(4, 2);
+        let mut m2 = m.clone();
+        m2.ids[7] = 1;
+        assert_ne!(label_digest(&m), label_digest(&m2));
+        assert_ne!(label_digest(&m), label_digest(&LabelMap::new(2, 4)));
+        assert_eq!(label_digest(&m), label_digest(&m.clone()));
     }
 
     #[test]
@@ -1026,8 +1151,9 @@ mod tests {
         let rec = recovery_available(dir).expect("newer recovery");
         assert_eq!(Some(rec), stamp("recovery.json"));
         assert!(rec > stamp("project.json").expect("stamp"));
-        assert!(files(dir).contains(&"recovery/frame_0003.g2.png".to_string()));
-        assert!(!files(dir).contains(&"recovery/frame_0003.g1.png".to_string()));
+        // The second autosave of the same maps wrote nothing new.
+        assert!(files(dir).contains(&"recovery/frame_0003.g1.png".to_string()));
+        assert!(!files(dir).contains(&"recovery/frame_0003.g2.png".to_string()));
         // A main save removes the autosave.
         save(dir, &c, Slot::Main).expect("main");
         assert_eq!(recovery_available(dir), None);
@@ -1092,10 +1218,13 @@ mod tests {
                 // The next full save cleans up whatever the kill left.
                 save(dir, &b, slot).expect("resave");
                 assert_eq!(load(dir, slot).expect("load"), b);
+                let referenced = referenced_files(dir, slot);
                 let leftovers: Vec<String> = files(dir)
                     .into_iter()
                     .filter(|f| {
-                        f.ends_with(".tmp") || (f.contains(".g1.") && f.starts_with(slot.folder()))
+                        f.ends_with(".tmp")
+                            || (f.starts_with(&format!("{}/", slot.folder()))
+                                && !referenced.contains(f))
                     })
                     .collect();
                 assert!(leftovers.is_empty(), "step {k}: {leftovers:?}");
@@ -1197,9 +1326,11 @@ mod tests {
         expect_invalid(&good.replace("\"id\": 1,", "\"id\": 0,"), "id 0");
         // Frame 0's map uses id 1: without material 1 it is invalid.
         expect_invalid(&good.replace("\"id\": 1,", "\"id\": 9,"), "uses id 1");
+        // Unchanged maps kept their generation-1 files; frame 3's, deleted
+        // above, was written again.
         expect_invalid(
             &good.replace("\"uv_size\": 6", "\"uv_size\": 8"),
-            "frame_0000.g2.png",
+            "frame_0000.g1.png",
         );
         expect_invalid(
             &good.replace("labels/frame_0003.g2.png", "../elsewhere.png"),
@@ -1216,7 +1347,7 @@ mod tests {
             Err(ProjectError::Invalid { .. })
         ));
         let mut bad = data(0);
-        bad.labels.insert(9, (LabelMap::new(5, 6), false));
+        bad.labels.insert(9, (Arc::new(LabelMap::new(5, 6)), false));
         assert!(matches!(
             save(dir, &bad, Slot::Main),
             Err(ProjectError::Invalid { .. })
@@ -1399,7 +1530,7 @@ mod tests {
                             x = x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
                             *v = palette[(x >> 33) as usize % palette.len()];
                         }
-                        (f, (m, key))
+                        (f, (Arc::new(m), key))
                     })
                     .collect();
                 ProjectData {

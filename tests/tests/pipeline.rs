@@ -2,16 +2,16 @@
 //! truth is exact, plus the stress cases of the renderer: cameras inside
 //! the mesh, behind it, grazing, and degenerate triangles.
 
-use std::sync::atomic::AtomicBool;
-
 use glam::Vec3;
 
 use fvv_core::camera::Camera;
 use fvv_core::eval::{EvalParams, evaluate};
 use fvv_core::layers::{LayerParams, UvAtlas, build_layers};
 use fvv_core::metrics::{MaskParams, psnr};
+use fvv_core::progress::Progress;
 use fvv_core::render::{BlendMode, RenderParams, render};
 use fvv_core::scene::Scene;
+use fvv_core::sequence::{Sequence, SequenceParams};
 use fvv_tests::small_sample;
 
 fn eval(scene: &Scene) -> fvv_core::eval::EvalReport {
@@ -19,7 +19,11 @@ fn eval(scene: &Scene) -> fvv_core::eval::EvalReport {
         uv_size: 512,
         ..Default::default()
     };
-    evaluate(scene, &params, &|_, _| {}, &AtomicBool::new(false)).expect("evaluation runs")
+    let seq = Sequence::new(scene.clone(), SequenceParams::default()).expect("sequence");
+    let progress = Progress::new();
+    let r = evaluate(&seq, &params, &progress).expect("evaluation runs");
+    assert_eq!(progress.done(), r.frames.len(), "progress counts frames");
+    r
 }
 
 #[test]
@@ -78,29 +82,11 @@ fn frame0() -> (
 ) {
     let dir = tempfile::tempdir().expect("tempdir");
     small_sample(dir.path(), 1, false);
-    let scene = Scene::open(dir.path()).expect("scene");
-    let pos = scene.load_positions(0).expect("mesh");
-    let cams: Vec<Camera> = scene
-        .capture
-        .iter()
-        .map(|&i| scene.cameras[i].clone())
-        .collect();
-    let imgs: Vec<_> = scene
-        .capture
-        .iter()
-        .map(|&i| scene.load_image(i, 0).expect("image"))
-        .collect();
-    let atlas = UvAtlas::new(&scene.topology, 256, 8).expect("atlas");
-    let stack = build_layers(
-        &atlas,
-        &scene.topology,
-        &pos,
-        &cams,
-        &imgs,
-        &LayerParams::default(),
-    )
-    .expect("layers");
-    (dir, scene, pos, cams, stack)
+    let seq = Sequence::open(dir.path(), SequenceParams::default()).expect("scene");
+    let pos = seq.positions(0).expect("mesh");
+    let stack = seq.build_stack(0, 256, 4).expect("layers");
+    let cams = seq.cameras().to_vec();
+    (dir, seq.scene().clone(), pos, cams, stack)
 }
 
 #[test]

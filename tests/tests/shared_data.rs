@@ -4,11 +4,10 @@
 //! 512²). The reported numbers come from `fvv eval`; these bounds only
 //! catch regressions.
 
-use std::path::PathBuf;
-use std::sync::atomic::AtomicBool;
-
 use fvv_core::eval::{EvalParams, evaluate};
-use fvv_core::scene::Scene;
+use fvv_core::progress::Progress;
+use fvv_core::sequence::{Sequence, SequenceParams};
+use std::path::PathBuf;
 
 fn data(name: &str) -> Option<PathBuf> {
     let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -22,14 +21,14 @@ fn check(name: &str, capture_floor: f64, heldout_floor: f64) {
         eprintln!("skipping: ../shared/data/{name} is not present");
         return;
     };
-    let scene = Scene::open(&dir).expect("scene opens");
+    let seq = Sequence::open(&dir, SequenceParams::default()).expect("scene opens");
     let params = EvalParams {
         uv_size: 512,
         frame_step: 8,
         max_frames: Some(2),
         ..Default::default()
     };
-    let r = evaluate(&scene, &params, &|_, _| {}, &AtomicBool::new(false)).expect("eval");
+    let r = evaluate(&seq, &params, &Progress::new()).expect("eval");
     let cap = r.chosen.capture.as_ref().expect("capture views").psnr_avg;
     let held = r.chosen.heldout.as_ref().expect("held-out views").psnr_avg;
     eprintln!(

@@ -9,6 +9,7 @@
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
+use std::sync::Arc;
 
 use glam::Vec2;
 use image::RgbaImage;
@@ -141,13 +142,13 @@ enum LabelsChange {
     /// The frame had no map. The map is held here while the change is
     /// undone and handed back to the document on redo, so the history
     /// never keeps a second copy of it.
-    Created(Option<LabelMap>),
+    Created(Option<Arc<LabelMap>>),
     /// The texels that differ: index, before, after. Propagation mostly
     /// moves boundaries, so this is usually far smaller than a map.
     Diff(Vec<(u32, u8, u8)>),
     /// The other map (after while undone, before while done), swapped
     /// with the document's: cheaper than a diff when most texels change.
-    Swap(LabelMap),
+    Swap(Arc<LabelMap>),
 }
 
 /// What changed, so the views redraw only that.
@@ -216,10 +217,11 @@ impl Document {
         self.revision != self.autosaved_revision && self.is_dirty()
     }
 
-    /// Records that everything up to now is saved.
-    pub fn mark_saved(&mut self) {
-        self.saved_revision = self.revision;
-        self.autosaved_revision = self.revision;
+    /// Records that revision `rev` is saved (edits made while the save
+    /// ran stay unsaved).
+    pub fn mark_saved(&mut self, rev: u64) {
+        self.saved_revision = rev;
+        self.autosaved_revision = self.autosaved_revision.max(rev);
     }
 
     /// Marks the document as changed without an edit (restored work that
@@ -266,7 +268,10 @@ impl Document {
     /// The label map of the current frame, if it has one.
     #[must_use]
     pub fn current_labels(&self) -> Option<&LabelMap> {
-        self.data.labels.get(&self.data.view.frame).map(|(m, _)| m)
+        self.data
+            .labels
+            .get(&self.data.view.frame)
+            .map(|(m, _)| &**m)
     }
 
     /// Per-id lock flags.
@@ -316,7 +321,7 @@ impl Document {
             .range(..f)
             .next_back()
             .map(|(_, (m, _))| m.clone())
-            .unwrap_or_else(|| LabelMap::new(self.data.uv_size, self.data.uv_size));
+            .unwrap_or_else(|| Arc::new(LabelMap::new(self.data.uv_size, self.data.uv_size)));
         self.data.labels.insert(f, (start, true));
         (f, true)
     }
@@ -421,6 +426,7 @@ impl Document {
                     let Some(first) = map.ids.iter().position(|&v| v == id) else {
                         continue;
                     };
+                    let map = Arc::make_mut(map);
                     let snapshot = map.clone();
                     for v in &mut map.ids[first..] {
                         if *v == id {
@@ -479,6 +485,7 @@ impl Document {
                 let Some((map, _)) = self.data.labels.get_mut(&f) else {
                     return Err("no label map".into());
                 };
+                let map = Arc::make_mut(map);
                 let mut stroke =
                     Stroke::begin(map, material, params, mode).map_err(|e| e.to_string())?;
                 ch.texels = stroke
@@ -492,7 +499,7 @@ impl Document {
                     && let Some((map, _)) = self.data.labels.get_mut(f)
                 {
                     ch.texels = stroke
-                        .add_point(map, &locks, guide, p)
+                        .add_point(Arc::make_mut(map), &locks, guide, p)
                         .map_err(|e| e.to_string())?;
                 }
             }
@@ -526,8 +533,15 @@ impl Document {
                 let Some((map, _)) = self.data.labels.get_mut(&f) else {
                     return Err("no label map".into());
                 };
-                let edit = flood_fill(map, guide, (p.x as u32, p.y as u32), tolerance, id, &locks)
-                    .map_err(|e| e.to_string())?;
+                let edit = flood_fill(
+                    Arc::make_mut(map),
+                    guide,
+                    (p.x as u32, p.y as u32),
+                    tolerance,
+                    id,
+                    &locks,
+                )
+                .map_err(|e| e.to_string())?;
                 ch.texels = edit.rect;
                 self.finish_edit(f, edit, created);
             }
@@ -540,7 +554,8 @@ impl Document {
                 let Some((map, _)) = self.data.labels.get_mut(&f) else {
                     return Err("no label map".into());
                 };
-                let edit = fill_polygon(map, &points, id, &locks).map_err(|e| e.to_string())?;
+                let edit = fill_polygon(Arc::make_mut(map), &points, id, &locks)
+                    .map_err(|e| e.to_string())?;
                 ch.texels = edit.rect;
                 self.finish_edit(f, edit, created);
             }
@@ -701,10 +716,10 @@ impl Document {
                                 .collect(),
                         )
                     } else {
-                        LabelsChange::Swap(labels)
+                        LabelsChange::Swap(Arc::new(labels))
                     }
                 }
-                None => LabelsChange::Created(Some(labels)),
+                None => LabelsChange::Created(Some(Arc::new(labels))),
             };
             touched.insert(f);
             changes.push(FrameChange {
@@ -779,6 +794,7 @@ impl Document {
                         }
                         LabelsChange::Diff(texels) => {
                             if let Some((m, _)) = self.data.labels.get_mut(&f) {
+                                let m = Arc::make_mut(m);
                                 for &(i, before, after) in texels.iter() {
                                     if let Some(v) = m.ids.get_mut(i as usize) {
                                         *v = if back { before } else { after };
@@ -814,12 +830,16 @@ impl Document {
                     self.data.labels.remove(frame);
                 } else {
                     let entry = self.data.labels.entry(*frame).or_insert_with(|| {
-                        (LabelMap::new(self.data.uv_size, self.data.uv_size), true)
+                        (
+                            Arc::new(LabelMap::new(self.data.uv_size, self.data.uv_size)),
+                            true,
+                        )
                     });
+                    let map = Arc::make_mut(&mut entry.0);
                     if back {
-                        edit.undo(&mut entry.0);
+                        edit.undo(map);
                     } else {
-                        edit.redo(&mut entry.0);
+                        edit.redo(map);
                     }
                 }
                 if *frame == self.data.view.frame {
@@ -834,6 +854,7 @@ impl Document {
                 self.data.materials = if back { before.clone() } else { after.clone() };
                 for (f, edit) in cleared {
                     if let Some((map, _)) = self.data.labels.get_mut(f) {
+                        let map = Arc::make_mut(map);
                         if back {
                             edit.undo(map);
                         } else {
@@ -929,8 +950,10 @@ mod tests {
     fn propagated_doc() -> Document {
         let mut d = doc();
         d.apply(Command::AddMaterial, None).expect("add");
-        d.data.labels.insert(0, (filled(1, 0..100), true));
-        d.data.labels.insert(2, (filled(1, 50..150), false));
+        d.data.labels.insert(0, (Arc::new(filled(1, 0..100)), true));
+        d.data
+            .labels
+            .insert(2, (Arc::new(filled(1, 50..150)), false));
         d.data.confidence.insert(2, 0.5);
         d
     }
@@ -977,8 +1000,8 @@ mod tests {
             "frame 2 changed few texels: held as a diff"
         );
         assert_eq!(d.data.labels[&0], before.labels[&0], "keyframe kept");
-        assert_eq!(d.data.labels[&1], (new.clone(), false));
-        assert_eq!(d.data.labels[&2], (new.clone(), false));
+        assert_eq!(d.data.labels[&1], (Arc::new(new.clone()), false));
+        assert_eq!(d.data.labels[&2], (Arc::new(new.clone()), false));
         assert_eq!(
             d.data.confidence,
             BTreeMap::from([(1, 0.8), (2, 0.7)]),
@@ -989,8 +1012,8 @@ mod tests {
         assert_eq!(d.data, before, "labels, flags and confidences restored");
         assert!(d.truth_iou.is_empty());
         d.apply(Command::Redo, None).expect("redo");
-        assert_eq!(d.data.labels[&1], (new.clone(), false));
-        assert_eq!(d.data.labels[&2], (new, false));
+        assert_eq!(d.data.labels[&1], (Arc::new(new.clone()), false));
+        assert_eq!(d.data.labels[&2], (Arc::new(new), false));
         assert_eq!(d.data.confidence.get(&2), Some(&0.7));
     }
 
@@ -1006,11 +1029,11 @@ mod tests {
             d.undo.last(),
             Some(Edit::Frames(c)) if matches!(c[0].labels, LabelsChange::Swap(_))
         ));
-        assert_eq!(d.data.labels[&2], (new.clone(), false));
+        assert_eq!(d.data.labels[&2], (Arc::new(new.clone()), false));
         d.apply(Command::Undo, None).expect("undo");
         assert_eq!(d.data, before);
         d.apply(Command::Redo, None).expect("redo");
-        assert_eq!(d.data.labels[&2], (new, false));
+        assert_eq!(d.data.labels[&2], (Arc::new(new), false));
         d.apply(Command::Undo, None).expect("undo again");
         assert_eq!(d.data, before);
     }
@@ -1023,7 +1046,7 @@ mod tests {
         let odd = filled(7, 0..10);
         d.apply(run(&[(3, odd, f32::NAN)], Some(2)), None)
             .expect("apply");
-        assert_eq!(d.data.labels[&3], (LabelMap::new(32, 32), false));
+        assert_eq!(d.data.labels[&3], (Arc::new(LabelMap::new(32, 32)), false));
         assert_eq!(d.data.confidence.get(&3), Some(&0.0));
         assert!(d.is_keyframe(2), "the start frame became a keyframe");
         assert_eq!(
@@ -1050,7 +1073,7 @@ mod tests {
         d.apply(Command::Undo, None).expect("undo");
         assert!(!d.is_keyframe(2), "undo gives the flag back");
         assert_eq!(d.data.confidence.get(&2), Some(&0.5));
-        assert_eq!(d.data.labels[&2].0, filled(1, 50..150));
+        assert_eq!(*d.data.labels[&2].0, filled(1, 50..150));
         // A stroke that changes nothing leaves the frame as it was.
         d.apply(Command::SetLocked(1, true), None).expect("lock");
         d.apply(

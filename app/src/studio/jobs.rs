@@ -1,95 +1,116 @@
-//! Long jobs of the studio on named worker threads: building the top
-//! texture layer of every frame, propagating keyframe labels, and
-//! autosaving. Each reports progress through atomics, can be cancelled,
-//! and hands results back over a channel that the UI drains once per
-//! frame, so the UI never blocks.
+//! Long work of the studio on named worker threads, all through one
+//! [`Job`] type: building the top layers, propagating labels, saving and
+//! autosaving. A job reports progress through a shared core
+//! [`Progress`], can be cancelled, hands results back over a channel that
+//! the UI drains once per frame, wakes the UI whenever it has something to
+//! show, and is joined when dropped, so the UI never blocks on it and no
+//! thread outlives its result.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::ops::Range;
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::path::PathBuf;
 use std::sync::mpsc::{Receiver, Sender, channel};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
 
 use image::RgbaImage;
 
-use fvv_core::camera::Camera;
 use fvv_core::flow::Preset;
 use fvv_core::labels::LabelMap;
-use fvv_core::layer_files::{self, LayersManifest};
-use fvv_core::layers::{LayerParams, UvAtlas, build_layers};
 use fvv_core::metrics::label_scores;
 use fvv_core::paint::{Rect, compose_overlay};
+use fvv_core::progress::Progress;
 use fvv_core::project::{ProjectData, Slot};
-use fvv_core::propagate::{FrameResult, PropagateError, PropagateParams, propagate};
-use fvv_core::scene::Scene;
+use fvv_core::propagate::{
+    FrameResult, PropagateError, PropagateParams, PropagateRequest, propagate,
+};
+use fvv_core::sequence::{Sequence, SequenceError, TopLayers, UvGrid};
 
-/// A message from the layer job.
-pub enum LayerMsg {
-    /// The top layer of a frame.
-    Frame(usize, Arc<RgbaImage>),
-    /// The job failed; the text says why.
-    Failed(String),
-    /// Every frame is done (or the job was cancelled).
-    Finished,
+/// Asks the UI for a new frame (egui's `request_repaint`); a no-op without one.
+pub type Wake = Arc<dyn Fn() + Send + Sync>;
+
+/// A wake that does nothing (tests without a UI).
+#[must_use]
+pub fn no_wake() -> Wake {
+    Arc::new(|| {})
 }
 
-/// The background build of the top layers.
-pub struct LayerJob {
-    /// Frames finished.
-    pub done: Arc<AtomicUsize>,
-    /// Frames in all.
-    pub total: usize,
-    cancel: Arc<AtomicBool>,
-    rx: Receiver<LayerMsg>,
+/// Where a job's messages go: each one sent wakes the UI.
+pub struct Outbox<M> {
+    tx: Sender<M>,
+    wake: Wake,
+}
+
+impl<M> Outbox<M> {
+    /// Sends `m`; false when nobody listens any more (the job was dropped).
+    pub fn send(&self, m: M) -> bool {
+        let ok = self.tx.send(m).is_ok();
+        (self.wake)();
+        ok
+    }
+}
+
+/// One background job on a named thread.
+pub struct Job<M> {
+    progress: Arc<Progress>,
+    rx: Receiver<M>,
     handle: Option<JoinHandle<()>>,
 }
 
-impl LayerJob {
-    /// Starts building (or loading from the cache in `cache_dir`) the top
-    /// layer of every frame, `first` frame first.
+impl<M: Send + 'static> Job<M> {
+    /// Runs `work` on a thread called `name`. `work` counts its steps and
+    /// checks for cancellation on the [`Progress`] it is given, and sends
+    /// results through the [`Outbox`]; every step and message wakes the UI.
     pub fn start(
-        scene: Arc<Scene>,
-        uv_size: u32,
-        cache_dir: PathBuf,
-        first: usize,
+        name: &str,
+        wake: Wake,
+        work: impl FnOnce(&Progress, &Outbox<M>) + Send + 'static,
     ) -> std::io::Result<Self> {
-        let done = Arc::new(AtomicUsize::new(0));
-        let cancel = Arc::new(AtomicBool::new(false));
+        let w = wake.clone();
+        let progress = Arc::new(Progress::with_listener(move |_, _| w()));
         let (tx, rx) = channel();
-        let total = scene.frames();
-        let (d, c) = (done.clone(), cancel.clone());
+        let p = progress.clone();
         let handle = std::thread::Builder::new()
-            .name("fvv-layers".into())
+            .name(name.to_string())
             .spawn(move || {
-                if let Err(e) = run(&scene, uv_size, &cache_dir, first, &d, &c, &tx) {
-                    let _ = tx.send(LayerMsg::Failed(e));
-                }
-                let _ = tx.send(LayerMsg::Finished);
+                let outbox = Outbox { tx, wake };
+                work(&p, &outbox);
+                // The last wake: the UI sees the job finished even when it
+                // sent nothing.
+                (outbox.wake)();
             })?;
         Ok(Self {
-            done,
-            total,
-            cancel,
+            progress,
             rx,
             handle: Some(handle),
         })
     }
+}
 
-    /// Asks the job to stop after the current frame.
-    pub fn cancel(&self) {
-        self.cancel.store(true, Ordering::Relaxed);
+impl<M> Job<M> {
+    /// Steps done and in all.
+    #[must_use]
+    pub fn progress(&self) -> &Progress {
+        &self.progress
     }
 
-    /// Messages since the last call.
-    pub fn poll(&self) -> Vec<LayerMsg> {
-        self.rx.try_iter().collect()
+    /// Asks the job to stop at its next check.
+    pub fn cancel(&self) {
+        self.progress.cancel();
+    }
+
+    /// The messages since the last call, and whether the job has ended
+    /// (then these are its last).
+    pub fn poll(&self) -> (Vec<M>, bool) {
+        // Checked before draining: a job that ended sent everything first.
+        let ended = self.handle.as_ref().is_none_or(JoinHandle::is_finished);
+        (self.rx.try_iter().collect(), ended)
     }
 }
 
-impl Drop for LayerJob {
+impl<M> Drop for Job<M> {
     fn drop(&mut self) {
+        // Jobs check for cancellation between steps, so this waits one step at most.
         self.cancel();
         if let Some(h) = self.handle.take() {
             let _ = h.join();
@@ -97,86 +118,40 @@ impl Drop for LayerJob {
     }
 }
 
-fn run(
-    scene: &Scene,
-    uv_size: u32,
-    cache: &Path,
-    first: usize,
-    done: &AtomicUsize,
-    cancel: &AtomicBool,
-    tx: &Sender<LayerMsg>,
-) -> Result<(), String> {
-    let cams: Vec<Camera> = scene
-        .capture
-        .iter()
-        .map(|&i| scene.cameras[i].clone())
-        .collect();
-    let names: Vec<String> = cams.iter().map(|c| c.name.clone()).collect();
-    let cached = valid_cache(cache, uv_size, &names);
-    let mut manifest = cached.clone().unwrap_or(LayersManifest {
-        format: layer_files::FORMAT.into(),
-        version: layer_files::VERSION,
-        scene: scene.root.display().to_string(),
-        layers: 1,
-        uv_size,
-        cameras: names,
-        frames: Vec::new(),
-    });
-    let atlas = UvAtlas::new(&scene.topology, uv_size, 8).map_err(|e| e.to_string())?;
-    let params = LayerParams {
-        layers: 1,
-        ..LayerParams::default()
-    };
-    let n = scene.frames();
-    let order = (first.min(n.saturating_sub(1))..n).chain(0..first.min(n));
-    for f in order {
-        if cancel.load(Ordering::Relaxed) {
-            break;
-        }
-        let top = match &cached {
-            Some(m) if m.frames.contains(&f) => layer_files::read_stack(cache, f, m)
-                .ok()
-                .and_then(|s| s.layers.into_iter().next()),
-            _ => None,
-        };
-        let top = match top {
-            Some(t) => t,
-            None => {
-                let positions = scene.load_positions(f).map_err(|e| e.to_string())?;
-                let images = scene
-                    .capture
-                    .iter()
-                    .map(|&c| scene.load_image(c, f))
-                    .collect::<Result<Vec<_>, _>>()
-                    .map_err(|e| e.to_string())?;
-                let stack =
-                    build_layers(&atlas, &scene.topology, &positions, &cams, &images, &params)
-                        .map_err(|e| e.to_string())?;
-                // The cache is a convenience: failing to write it is not an error.
-                if layer_files::write_stack(cache, f, &stack).is_ok()
-                    && !manifest.frames.contains(&f)
-                {
-                    manifest.frames.push(f);
-                    manifest.frames.sort_unstable();
-                    let _ = layer_files::write_manifest(cache, &manifest);
-                }
-                stack.layers.into_iter().next().ok_or("empty layer stack")?
-            }
-        };
-        done.fetch_add(1, Ordering::Relaxed);
-        if tx.send(LayerMsg::Frame(f, Arc::new(top))).is_err() {
-            break;
-        }
-    }
-    Ok(())
+/// A message of the layer job.
+pub enum LayerMsg {
+    /// The top layer of a frame.
+    Frame(usize, Arc<RgbaImage>),
+    /// A frame's layer could not be built; the others go on.
+    Failed(usize, String),
 }
 
-/// The layer cache's manifest when it fits: a cache is valid for the same
-/// cameras and size, and the frames it lists are reused.
-fn valid_cache(cache: &Path, uv_size: u32, cameras: &[String]) -> Option<LayersManifest> {
-    layer_files::read_manifest(cache)
-        .ok()
-        .filter(|m| m.uv_size == uv_size && m.cameras == cameras && m.layers >= 1)
+/// Builds (or loads from the sequence's cache) the top layer of every
+/// frame at `uv_size`², `first` frame first.
+pub fn layers(
+    seq: Arc<Sequence>,
+    uv_size: u32,
+    first: usize,
+    wake: Wake,
+) -> std::io::Result<Job<LayerMsg>> {
+    Job::start("fvv-layers", wake, move |progress, out| {
+        let n = seq.frames();
+        progress.start(n);
+        let first = first.min(n.saturating_sub(1));
+        for f in (first..n).chain(0..first) {
+            if progress.is_cancelled() {
+                break;
+            }
+            let msg = match seq.top_layer_at(f, uv_size) {
+                Ok(top) => LayerMsg::Frame(f, Arc::new(top)),
+                Err(e) => LayerMsg::Failed(f, e.to_string()),
+            };
+            progress.advance();
+            if !out.send(msg) {
+                break;
+            }
+        }
+    })
 }
 
 /// Longest side of the live preview of a propagation run, pixels.
@@ -184,9 +159,9 @@ pub const PREVIEW_SIZE: u32 = 160;
 
 /// What a propagation run starts from: a snapshot of the document, so the
 /// artist can go on working while it runs.
-pub struct PropagateRequest {
-    /// The scene.
-    pub scene: Arc<Scene>,
+pub struct PropagationInput {
+    /// The sequence.
+    pub seq: Arc<Sequence>,
     /// Side of the label maps.
     pub uv_size: u32,
     /// The frames to produce.
@@ -196,10 +171,8 @@ pub struct PropagateRequest {
     /// Speed against accuracy.
     pub preset: Preset,
     /// Top layers the studio has already built (index = frame); the job
-    /// reads the rest from the layer cache or builds them.
+    /// asks the sequence for the rest.
     pub tops: Vec<Option<Arc<RgbaImage>>>,
-    /// The layer job's cache folder (only read here).
-    pub cache_dir: PathBuf,
     /// Material colours and visibility of the preview.
     pub palette: ([[u8; 3]; 256], [bool; 256]),
     /// Overlay opacity of the preview.
@@ -221,7 +194,7 @@ pub struct PropagatedMsg {
 
 /// How a propagation run ended.
 pub enum PropagateOutcome {
-    /// The results of `range`, in order.
+    /// The results of the range, in order.
     Done(Vec<FrameResult>),
     /// Stopped by the artist.
     Cancelled,
@@ -229,7 +202,7 @@ pub enum PropagateOutcome {
     Failed(String),
 }
 
-/// A message from the propagation job.
+/// A message of the propagation job.
 pub enum PropagateMsg {
     /// A frame is final.
     Frame(PropagatedMsg),
@@ -237,168 +210,103 @@ pub enum PropagateMsg {
     Finished(PropagateOutcome),
 }
 
-/// A propagation run on a worker thread.
-pub struct PropagateJob {
-    /// Frames finished.
-    pub done: Arc<AtomicUsize>,
-    /// Frames in all.
-    pub total: usize,
-    /// The frames it produces.
-    pub range: Range<usize>,
-    cancel: Arc<AtomicBool>,
-    rx: Receiver<PropagateMsg>,
-    handle: Option<JoinHandle<()>>,
+/// The studio's top layers: those already built, else the sequence's;
+/// the last few handed out are kept for the previews.
+struct StudioTops<'a> {
+    input: &'a PropagationInput,
+    recent: Mutex<VecDeque<(usize, Arc<RgbaImage>)>>,
 }
 
-impl PropagateJob {
-    /// Starts propagating `req.keyframes` over `req.range`.
-    pub fn start(req: PropagateRequest) -> std::io::Result<Self> {
-        let done = Arc::new(AtomicUsize::new(0));
-        let cancel = Arc::new(AtomicBool::new(false));
-        let (tx, rx) = channel();
-        let range = req.range.clone();
-        let (d, c) = (done.clone(), cancel.clone());
-        let handle = std::thread::Builder::new()
-            .name("fvv-propagate".into())
-            .spawn(move || {
-                let outcome = match run_propagation(&req, &d, &c, &tx) {
-                    Ok(results) => PropagateOutcome::Done(results),
-                    Err(PropagateError::Cancelled) => PropagateOutcome::Cancelled,
-                    Err(e) => PropagateOutcome::Failed(e.to_string()),
-                };
-                let _ = tx.send(PropagateMsg::Finished(outcome));
-            })?;
-        Ok(Self {
-            done,
-            total: range.len(),
-            range,
-            cancel,
-            rx,
-            handle: Some(handle),
-        })
+impl TopLayers for StudioTops<'_> {
+    fn frames(&self) -> usize {
+        self.input.seq.frames()
     }
 
-    /// Asks the job to stop before the next frame.
-    pub fn cancel(&self) {
-        self.cancel.store(true, Ordering::Relaxed);
-    }
-
-    /// Messages since the last call.
-    pub fn poll(&self) -> Vec<PropagateMsg> {
-        self.rx.try_iter().collect()
-    }
-}
-
-impl Drop for PropagateJob {
-    fn drop(&mut self) {
-        // Cancel is checked before every frame, so this waits for one frame at most.
-        self.cancel();
-        if let Some(h) = self.handle.take() {
-            let _ = h.join();
+    fn top_layer(&self, frame: usize, grid: &UvGrid) -> Result<RgbaImage, SequenceError> {
+        let img = match self.input.tops.get(frame).cloned().flatten() {
+            Some(t) => t,
+            None => Arc::new(self.input.seq.top_layer(frame, grid)?),
+        };
+        let mut r = self.recent.lock().unwrap_or_else(PoisonError::into_inner);
+        r.push_back((frame, img.clone()));
+        if r.len() > 3 {
+            r.pop_front();
         }
+        Ok((*img).clone())
     }
+}
+
+impl StudioTops<'_> {
+    /// Frame `f`'s top layer if it was handed out lately or built before.
+    fn guide(&self, f: usize) -> Option<Arc<RgbaImage>> {
+        let r = self.recent.lock().unwrap_or_else(PoisonError::into_inner);
+        r.iter()
+            .rev()
+            .find(|(g, _)| *g == f)
+            .map(|(_, t)| t.clone())
+            .or_else(|| self.input.tops.get(f).cloned().flatten())
+    }
+}
+
+/// Propagates `input.keyframes` over `input.range`, sending a preview of
+/// every finished frame.
+pub fn propagation(input: PropagationInput, wake: Wake) -> std::io::Result<Job<PropagateMsg>> {
+    Job::start("fvv-propagate", wake, move |progress, out| {
+        let outcome = match run_propagation(&input, progress, out) {
+            Ok(results) => PropagateOutcome::Done(results),
+            Err(PropagateError::Cancelled) => PropagateOutcome::Cancelled,
+            Err(e) => PropagateOutcome::Failed(e.to_string()),
+        };
+        out.send(PropagateMsg::Finished(outcome));
+    })
 }
 
 fn run_propagation(
-    req: &PropagateRequest,
-    done: &AtomicUsize,
-    cancel: &AtomicBool,
-    tx: &Sender<PropagateMsg>,
+    input: &PropagationInput,
+    progress: &Progress,
+    out: &Outbox<PropagateMsg>,
 ) -> Result<Vec<FrameResult>, PropagateError> {
-    let scene = &req.scene;
-    let size = req.uv_size;
-    let setup = |message: String| PropagateError::Frame {
-        frame: req.range.start,
-        message,
-    };
-    let charts = crate::propagate::charts(scene, size, size).map_err(setup)?;
-    let names: Vec<String> = charts.cams.iter().map(|c| c.name.clone()).collect();
-    let cache = valid_cache(&req.cache_dir, size, &names);
-    // The last few layers the run loaded, for the previews: every frame's
-    // result is final right after its own layer was loaded.
-    let recent: Mutex<VecDeque<(usize, Arc<RgbaImage>)>> = Mutex::new(VecDeque::new());
-    let top = |f: usize| -> Result<RgbaImage, String> {
-        let built = req.tops.get(f).cloned().flatten();
-        let cached = || {
-            let m = cache.as_ref().filter(|m| m.frames.contains(&f))?;
-            let stack = layer_files::read_stack(&req.cache_dir, f, m).ok()?;
-            stack.layers.into_iter().next().map(Arc::new)
-        };
-        let img = match built.or_else(cached) {
-            Some(t) => t,
-            None => Arc::new(crate::propagate::top_layer(
-                scene,
-                &charts.atlas,
-                &charts.cams,
-                f,
-            )?),
-        };
-        if let Ok(mut r) = recent.lock() {
-            r.push_back((f, img.clone()));
-            if r.len() > 3 {
-                r.pop_front();
-            }
-        }
-        Ok((*img).clone())
+    let size = input.uv_size;
+    let grid = input
+        .seq
+        .grid(size, size)
+        .map_err(|source| PropagateError::Frame {
+            frame: input.range.start,
+            source: Box::new(source),
+        })?;
+    let tops = StudioTops {
+        input,
+        recent: Mutex::new(VecDeque::new()),
     };
     let on_frame = |f: usize, r: &FrameResult| {
-        done.fetch_add(1, Ordering::Relaxed);
-        let guide = recent
-            .lock()
-            .ok()
-            .and_then(|q| {
-                q.iter()
-                    .rev()
-                    .find(|(g, _)| *g == f)
-                    .map(|(_, t)| t.clone())
-            })
-            .or_else(|| req.tops.get(f).cloned().flatten());
-        let _ = tx.send(PropagateMsg::Frame(PropagatedMsg {
+        let guide = tops.guide(f);
+        out.send(PropagateMsg::Frame(PropagatedMsg {
             frame: f,
             confidence: r.confidence,
-            iou: truth_iou(scene, f, &r.labels),
-            preview: preview(guide.as_deref(), &r.labels, &req.palette, req.opacity),
+            iou: truth_iou(&input.seq, f, &r.labels),
+            preview: preview(guide.as_deref(), &r.labels, &input.palette, input.opacity),
         }));
     };
     propagate(
-        scene.frames(),
-        req.range.clone(),
-        &top,
-        &charts.covered,
-        &charts.seams,
-        &req.keyframes,
-        &PropagateParams::preset(req.preset),
-        &on_frame,
-        cancel,
+        &PropagateRequest {
+            sequence: &tops,
+            grid: &grid,
+            range: input.range.clone(),
+            keyframes: &input.keyframes,
+            params: &PropagateParams::preset(input.preset),
+            on_frame: Some(&on_frame),
+        },
+        progress,
     )
 }
 
 /// mIoU of `labels` against the scene's ground truth for frame `f`, when
 /// the scene has one (brought to the labels' size by nearest sampling,
 /// which keeps ids intact).
-fn truth_iou(scene: &Scene, f: usize, labels: &LabelMap) -> Option<f32> {
-    let truth = scene.load_labels(f).ok()??;
-    let truth = resample_nearest(&truth, labels.width, labels.height);
+fn truth_iou(seq: &Sequence, f: usize, labels: &LabelMap) -> Option<f32> {
+    let truth = seq.scene().load_labels(f).ok()??;
+    let truth = truth.resampled_nearest(labels.width, labels.height);
     label_scores(labels, &truth, 2).ok().map(|s| s.miou as f32)
-}
-
-/// A label map at another size, nearest texel.
-fn resample_nearest(m: &LabelMap, w: u32, h: u32) -> LabelMap {
-    if m.width == w && m.height == h {
-        return m.clone();
-    }
-    let mut out = LabelMap::new(w, h);
-    if m.width == 0 || m.height == 0 {
-        return out;
-    }
-    for y in 0..h {
-        let sy = (u64::from(y) * u64::from(m.height) / u64::from(h)) as usize;
-        for x in 0..w {
-            let sx = (u64::from(x) * u64::from(m.width) / u64::from(w)) as usize;
-            out.ids[(y * w + x) as usize] = m.ids[sy * m.width as usize + sx];
-        }
-    }
-    out
 }
 
 /// The overlay of `labels` on `guide` (blank when None), shrunk to at
@@ -447,21 +355,89 @@ fn preview(
     })
 }
 
-/// Writes the recovery copy of a project on a worker thread; the result
-/// (the revision saved, or the error) arrives on the returned channel.
-pub fn autosave(
+/// How a save ended.
+pub struct Saved {
+    /// Which save.
+    pub slot: Slot,
+    /// The document revision it holds.
+    pub revision: u64,
+    /// Nothing was overwritten on failure; the text says why.
+    pub result: Result<(), String>,
+}
+
+/// Writes `data` (a snapshot of the document at `revision`) to the
+/// project folder's `slot`.
+pub fn save(
     dir: PathBuf,
     data: ProjectData,
+    slot: Slot,
     revision: u64,
-) -> std::io::Result<Receiver<Result<u64, String>>> {
-    let (tx, rx) = channel();
-    std::thread::Builder::new()
-        .name("fvv-autosave".into())
-        .spawn(move || {
-            let r = fvv_core::project::save(&dir, &data, Slot::Recovery)
-                .map(|()| revision)
-                .map_err(|e| e.to_string());
-            let _ = tx.send(r);
-        })?;
-    Ok(rx)
+    wake: Wake,
+) -> std::io::Result<Job<Saved>> {
+    let name = match slot {
+        Slot::Main => "fvv-save",
+        Slot::Recovery => "fvv-autosave",
+    };
+    Job::start(name, wake, move |_, out| {
+        let result = fvv_core::project::save(&dir, &data, slot).map_err(|e| e.to_string());
+        out.send(Saved {
+            slot,
+            revision,
+            result,
+        });
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    #[test]
+    fn a_job_reports_wakes_and_ends() {
+        let wakes = Arc::new(AtomicUsize::new(0));
+        let w = wakes.clone();
+        let job: Job<usize> = Job::start(
+            "test-job",
+            Arc::new(move || {
+                w.fetch_add(1, Ordering::Relaxed);
+            }),
+            |progress, out| {
+                progress.start(3);
+                for i in 0..3 {
+                    progress.advance();
+                    out.send(i);
+                }
+            },
+        )
+        .expect("thread");
+        let mut got = Vec::new();
+        loop {
+            let (msgs, ended) = job.poll();
+            got.extend(msgs);
+            if ended {
+                break;
+            }
+            std::thread::yield_now();
+        }
+        assert_eq!(got, vec![0, 1, 2]);
+        assert_eq!(job.progress().done(), 3);
+        // start + 3 advances + 3 sends + the last wake.
+        assert_eq!(wakes.load(Ordering::Relaxed), 8);
+    }
+
+    #[test]
+    fn dropping_a_job_cancels_and_joins_it() {
+        let stopped = Arc::new(AtomicUsize::new(0));
+        let s = stopped.clone();
+        let job: Job<()> = Job::start("test-cancel", no_wake(), move |progress, _| {
+            while !progress.is_cancelled() {
+                std::thread::yield_now();
+            }
+            s.store(1, Ordering::Relaxed);
+        })
+        .expect("thread");
+        drop(job);
+        assert_eq!(stopped.load(Ordering::Relaxed), 1, "joined after cancel");
+    }
 }

@@ -24,12 +24,14 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use image::GrayImage;
-use serde_json::json;
+use serde::Serialize;
 
-use fvv_core::camera::Camera;
 use fvv_core::flow::{Flow, FlowParams, Gray, Preset, dis_flow, endpoint_error, gray_from_rgba};
-use fvv_core::layers::UvAtlas;
-use fvv_core::scene::Scene;
+use fvv_core::rng::Rng;
+use fvv_core::sequence::{Sequence, SequenceParams};
+
+use super::{median, write_json};
+use crate::console::{sample_params, write_sample};
 
 /// The presets timed, with the names used in file names and the report.
 const PRESETS: [(Preset, &str); 4] = [
@@ -63,25 +65,6 @@ fn lighting_at(x: f32, y: f32, size: f32) -> (f32, f32) {
     let gain = 1.0 + 0.15 * (TAU * (0.7 * u + 0.4 * v) + 0.3).sin();
     let offset = 0.04 * (TAU * (0.5 * u - 0.8 * v) + 1.0).cos();
     (gain, offset)
-}
-
-/// Gaussian noise from a fixed seed (xorshift64* and Box-Muller), so that
-/// every run benchmarks the same pair.
-struct Noise(u64);
-
-impl Noise {
-    fn uniform(&mut self) -> f32 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        // 24 bits, in (0, 1]: never 0, so the logarithm below is finite.
-        ((self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 40) as f32 + 1.0) / (1u64 << 24) as f32
-    }
-
-    fn gauss(&mut self) -> f32 {
-        let (u1, u2) = (self.uniform(), self.uniform());
-        (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
-    }
 }
 
 /// Bilinear sample of `g` at (x, y) if the position lies inside and all four
@@ -143,7 +126,7 @@ fn write_gray(path: &Path, size: u32, data: Vec<u8>) -> Result<()> {
 }
 
 /// Mean EPE and the share of texels off by more than one texel, over `mask`.
-fn score(flow: &Flow, truth: &Flow, mask: &[bool]) -> Result<(f64, f64)> {
+fn score(flow: &Flow, truth: &Flow, mask: &[bool]) -> Result<FlowError> {
     let mean = endpoint_error(flow, truth, Some(mask))?;
     let (mut over, mut n) = (0usize, 0usize);
     for ((p, q), &m) in flow.uv.iter().zip(&truth.uv).zip(mask) {
@@ -154,17 +137,10 @@ fn score(flow: &Flow, truth: &Flow, mask: &[bool]) -> Result<(f64, f64)> {
             }
         }
     }
-    Ok((mean, over as f64 / n.max(1) as f64))
-}
-
-fn median(v: &[f64]) -> f64 {
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    match s.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => s[n / 2],
-        n => 0.5 * (s[n / 2 - 1] + s[n / 2]),
-    }
+    Ok(FlowError {
+        epe_mean: mean,
+        share_epe_over_1: over as f64 / n.max(1) as f64,
+    })
 }
 
 /// The benchmark pair: 8-bit images, where `a` has data, the true flow.
@@ -180,7 +156,8 @@ fn make_pair(tex: &Gray, tex_valid: &[bool]) -> Pair {
     let size = tex.width as usize;
     let sf = size as f32;
     let n = size * tex.height as usize;
-    let mut noise = Noise(0x5eed_f10e);
+    // Seeded with the raw state, so every run benchmarks the same pair.
+    let mut noise = Rng::from_state(0x5eed_f10e);
     let mut pair = Pair {
         a8: Vec::with_capacity(n),
         b8: Vec::with_capacity(n),
@@ -209,24 +186,83 @@ fn make_pair(tex: &Gray, tex_valid: &[bool]) -> Pair {
     pair
 }
 
-/// Runs `fvv bench flow`: writes the pair, the truth and our flows to `out`,
-/// prints a markdown table (or, with `json`, the report) and returns the report.
-pub fn run(uv_size: u32, runs: usize, out: &Path, json_out: bool) -> Result<serde_json::Value> {
+/// The true motion's size over the scored texels.
+#[derive(Debug, Clone, Serialize)]
+pub struct Magnitudes {
+    /// Mean length, texels.
+    pub mean_magnitude: f64,
+    /// Longest, texels.
+    pub max_magnitude: f32,
+}
+
+/// Endpoint error of one flow.
+#[derive(Debug, Clone, Serialize)]
+pub struct FlowError {
+    /// Mean endpoint error over the scored texels.
+    pub epe_mean: f64,
+    /// Share of scored texels off by more than one texel.
+    pub share_epe_over_1: f64,
+}
+
+/// One preset's time and error.
+#[derive(Debug, Clone, Serialize)]
+pub struct PresetRow {
+    /// The preset's name.
+    pub preset: &'static str,
+    /// Median of the timed runs, ms.
+    pub ms_median: f64,
+    /// Every timed run, ms.
+    pub ms_runs: Vec<f64>,
+    /// Its error.
+    #[serde(flatten)]
+    pub error: FlowError,
+    /// The flow file written beside the report.
+    pub flo: String,
+}
+
+/// `report.json` of `fvv bench flow` (what `scripts/opencv_dis.py` reads).
+#[derive(Debug, Clone, Serialize)]
+pub struct FlowReport {
+    /// Always "flow".
+    pub bench: &'static str,
+    /// Side of the texture.
+    pub uv_size: u32,
+    /// The sample frame the texture comes from.
+    pub frame: usize,
+    /// Timed runs per preset.
+    pub runs: usize,
+    /// Threads of the pool.
+    pub threads: usize,
+    /// Texels scored.
+    pub valid_texels: usize,
+    /// Their share of the texture.
+    pub valid_share: f64,
+    /// The true motion.
+    pub truth: Magnitudes,
+    /// Noise added to both images, code values.
+    pub noise_sigma_code_values: f32,
+    /// How `b` is lit.
+    pub lighting: &'static str,
+    /// Which masks are used.
+    pub masks: &'static str,
+    /// The error of no motion at all.
+    pub zero_flow: FlowError,
+    /// Each preset.
+    pub presets: Vec<PresetRow>,
+}
+
+/// Runs `fvv bench flow`: writes the pair, the truth, our flows and
+/// `report.json` to `out`, and returns the report.
+pub fn run(uv_size: u32, runs: usize, out: &Path) -> Result<FlowReport> {
     let runs = runs.max(1);
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let scene_dir = out.join("sample");
     if !scene_dir.join("scene.json").exists() {
-        crate::cli::write_sample(&scene_dir, 1, 512, uv_size, false)?;
+        write_sample(&scene_dir, &sample_params(1, 512, uv_size, false))?;
     }
-    let scene = Scene::open(&scene_dir)
+    let seq = Sequence::open(&scene_dir, SequenceParams::default())
         .with_context(|| format!("opening scene {}", scene_dir.display()))?;
-    let cams: Vec<Camera> = scene
-        .capture
-        .iter()
-        .map(|&i| scene.cameras[i].clone())
-        .collect();
-    let atlas = UvAtlas::new(&scene.topology, uv_size, 8)?;
-    let top = crate::propagate::top_layer(&scene, &atlas, &cams, 0).map_err(anyhow::Error::msg)?;
+    let top = seq.top_layer_at(0, uv_size)?;
     let (tex, tex_valid) = gray_from_rgba(&top);
     let (size, n) = (uv_size, uv_size as usize * uv_size as usize);
 
@@ -277,10 +313,9 @@ pub fn run(uv_size: u32, runs: usize, out: &Path, json_out: bool) -> Result<serd
         uv: vec![[0.0; 2]; n],
         ..truth.clone()
     };
-    let (zero_epe, zero_over) = score(&zero, &truth, &mask)?;
+    let zero_flow = score(&zero, &truth, &mask)?;
 
-    let threads = rayon::current_num_threads();
-    let mut rows = Vec::new();
+    let mut presets = Vec::new();
     for (preset, name) in PRESETS {
         let params = FlowParams::preset(preset);
         // The first run warms caches and the thread pool; it is not timed.
@@ -292,71 +327,67 @@ pub fn run(uv_size: u32, runs: usize, out: &Path, json_out: bool) -> Result<serd
             ms.push(t.elapsed().as_secs_f64() * 1e3);
             std::hint::black_box(f);
         }
-        let (epe, over) = score(&flow, &truth, &mask)?;
         let file = format!("ours_{name}.flo");
         write_flo(&out.join(&file), size, size, &flow.uv)?;
-        rows.push(json!({
-            "preset": name,
-            "ms_median": median(&ms),
-            "ms_runs": ms,
-            "epe_mean": epe,
-            "share_epe_over_1": over,
-            "flo": file,
-        }));
+        presets.push(PresetRow {
+            preset: name,
+            ms_median: median(&ms),
+            ms_runs: ms,
+            error: score(&flow, &truth, &mask)?,
+            flo: file,
+        });
     }
-    let report = json!({
-        "bench": "flow",
-        "uv_size": size,
-        "frame": 0,
-        "runs": runs,
-        "threads": threads,
-        "valid_texels": valid_texels,
-        "valid_share": valid_texels as f64 / n as f64,
-        "truth": {
-            "mean_magnitude": mags.iter().map(|&m| f64::from(m)).sum::<f64>() / mags.len().max(1) as f64,
-            "max_magnitude": mags.iter().copied().fold(0.0f32, f32::max),
+    let report = FlowReport {
+        bench: "flow",
+        uv_size: size,
+        frame: 0,
+        runs,
+        threads: rayon::current_num_threads(),
+        valid_texels,
+        valid_share: valid_texels as f64 / n as f64,
+        truth: Magnitudes {
+            mean_magnitude: mags.iter().map(|&m| f64::from(m)).sum::<f64>()
+                / mags.len().max(1) as f64,
+            max_magnitude: mags.iter().copied().fold(0.0f32, f32::max),
         },
-        "noise_sigma_code_values": NOISE_SIGMA,
-        "lighting": "b = gain·texture + offset, gain 0.85..1.15, offset ±0.04 (±10 code values), each under one cycle across the image; noise on both",
-        "masks": "ours: a_valid = mask.png, b_valid = mask_b.png (the texture's alpha > 0); EPE over mask.png; texels outside a mask are 0",
-        "zero_flow": {"epe_mean": zero_epe, "share_epe_over_1": zero_over},
-        "presets": rows,
-    });
-    std::fs::write(
-        out.join("report.json"),
-        serde_json::to_string_pretty(&report)?,
-    )
-    .with_context(|| format!("writing {}", out.join("report.json").display()))?;
-    if json_out {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        println!(
-            "DIS flow at {size}², {valid_texels} valid texels, true motion mean {:.2} max {:.2} texels, {threads} threads, median of {runs} runs\n",
-            report["truth"]["mean_magnitude"]
-                .as_f64()
-                .unwrap_or(f64::NAN),
-            report["truth"]["max_magnitude"]
-                .as_f64()
-                .unwrap_or(f64::NAN),
-        );
-        println!("| preset | ms | EPE mean (texels) | share EPE > 1 |");
-        println!("|---|---|---|---|");
-        println!(
-            "| zero flow | – | {zero_epe:.3} | {:.1}% |",
-            100.0 * zero_over
-        );
-        for r in &rows {
-            println!(
-                "| {} | {:.1} | {:.3} | {:.1}% |",
-                r["preset"].as_str().unwrap_or("?"),
-                r["ms_median"].as_f64().unwrap_or(f64::NAN),
-                r["epe_mean"].as_f64().unwrap_or(f64::NAN),
-                100.0 * r["share_epe_over_1"].as_f64().unwrap_or(f64::NAN),
-            );
-        }
-        println!("\nwrote {}", out.display());
-    }
+        noise_sigma_code_values: NOISE_SIGMA,
+        lighting: "b = gain·texture + offset, gain 0.85..1.15, offset ±0.04 (±10 code values), each under one cycle across the image; noise on both",
+        masks: "ours: a_valid = mask.png, b_valid = mask_b.png (the texture's alpha > 0); EPE over mask.png; texels outside a mask are 0",
+        zero_flow,
+        presets,
+    };
+    write_json(&out.join("report.json"), &report)?;
     Ok(report)
+}
+
+/// The report as a markdown table for people.
+pub fn print(report: &FlowReport, out: &Path) {
+    println!(
+        "DIS flow at {}², {} valid texels, true motion mean {:.2} max {:.2} texels, {} threads, median of {} runs\n",
+        report.uv_size,
+        report.valid_texels,
+        report.truth.mean_magnitude,
+        report.truth.max_magnitude,
+        report.threads,
+        report.runs,
+    );
+    println!("| preset | ms | EPE mean (texels) | share EPE > 1 |");
+    println!("|---|---|---|---|");
+    println!(
+        "| zero flow | – | {:.3} | {:.1}% |",
+        report.zero_flow.epe_mean,
+        100.0 * report.zero_flow.share_epe_over_1
+    );
+    for r in &report.presets {
+        println!(
+            "| {} | {:.1} | {:.3} | {:.1}% |",
+            r.preset,
+            r.ms_median,
+            r.error.epe_mean,
+            100.0 * r.error.share_epe_over_1,
+        );
+    }
+    println!("\nwrote {}", out.display());
 }
 
 #[cfg(test)]

@@ -1,0 +1,323 @@
+//! A scored propagation run, as `fvv propagate --score` prints it and
+//! `fvv bench propagate` tabulates it: the propagation timed apart from
+//! building the top layers it reads, and, when asked, scores against the
+//! scene's ground truth beside the copy and hard-warp baselines.
+
+use std::collections::BTreeMap;
+use std::sync::{Mutex, PoisonError};
+use std::time::Instant;
+
+use anyhow::{Result, bail};
+use image::RgbaImage;
+use serde::Serialize;
+
+use fvv_core::labels::LabelMap;
+use fvv_core::propagate::{
+    FrameResult, MethodScores, PropagateParams, PropagateRequest, PropagationScores, ScoreRequest,
+    propagate, score_propagation,
+};
+use fvv_core::sequence::{Sequence, SequenceError, TopLayers, UvGrid};
+
+use crate::console::bar;
+
+/// Boundary tolerance of the scores, texels.
+pub const BOUNDARY_TOLERANCE: usize = 2;
+
+/// One propagation run: settings, cost, confidence, and scores if asked.
+#[derive(Debug, Clone, Serialize)]
+pub struct PropagationReport {
+    /// The scene, as given.
+    pub scene: String,
+    /// Frames propagated.
+    pub frames: usize,
+    /// Side of the atlas the top layers are built at.
+    pub uv_size: u32,
+    /// Width and height of the label maps.
+    pub label_size: [u32; 2],
+    /// The preset's name.
+    pub preset: String,
+    /// Keyframe anchor weight used.
+    pub anchor: f32,
+    /// Anchor estimated every this many frames.
+    pub anchor_every: usize,
+    /// Propagation alone, ms per frame.
+    pub ms_per_frame: f64,
+    /// Building or loading the top layers it read, ms per frame.
+    pub layers_ms_per_frame: f64,
+    /// Propagation's confidence per frame.
+    pub confidence: Vec<f32>,
+    /// Against ground truth, beside the baselines.
+    #[serde(flatten)]
+    pub scores: Option<PropagationScores>,
+}
+
+/// Top layers whose loading time is added up, so it can be reported apart.
+struct Timed<'a> {
+    inner: &'a dyn TopLayers,
+    seconds: Mutex<f64>,
+}
+
+impl TopLayers for Timed<'_> {
+    fn frames(&self) -> usize {
+        self.inner.frames()
+    }
+
+    fn top_layer(&self, frame: usize, grid: &UvGrid) -> Result<RgbaImage, SequenceError> {
+        let t = Instant::now();
+        let r = self.inner.top_layer(frame, grid);
+        *self.seconds.lock().unwrap_or_else(PoisonError::into_inner) += t.elapsed().as_secs_f64();
+        r
+    }
+}
+
+/// Propagates `keyframes` through every frame of `seq`; with `score`,
+/// scores every frame against the scene's `labels_uv`.
+pub fn run(
+    scene_name: &str,
+    seq: &Sequence,
+    keyframes: &BTreeMap<usize, LabelMap>,
+    preset: &str,
+    params: &PropagateParams,
+    score: bool,
+) -> Result<(Vec<FrameResult>, PropagationReport)> {
+    let Some((width, height)) = keyframes.values().next().map(|k| (k.width, k.height)) else {
+        bail!("give at least one keyframe");
+    };
+    if keyframes
+        .values()
+        .any(|k| k.width != width || k.height != height)
+    {
+        bail!("keyframe label maps must all be the same size");
+    }
+    let grid = seq.grid(width, height)?;
+    let frames = seq.frames();
+    let timed = Timed {
+        inner: seq,
+        seconds: Mutex::new(0.0),
+    };
+    let (pb, progress) = bar("propagate");
+    let t = Instant::now();
+    let results = propagate(
+        &PropagateRequest {
+            sequence: &timed,
+            grid: &grid,
+            range: 0..frames,
+            keyframes,
+            params,
+            on_frame: None,
+        },
+        &progress,
+    )?;
+    let total = t.elapsed().as_secs_f64();
+    pb.finish_and_clear();
+    let layers_s = *timed.seconds.lock().unwrap_or_else(PoisonError::into_inner);
+    let per_frame = |s: f64| s * 1e3 / frames.max(1) as f64;
+    let scores = if score {
+        let (pb, progress) = bar("score");
+        let labels: Vec<LabelMap> = results.iter().map(|r| r.labels.clone()).collect();
+        let truth = |f: usize| seq.scene().load_labels(f).map_err(SequenceError::from);
+        let first = keyframes
+            .values()
+            .next()
+            .cloned()
+            .unwrap_or_else(|| LabelMap::new(width, height));
+        let s = score_propagation(
+            &ScoreRequest {
+                sequence: seq,
+                grid: &grid,
+                labels: &labels,
+                baseline: &first,
+                truth: &truth,
+                flow: &params.flow,
+                tolerance: BOUNDARY_TOLERANCE,
+            },
+            &progress,
+        )?;
+        pb.finish_and_clear();
+        Some(s)
+    } else {
+        None
+    };
+    let report = PropagationReport {
+        scene: scene_name.to_string(),
+        frames,
+        uv_size: width.max(height),
+        label_size: [width, height],
+        preset: preset.to_string(),
+        anchor: params.anchor,
+        anchor_every: params.anchor_every,
+        ms_per_frame: per_frame(total - layers_s),
+        layers_ms_per_frame: per_frame(layers_s),
+        confidence: results.iter().map(|r| r.confidence).collect(),
+        scores,
+    };
+    Ok((results, report))
+}
+
+/// `fvv bench propagate`: every preset on the drifting sample, scored.
+#[derive(Debug, Clone, Serialize)]
+pub struct PropagationBench {
+    /// Frames of the sample.
+    pub frames: usize,
+    /// Its label size.
+    pub uv_size: u32,
+    /// One scored run per preset, fastest first.
+    pub presets: Vec<PropagationReport>,
+}
+
+/// The presets benchmarked, fastest first, with their report names.
+pub const PRESETS: [(fvv_core::flow::Preset, &str); 3] = [
+    (fvv_core::flow::Preset::Fast, "fast"),
+    (fvv_core::flow::Preset::Medium, "medium"),
+    (fvv_core::flow::Preset::Accurate, "accurate"),
+];
+
+/// Runs `fvv bench propagate`: the built-in sample with tracking drift,
+/// its frame 0 ground truth as the only keyframe, every preset scored
+/// against the per-frame truth. Writes `table.md`, `report.json` and
+/// `plot.png` (ms/frame against last-frame mIoU, one point per preset,
+/// the copy baseline as a line) to `out`.
+pub fn bench(frames: usize, uv_size: u32, out: &std::path::Path) -> Result<PropagationBench> {
+    use anyhow::Context;
+    let scene_dir = out.join("sample-proxy");
+    // Reuse a sample written by an earlier run only if it is the one asked for.
+    let fits = Sequence::open(&scene_dir, Default::default()).is_ok_and(|s| {
+        s.frames() == frames
+            && s.scene()
+                .load_labels(0)
+                .ok()
+                .flatten()
+                .is_some_and(|l| l.width == uv_size)
+    });
+    if !fits {
+        if scene_dir.exists() {
+            std::fs::remove_dir_all(&scene_dir)
+                .with_context(|| format!("removing the old {}", scene_dir.display()))?;
+        }
+        crate::console::write_sample(
+            &scene_dir,
+            &crate::console::sample_params(frames, 512, uv_size, true),
+        )?;
+    }
+    let seq = Sequence::open(&scene_dir, Default::default())?;
+    let Some(key) = seq.scene().load_labels(0)? else {
+        bail!("the sample has no labels_uv");
+    };
+    fvv_core::labels::write_label_png(&out.join("keyframe_0000.png"), &key)?;
+    let keyframes = BTreeMap::from([(0, key)]);
+    let mut presets = Vec::new();
+    for (preset, name) in PRESETS {
+        let params = PropagateParams::preset(preset);
+        let (_, report) = run(
+            &scene_dir.display().to_string(),
+            &seq,
+            &keyframes,
+            name,
+            &params,
+            true,
+        )?;
+        presets.push(report);
+    }
+    let bench = PropagationBench {
+        frames,
+        uv_size,
+        presets,
+    };
+    std::fs::write(out.join("table.md"), table(&bench))?;
+    super::plot::scatter(&plot_spec(&bench), 640, 400)?.save(out.join("plot.png"))?;
+    super::write_json(&out.join("report.json"), &bench)?;
+    Ok(bench)
+}
+
+fn last(r: &PropagationReport, pick: fn(&PropagationScores) -> &MethodScores) -> (f64, f64) {
+    r.scores
+        .as_ref()
+        .and_then(|s| pick(s).last_frame.as_ref())
+        .map_or((f64::NAN, f64::NAN), |l| (l.miou, l.boundary_f))
+}
+
+/// The bench as markdown: per preset the last frame's scores beside the
+/// baselines, then IoU per material.
+#[must_use]
+pub fn table(b: &PropagationBench) -> String {
+    let mut t = String::from(
+        "| preset | ms/frame | last-frame mIoU | last-frame boundary F | copy mIoU | copy boundary F | hard-warp mIoU | hard-warp boundary F |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in &b.presets {
+        let (o, c, h) = (
+            last(r, |s| &s.ours),
+            last(r, |s| &s.copy),
+            last(r, |s| &s.hard_warp),
+        );
+        t.push_str(&format!(
+            "| {} | {:.1} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} |\n",
+            r.preset, r.ms_per_frame, o.0, o.1, c.0, c.1, h.0, h.1
+        ));
+    }
+    let per_material = |r: &PropagationReport, pick: fn(&PropagationScores) -> &MethodScores| {
+        r.scores
+            .as_ref()
+            .and_then(|s| pick(s).last_frame.clone())
+            .map(|l| l.per_material)
+            .unwrap_or_default()
+    };
+    let Some(first) = b.presets.first() else {
+        return t;
+    };
+    let ids: Vec<u8> = per_material(first, |s| &s.ours).into_keys().collect();
+    t.push_str(&format!(
+        "\nLast-frame IoU per material id:\n\n| preset | method | {} |\n|---|---|{}\n",
+        ids.iter()
+            .map(u8::to_string)
+            .collect::<Vec<_>>()
+            .join(" | "),
+        "---|".repeat(ids.len())
+    ));
+    for r in &b.presets {
+        let methods: [(&str, fn(&PropagationScores) -> &MethodScores); 2] =
+            [("ours", |s| &s.ours), ("copy", |s| &s.copy)];
+        for (name, pick) in methods {
+            let m = per_material(r, pick);
+            let cells: Vec<String> = ids
+                .iter()
+                .map(|id| m.get(id).map_or("–".into(), |v| format!("{v:.4}")))
+                .collect();
+            t.push_str(&format!(
+                "| {} | {name} | {} |\n",
+                r.preset,
+                cells.join(" | ")
+            ));
+        }
+    }
+    t
+}
+
+fn plot_spec(b: &PropagationBench) -> super::plot::Scatter {
+    use super::plot::{Baseline, Point, Scatter};
+    Scatter {
+        title: format!(
+            "Propagation on the drifting sample, {} frames at {}²",
+            b.frames, b.uv_size
+        ),
+        x_label: "propagation ms/frame".into(),
+        y_label: "last-frame mIoU".into(),
+        points: b
+            .presets
+            .iter()
+            .map(|r| Point {
+                label: r.preset.clone(),
+                x: r.ms_per_frame,
+                y: last(r, |s| &s.ours).0,
+            })
+            .collect(),
+        baselines: b
+            .presets
+            .first()
+            .map(|r| Baseline {
+                label: "copy frame 0".into(),
+                y: last(r, |s| &s.copy).0,
+            })
+            .into_iter()
+            .collect(),
+    }
+}

@@ -1,0 +1,206 @@
+//! What panels ask for, and the one place it is carried out: document
+//! edits go to [`Document::apply`] (with undo), app actions start or stop
+//! jobs. Also where the jobs' reports are taken in each frame.
+
+use std::time::Instant;
+
+use fvv_core::project::{self, Slot};
+
+use super::jobs::{self, LayerMsg, Saved};
+use super::{AUTOSAVE_EVERY, Command, Document, StudioApp};
+
+/// A request from a panel, a shortcut or a test.
+#[derive(Debug, Clone, PartialEq)]
+pub enum AppCommand {
+    /// An edit of the document (undoable).
+    Doc(Command),
+    /// Save the project (on a worker thread).
+    Save,
+    /// Start a propagation run over every frame (`None`) or from a frame on.
+    Propagate(Option<usize>),
+    /// Stop the propagation run; the document stays as it is.
+    CancelPropagation,
+    /// Stop building top layers.
+    CancelLayers,
+    /// Replace the document by the autosaved work.
+    RestoreRecovery,
+    /// Delete the autosaved work.
+    DiscardRecovery,
+}
+
+impl From<Command> for AppCommand {
+    fn from(c: Command) -> Self {
+        Self::Doc(c)
+    }
+}
+
+impl StudioApp {
+    /// Carries out every queued command, in order.
+    pub(super) fn apply_queue(&mut self) {
+        for cmd in std::mem::take(&mut self.queue) {
+            self.apply(cmd);
+        }
+    }
+
+    /// Carries out one command.
+    pub(super) fn apply(&mut self, cmd: AppCommand) {
+        match cmd {
+            AppCommand::Doc(c) => self.apply_doc(c),
+            AppCommand::Save => self.start_save(),
+            AppCommand::Propagate(from) => self.start_propagation(from),
+            AppCommand::CancelPropagation => {
+                if let Some(run) = self.open.as_mut().and_then(|o| o.propagation.as_mut()) {
+                    run.cancelled = true;
+                    run.job.cancel();
+                }
+            }
+            AppCommand::CancelLayers => {
+                if let Some(job) = self.open.as_ref().and_then(|o| o.layers.as_ref()) {
+                    job.cancel();
+                }
+            }
+            AppCommand::RestoreRecovery => {
+                self.recovery = None;
+                self.restore_recovery();
+            }
+            AppCommand::DiscardRecovery => {
+                self.recovery = None;
+                if let Some(o) = &self.open
+                    && let Err(e) = project::discard_recovery(&o.doc.project_dir)
+                {
+                    self.message = Some(e.to_string());
+                }
+            }
+        }
+    }
+
+    fn apply_doc(&mut self, cmd: Command) {
+        let Some(o) = &mut self.open else {
+            return;
+        };
+        let frame = o.doc.data.view.frame;
+        let guide = o.tops.get(frame).and_then(Option::as_ref).cloned();
+        match o.doc.apply(cmd, guide.as_deref()) {
+            Ok(ch) => {
+                if ch.all || ch.frame {
+                    o.overlay_frame = None;
+                }
+                o.dirty = o.dirty.union(ch.texels);
+            }
+            Err(e) => self.message = Some(e),
+        }
+    }
+
+    /// Starts writing a snapshot of the document; one asked for while a
+    /// save runs follows it.
+    fn start_save(&mut self) {
+        let Some(o) = &mut self.open else {
+            return;
+        };
+        if self.save.is_some() {
+            self.save_again = true;
+            return;
+        }
+        o.doc.data.view.zoom = self.canvas.zoom;
+        o.doc.data.view.pan = self.canvas.pan.to_array();
+        o.doc.data.view.orbit_yaw = self.orbit.yaw;
+        o.doc.data.view.orbit_pitch = self.orbit.pitch;
+        o.doc.data.view.orbit_distance = self.orbit.distance;
+        // Label maps are shared: the snapshot copies no texels.
+        match jobs::save(
+            o.doc.project_dir.clone(),
+            o.doc.data.clone(),
+            Slot::Main,
+            o.doc.revision(),
+            self.wake.clone(),
+        ) {
+            Ok(job) => {
+                self.save = Some(job);
+                self.message = Some("Saving…".into());
+            }
+            Err(e) => self.message = Some(format!("Could not start saving: {e}")),
+        }
+    }
+
+    /// Takes what the layer and save jobs reported; starts an autosave when due.
+    pub(super) fn poll_jobs(&mut self) {
+        let Some(o) = &mut self.open else {
+            return;
+        };
+        if let Some(job) = &o.layers {
+            let (msgs, ended) = job.poll();
+            for msg in msgs {
+                match msg {
+                    LayerMsg::Frame(f, img) => {
+                        if f == o.doc.data.view.frame {
+                            o.overlay_frame = None;
+                        }
+                        if let Some(slot) = o.tops.get_mut(f) {
+                            *slot = Some(img);
+                        }
+                    }
+                    LayerMsg::Failed(f, e) => {
+                        self.message =
+                            Some(format!("Building the layers of frame {f} failed: {e}"));
+                        o.failed.push((f, e));
+                    }
+                }
+            }
+            if ended {
+                o.layers = None;
+            }
+        }
+        for (job, is_main) in [(&mut self.save, true), (&mut self.autosave, false)] {
+            let Some(j) = job else { continue };
+            let (msgs, ended) = j.poll();
+            for Saved {
+                slot,
+                revision,
+                result,
+            } in msgs
+            {
+                match (slot, result) {
+                    (Slot::Main, Ok(())) => {
+                        o.doc.mark_saved(revision);
+                        self.message = Some(format!("Saved {}", o.doc.project_dir.display()));
+                    }
+                    (Slot::Recovery, Ok(())) => o.doc.mark_autosaved(revision),
+                    (Slot::Main, Err(e)) => {
+                        self.close_after_save = false;
+                        self.message = Some(format!("Save failed, nothing was overwritten: {e}"));
+                    }
+                    (Slot::Recovery, Err(e)) => {
+                        self.message = Some(format!("Autosave failed: {e}"));
+                    }
+                }
+            }
+            if ended {
+                *job = None;
+                if is_main && std::mem::take(&mut self.save_again) {
+                    self.queue.push(AppCommand::Save);
+                }
+            }
+        }
+        if self.autosave.is_none()
+            && self.save.is_none()
+            && o.doc.needs_autosave()
+            && self.last_autosave.elapsed() >= AUTOSAVE_EVERY
+            && !o.doc.stroking()
+        {
+            self.last_autosave = Instant::now();
+            self.autosave = start_autosave(&o.doc, self.wake.clone())
+                .map_err(|e| self.message = Some(format!("Autosave failed: {e}")))
+                .ok();
+        }
+    }
+}
+
+fn start_autosave(doc: &Document, wake: jobs::Wake) -> std::io::Result<jobs::Job<Saved>> {
+    jobs::save(
+        doc.project_dir.clone(),
+        doc.data.clone(),
+        Slot::Recovery,
+        doc.revision(),
+        wake,
+    )
+}

@@ -1,0 +1,161 @@
+//! Opening a project or a scene: the project folder, its data, and the
+//! sequence (with the project's layer cache) the rest of the studio reads.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use glam::Vec2;
+use image::RgbaImage;
+
+use fvv_core::labels::LabelMap;
+use fvv_core::paint::Rect;
+use fvv_core::project::{self, ProjectData, Settings, Slot, ViewState};
+use fvv_core::scene::Scene;
+use fvv_core::sequence::{Sequence, SequenceParams};
+
+use super::view3d::Pending;
+use super::{DEFAULT_UV_SIZE, Document, Open, StudioApp, jobs};
+
+/// The layer cache of a project: top layers the studio built, reused on
+/// the next open while the scene's cameras and the builder are the same.
+#[must_use]
+pub fn layer_cache(project_dir: &Path) -> PathBuf {
+    project_dir.join("cache").join("layers")
+}
+
+/// Resolves what `fvv studio <path>` opens: the project folder, its data and its scene.
+fn open_project(path: &Path) -> Result<(PathBuf, ProjectData, Scene), String> {
+    if path.join("project.json").exists()
+        || (path.join("recovery.json").exists() && !path.join("scene.json").exists())
+    {
+        let dir = path.to_path_buf();
+        let data = match project::load(&dir, Slot::Main) {
+            Ok(d) => d,
+            Err(e) => return Err(format!("Could not open the project: {e}")),
+        };
+        let scene_dir = project::resolve_scene_path(&dir, &data.scene);
+        let scene = Scene::open(&scene_dir)
+            .map_err(|e| format!("The project's scene could not be opened: {e}"))?;
+        check_uv(&data)?;
+        return Ok((dir, data, scene));
+    }
+    let scene = Scene::open(path).map_err(|e| format!("Could not open the scene: {e}"))?;
+    let dir = default_project_dir(&scene.root);
+    if dir.join("project.json").exists() {
+        return open_project(&dir);
+    }
+    let data = ProjectData {
+        scene: project::relative_scene_path(&dir, &scene.root),
+        uv_size: DEFAULT_UV_SIZE,
+        materials: Vec::new(),
+        labels: Default::default(),
+        confidence: Default::default(),
+        settings: Settings::default(),
+        view: ViewState::default(),
+    };
+    Ok((dir, data, scene))
+}
+
+fn check_uv(data: &ProjectData) -> Result<(), String> {
+    if data.uv_size == 0 || data.uv_size > 8192 {
+        return Err(format!(
+            "the project's uv_size {} is not usable",
+            data.uv_size
+        ));
+    }
+    Ok(())
+}
+
+/// The project folder used for a scene opened directly: `<scene>.fvvproj` beside it.
+#[must_use]
+pub fn default_project_dir(scene_root: &Path) -> PathBuf {
+    let name = scene_root
+        .file_name()
+        .map_or_else(|| "scene".into(), |n| n.to_string_lossy().into_owned());
+    scene_root.with_file_name(format!("{name}.fvvproj"))
+}
+
+impl StudioApp {
+    /// Opens a project folder, or a scene (with its project beside it,
+    /// `<scene>.fvvproj`, created on the first save).
+    pub fn open_path(&mut self, path: &Path) {
+        let opened = open_project(path).and_then(|(dir, data, scene)| {
+            let params = SequenceParams {
+                cache: Some(layer_cache(&dir)),
+                ..SequenceParams::default()
+            };
+            let seq = Sequence::new(scene, params)
+                .map_err(|e| format!("The scene cannot be used: {e}"))?;
+            Ok((dir, data, seq))
+        });
+        match opened {
+            Ok((dir, data, seq)) => {
+                self.recovery = project::recovery_available(&dir);
+                self.install(dir, data, Arc::new(seq));
+            }
+            Err(e) => self.message = Some(e),
+        }
+    }
+
+    fn install(&mut self, dir: PathBuf, data: ProjectData, seq: Arc<Sequence>) {
+        let uv = data.uv_size;
+        let frames = seq.frames();
+        let frame = data.view.frame.min(frames.saturating_sub(1));
+        let job = jobs::layers(seq.clone(), uv, frame, self.wake.clone());
+        if let Err(e) = &job {
+            self.message = Some(format!("could not start the layer builder: {e}"));
+        }
+        let mut doc = Document::new(dir, data);
+        doc.data.view.frame = frame;
+        if doc.data.view.zoom > 0.0 {
+            self.canvas.zoom = doc.data.view.zoom;
+            self.canvas.pan = Vec2::from_array(doc.data.view.pan);
+            self.fit_pending = false;
+        } else {
+            self.fit_pending = true;
+        }
+        if doc.data.view.orbit_distance > 0.0 {
+            self.orbit.yaw = doc.data.view.orbit_yaw;
+            self.orbit.pitch = doc.data.view.orbit_pitch;
+            self.orbit.distance = doc.data.view.orbit_distance;
+        }
+        self.open = Some(Open {
+            doc,
+            seq,
+            tops: vec![None; frames],
+            failed: Vec::new(),
+            layers: job.ok(),
+            overlay: RgbaImage::new(uv, uv),
+            texture: None,
+            overlay_frame: None,
+            dirty: Rect::empty(),
+            positions: None,
+            empty_guide: RgbaImage::new(uv, uv),
+            empty_labels: LabelMap::new(uv, uv),
+            propagation: None,
+            preview: None,
+        });
+        if let Ok(mut p) = self.pending3d.lock() {
+            *p = Pending::default();
+        }
+    }
+
+    pub(super) fn restore_recovery(&mut self) {
+        let Some(o) = &self.open else {
+            return;
+        };
+        let dir = o.doc.project_dir.clone();
+        match project::load(&dir, Slot::Recovery) {
+            Ok(data) => {
+                let seq = o.seq.clone();
+                self.install(dir, data, seq);
+                if let Some(o) = &mut self.open {
+                    // Restored work is not saved yet: a no-op edit marks it dirty.
+                    o.doc.force_dirty();
+                }
+                self.message = Some("Restored the autosaved work; save to keep it.".into());
+            }
+            Err(e) => self.message = Some(format!("Could not restore: {e}")),
+        }
+    }
+}

@@ -1,0 +1,43 @@
+//! The status bar: background jobs with their progress and Cancel, the project, and the last message.
+
+use crate::studio::{AppCommand, StudioApp};
+
+impl StudioApp {
+    pub(in crate::studio) fn status_bar(&mut self, ui: &mut egui::Ui) {
+        let mut cmds = Vec::new();
+        ui.horizontal(|ui| {
+            if let Some(o) = &self.open {
+                if let Some(job) = &o.layers {
+                    let p = job.progress();
+                    ui.label("Building layers");
+                    ui.add(
+                        egui::ProgressBar::new(p.fraction())
+                            .desired_width(160.0)
+                            .text(format!("{}/{}", p.done(), p.total())),
+                    );
+                    if ui.button("Cancel").clicked() {
+                        cmds.push(AppCommand::CancelLayers);
+                    }
+                }
+                if self.save.is_some() {
+                    ui.spinner();
+                    ui.label("Saving");
+                }
+                let dirty = if o.doc.is_dirty() {
+                    " (unsaved changes)"
+                } else {
+                    ""
+                };
+                ui.label(format!("{}{dirty}", o.doc.project_dir.display()));
+            }
+            if let Some(m) = self.message.clone() {
+                ui.separator();
+                ui.label(m);
+                if ui.small_button("Dismiss").clicked() {
+                    self.message = None;
+                }
+            }
+        });
+        self.queue.extend(cmds);
+    }
+}

@@ -1,0 +1,128 @@
+//! The toolbar: file and undo buttons, tools and their settings, and the keyboard shortcuts.
+
+use egui::{Key, KeyboardShortcut, Modifiers};
+
+use fvv_core::project::Settings;
+
+use crate::studio::{AppCommand, Command, StudioApp, Tool};
+
+impl StudioApp {
+    pub(in crate::studio) fn shortcuts(&mut self, ui: &mut egui::Ui) {
+        let (undo, redo, redo_y, save, grow, shrink, esc, enter) = ui.input_mut(|i| {
+            // Ctrl+Shift+Z before Ctrl+Z: the plain shortcut would also match it.
+            let redo = i.consume_shortcut(&KeyboardShortcut::new(
+                Modifiers::COMMAND | Modifiers::SHIFT,
+                Key::Z,
+            ));
+            (
+                i.consume_shortcut(&KeyboardShortcut::new(Modifiers::COMMAND, Key::Z)),
+                redo,
+                i.consume_shortcut(&KeyboardShortcut::new(Modifiers::COMMAND, Key::Y)),
+                i.consume_shortcut(&KeyboardShortcut::new(Modifiers::COMMAND, Key::S)),
+                i.key_pressed(Key::CloseBracket),
+                i.key_pressed(Key::OpenBracket),
+                i.key_pressed(Key::Escape),
+                i.key_pressed(Key::Enter),
+            )
+        });
+        if ui.ctx().egui_wants_keyboard_input() && !(undo || redo || redo_y || save) {
+            return;
+        }
+        if undo {
+            self.push(Command::Undo);
+        }
+        if redo || redo_y {
+            self.push(Command::Redo);
+        }
+        if save {
+            self.push(AppCommand::Save);
+        }
+        if let Some(o) = &self.open
+            && (grow || shrink)
+        {
+            let mut s = o.doc.data.settings.clone();
+            s.brush_radius = if grow {
+                s.brush_radius * 1.25
+            } else {
+                s.brush_radius / 1.25
+            }
+            .clamp(0.5, 512.0);
+            self.push(Command::Settings(s));
+        }
+        if esc {
+            self.polygon.clear();
+        }
+        if enter && self.polygon.len() >= 3 {
+            let points = std::mem::take(&mut self.polygon);
+            self.push(Command::Polygon(points));
+        }
+    }
+
+    pub(in crate::studio) fn top_bar(&mut self, ui: &mut egui::Ui) {
+        ui.horizontal_wrapped(|ui| {
+            let has_doc = self.open.is_some();
+            if ui
+                .add_enabled(has_doc, egui::Button::new("Save"))
+                .on_hover_text("Ctrl+S")
+                .clicked()
+            {
+                self.push(AppCommand::Save);
+            }
+            let (can_undo, can_redo) = self
+                .open
+                .as_ref()
+                .map_or((false, false), |o| (o.doc.can_undo(), o.doc.can_redo()));
+            if ui
+                .add_enabled(can_undo, egui::Button::new("Undo"))
+                .on_hover_text("Ctrl+Z")
+                .clicked()
+            {
+                self.push(Command::Undo);
+            }
+            if ui
+                .add_enabled(can_redo, egui::Button::new("Redo"))
+                .on_hover_text("Ctrl+Shift+Z")
+                .clicked()
+            {
+                self.push(Command::Redo);
+            }
+            ui.separator();
+            for (tool, name) in [
+                (Tool::Brush, "Brush"),
+                (Tool::Eraser, "Eraser"),
+                (Tool::Snap, "Snap brush"),
+                (Tool::Fill, "Fill"),
+                (Tool::Polygon, "Polygon"),
+            ] {
+                if ui.selectable_label(self.tool == tool, name).clicked() {
+                    self.tool = tool;
+                    self.polygon.clear();
+                }
+            }
+            ui.separator();
+            if ui.button("Fit").clicked() {
+                self.fit_pending = true;
+            }
+            ui.checkbox(&mut self.paint_in_3d, "Paint in 3D");
+        });
+        ui.horizontal_wrapped(|ui| {
+            ui.spacing_mut().slider_width = 110.0;
+            if let Some(o) = &self.open {
+                let mut s: Settings = o.doc.data.settings.clone();
+                let before = s.clone();
+                ui.add(
+                    egui::Slider::new(&mut s.brush_radius, 0.5..=256.0)
+                        .logarithmic(true)
+                        .text("Radius"),
+                );
+                ui.add(egui::Slider::new(&mut s.brush_hardness, 0.0..=1.0).text("Hardness"));
+                ui.add(egui::Slider::new(&mut s.fill_tolerance, 0.0..=1.0).text("Fill tolerance"));
+                ui.add(egui::Slider::new(&mut s.snap_tolerance, 0.0..=1.0).text("Snap tolerance"));
+                ui.add(egui::Slider::new(&mut s.overlay_opacity, 0.0..=1.0).text("Opacity"));
+                if s != before {
+                    self.push(Command::Settings(s));
+                }
+            }
+        });
+    }
+}

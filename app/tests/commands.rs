@@ -1,0 +1,172 @@
+//! The studio's commands and jobs without a window: `StudioApp::headless`
+//! carries out what the panels would push, and `process` is one frame's
+//! work. Saves, propagation runs and their checks are tested here on the
+//! state they leave.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use fvv_app::studio::{AppCommand, Command, StudioApp};
+use fvv_core::labels::LabelMap;
+use fvv_core::project::{self, MaterialEntry, ProjectData, Settings, Slot, ViewState};
+
+const UV: u32 = 64;
+
+/// A 4-frame sample and a project on it with one material; with `painted`,
+/// frame 0 is a keyframe with the left half painted.
+fn setup(dir: &Path, painted: bool) -> PathBuf {
+    let scene = dir.join("scene");
+    let params = fvv_samples::SampleParams {
+        frames: 4,
+        image_size: 96,
+        uv_size: UV,
+        ..Default::default()
+    };
+    fvv_samples::write_sample(&scene, &params, &|_, _| {}).expect("sample");
+    let proj = dir.join("scene.fvvproj");
+    let mut labels = std::collections::BTreeMap::new();
+    if painted {
+        let mut m = LabelMap::new(UV, UV);
+        for (i, v) in m.ids.iter_mut().enumerate() {
+            if (i as u32 % UV) < UV / 2 {
+                *v = 1;
+            }
+        }
+        labels.insert(0, (Arc::new(m), true));
+    }
+    let data = ProjectData {
+        scene: project::relative_scene_path(&proj, &scene),
+        uv_size: UV,
+        materials: vec![MaterialEntry {
+            id: 1,
+            name: "skin".into(),
+            colour: [200, 150, 120],
+            visible: true,
+            locked: false,
+        }],
+        labels,
+        confidence: Default::default(),
+        settings: Settings::default(),
+        view: ViewState::default(),
+    };
+    project::save(&proj, &data, Slot::Main).expect("project");
+    proj
+}
+
+/// Processes frames until `done` holds (at most 60 s).
+fn until(app: &mut StudioApp, what: &str, done: impl Fn(&StudioApp) -> bool) {
+    let t = Instant::now();
+    while !done(app) {
+        assert!(
+            t.elapsed() < Duration::from_secs(60),
+            "{what}: {:?}",
+            app.message()
+        );
+        app.process();
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+fn paint_dab(app: &mut StudioApp, x: f32) {
+    app.push(Command::StrokeBegin(
+        fvv_app::studio::Tool::Brush,
+        glam::Vec2::new(x, 10.0),
+    ));
+    app.push(Command::StrokeEnd);
+    app.process();
+}
+
+#[test]
+fn save_runs_in_the_background_and_keeps_later_edits_unsaved() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let proj = setup(tmp.path(), false);
+    let mut app = StudioApp::headless(Some(&proj));
+    until(&mut app, "layers", StudioApp::layers_done);
+    paint_dab(&mut app, 10.0);
+    let painted = app
+        .document()
+        .and_then(|d| d.current_labels())
+        .cloned()
+        .expect("painted");
+    app.push(AppCommand::Save);
+    app.process();
+    assert!(app.saving(), "the save runs on its own thread");
+    // An edit while the save runs: not in the save, and still unsaved after.
+    paint_dab(&mut app, 40.0);
+    until(&mut app, "save", |a| !a.saving());
+    assert!(
+        app.document().expect("open").is_dirty(),
+        "the later stroke is unsaved"
+    );
+    let first = project::load(&proj, Slot::Main).expect("saved");
+    assert_eq!(
+        &*first.labels[&0].0, &painted,
+        "the save holds the first stroke"
+    );
+    // Two saves asked for at once: the second follows the first, and the
+    // project ends clean with both strokes on disk.
+    app.push(AppCommand::Save);
+    app.push(AppCommand::Save);
+    app.process();
+    until(&mut app, "saves", |a| !a.saving());
+    assert!(!app.document().expect("open").is_dirty());
+    let second = project::load(&proj, Slot::Main).expect("saved");
+    assert_eq!(
+        Some(&*second.labels[&0].0),
+        app.document().and_then(|d| d.current_labels()),
+        "the last save holds both strokes"
+    );
+    assert_ne!(&*second.labels[&0].0, &painted);
+    assert!(app.message().unwrap_or_default().starts_with("Saved"));
+}
+
+#[test]
+fn propagation_checks_run_and_cancel() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    // Without a keyframe: a message, no run.
+    let bare = setup(&tmp.path().join("bare"), false);
+    let mut app = StudioApp::headless(Some(&bare));
+    app.push(AppCommand::Propagate(None));
+    app.process();
+    assert!(!app.propagating());
+    assert!(
+        app.message().unwrap_or_default().contains("No keyframe"),
+        "{:?}",
+        app.message()
+    );
+
+    // With one: a run lands every frame as one undo step.
+    let proj = setup(&tmp.path().join("painted"), true);
+    let mut app = StudioApp::headless(Some(&proj));
+    until(&mut app, "layers", StudioApp::layers_done);
+    app.push(AppCommand::Propagate(None));
+    app.process();
+    assert!(app.propagating());
+    until(&mut app, "propagation", |a| !a.propagating());
+    let doc = app.document().expect("open");
+    assert_eq!(doc.data.labels.len(), 4, "{:?}", app.message());
+    assert!(doc.can_undo());
+    for f in 1..4 {
+        let (m, key) = &doc.data.labels[&f];
+        assert!(!key, "propagated frames are no keyframes");
+        assert!(m.ids.iter().any(|&v| v == 1), "frame {f} has the material");
+        assert!(doc.data.confidence.contains_key(&f));
+    }
+    app.push(Command::Undo);
+    app.process();
+    assert_eq!(app.document().expect("open").data.labels.len(), 1);
+
+    // Cancelled straight away: the document is unchanged.
+    let before = app.document().expect("open").data.clone();
+    app.push(AppCommand::Propagate(None));
+    app.push(AppCommand::CancelPropagation);
+    app.process();
+    until(&mut app, "cancel", |a| !a.propagating());
+    assert_eq!(app.document().expect("open").data, before);
+    assert!(
+        app.message().unwrap_or_default().contains("cancelled"),
+        "{:?}",
+        app.message()
+    );
+}
