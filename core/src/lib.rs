@@ -24,6 +24,7 @@ pub mod project;
 pub mod propagate;
 pub mod raster;
 pub mod render;
+pub mod rng;
 pub mod scene;
 pub mod shading;
 pub mod texture;
