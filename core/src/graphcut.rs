@@ -1891,54 +1891,34 @@ mod tests {
         right as f64 / band.max(1) as f64
     }
 
+    /// One connected network of boundaries, and the same map as an atlas
+    /// of 64-texel charts, whose band falls into many components.
     #[test]
     fn band_of_a_256_grid_is_cleaned_up() {
-        let (o, start, truth) = synthetic(256, 12, 3, 0);
-        let band = o.mask.iter().filter(|&&m| m).count() as f64 / o.mask.len() as f64;
-        let t0 = std::time::Instant::now();
-        let (out, e) = o.solve(&start);
-        let e0 = energy(&o.problem(), &start).expect("valid");
-        let (a0, a1) = (accuracy(&o, &start, &truth), accuracy(&o, &out, &truth));
-        eprintln!(
-            "256x256, band {:.1}%: {:?}, energy {e0:.1} -> {e:.1}, accuracy {a0:.3} -> {a1:.3}",
-            100.0 * band,
-            t0.elapsed()
-        );
-        assert!((0.05..0.2).contains(&band), "band share {band}");
-        assert!(e < e0);
-        assert_eq!(e, energy(&o.problem(), &out).expect("valid"));
-        assert!((0..out.len()).all(|t| o.mask[t] || out[t] == start[t]));
-        assert!(a0 < 0.8, "the test should start noisy: {a0}");
-        assert!(a1 > 0.95, "smoothing should recover the regions: {a1}");
-    }
-
-    /// Timing at the target size; run with
-    /// `cargo test --release -p fvv-core graphcut -- --ignored --nocapture`.
-    /// Two bands of about a tenth of the map: one connected network of
-    /// boundaries, and the same split over an 8×8 atlas of charts.
-    #[test]
-    #[ignore = "timing report, not a check"]
-    fn timing_1024_grid_with_a_tenth_in_the_band() {
-        for (name, sites, chart) in [("one connected band", 90, 0), ("8x8 charts", 90, 128)] {
-            let (o, start, truth) = synthetic(1024, sites, 3, chart);
-            let band = o.mask.iter().filter(|&&m| m).count();
-            let mut times = Vec::new();
-            let mut result = (Vec::new(), 0.0);
-            for _ in 0..9 {
-                let t0 = std::time::Instant::now();
-                result = o.solve(&start);
-                times.push(t0.elapsed());
-            }
-            times.sort();
+        for chart in [0, 64] {
+            let (o, start, truth) = synthetic(256, 12, 3, chart);
+            let band = o.mask.iter().filter(|&&m| m).count() as f64 / o.mask.len() as f64;
+            let (out, e) = o.solve(&start);
             let e0 = energy(&o.problem(), &start).expect("valid");
+            let (a0, a1) = (accuracy(&o, &start, &truth), accuracy(&o, &out, &truth));
             eprintln!(
-                "1024x1024, {name}, band {band} texels ({:.1}%), 3 labels: min {:?}, median {:?}; energy {e0:.1} -> {:.1}, accuracy {:.3} -> {:.3}",
-                100.0 * band as f64 / o.mask.len() as f64,
-                times[0],
-                times[times.len() / 2],
-                result.1,
-                accuracy(&o, &start, &truth),
-                accuracy(&o, &result.0, &truth),
+                "256x256, charts {chart}, band {:.1}%: energy {e0:.1} -> {e:.1}, accuracy {a0:.3} -> {a1:.3}",
+                100.0 * band,
+            );
+            assert!(
+                (0.05..0.2).contains(&band),
+                "charts {chart}: band share {band}"
+            );
+            assert!(e < e0);
+            assert_eq!(e, energy(&o.problem(), &out).expect("valid"));
+            assert!((0..out.len()).all(|t| o.mask[t] || out[t] == start[t]));
+            assert!(
+                a0 < 0.8,
+                "charts {chart}: the test should start noisy: {a0}"
+            );
+            assert!(
+                a1 > 0.95,
+                "charts {chart}: smoothing should recover the regions: {a1}"
             );
         }
     }
