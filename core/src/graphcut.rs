@@ -1102,6 +1102,7 @@ fn alpha_expansion_with(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rng::Rng;
     use proptest::collection::vec;
     use proptest::prelude::*;
 
@@ -1776,14 +1777,6 @@ mod tests {
         }
     }
 
-    /// A deterministic generator for the larger tests.
-    fn lcg(state: &mut u64) -> f32 {
-        *state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (*state >> 40) as f32 / (1u64 << 24) as f32
-    }
-
     /// A noisy 3-label segmentation: Voronoi regions as the truth, an
     /// uncertain band around their boundaries, noisy costs and colours
     /// there, and the per-texel best guess as the start. With `chart` > 0
@@ -1798,9 +1791,14 @@ mod tests {
         let s = size as usize;
         let n = s * s;
         let labels = [1u8, 2, 5];
-        let mut rng = 12345u64;
+        let mut rng = Rng::new(12345);
         let pts: Vec<(f32, f32)> = (0..sites)
-            .map(|_| (lcg(&mut rng) * size as f32, lcg(&mut rng) * size as f32))
+            .map(|_| {
+                (
+                    rng.range_f32(0.0, size as f32),
+                    rng.range_f32(0.0, size as f32),
+                )
+            })
             .collect();
         let truth: Vec<u8> = (0..n)
             .map(|t| {
@@ -1847,7 +1845,7 @@ mod tests {
                 let c = crate::labels::palette_colour(l);
                 let mut v = [0.0; 3];
                 for (o, &ci) in v.iter_mut().zip(&c) {
-                    *o = f32::from(ci) / 255.0 + 0.3 * (lcg(&mut rng) - 0.5);
+                    *o = f32::from(ci) / 255.0 + rng.range_f32(-0.15, 0.15);
                 }
                 v
             })
@@ -1861,7 +1859,7 @@ mod tests {
             }
             let mut best = (f32::INFINITY, 0);
             for (k, &l) in labels.iter().enumerate() {
-                let c = if l == truth[t] { 0.0 } else { 1.0 } + 2.5 * lcg(&mut rng);
+                let c = if l == truth[t] { 0.0 } else { 1.0 } + rng.range_f32(0.0, 2.5);
                 costs[t * 3 + k] = c;
                 if c < best.0 {
                     best = (c, k);

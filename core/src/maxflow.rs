@@ -899,6 +899,7 @@ impl State {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rng::Rng;
     use proptest::collection::vec;
     use proptest::prelude::*;
 
@@ -1237,19 +1238,11 @@ mod tests {
         }
     }
 
-    /// A tiny deterministic generator for larger test graphs.
-    fn lcg(state: &mut u64) -> f32 {
-        *state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (*state >> 40) as f32 / (1u64 << 24) as f32
-    }
-
     #[test]
     fn noisy_grid_matches_edmonds_karp() {
         // Segmentation-like: noisy terminal preferences, random links.
         let (w, h) = (40usize, 30usize);
-        let mut rng = 7u64;
+        let mut rng = Rng::new(7);
         let mut spec = Spec {
             terminals: Vec::new(),
             edges: Vec::new(),
@@ -1261,15 +1254,15 @@ mod tests {
                 } else {
                     -1.0
                 };
-                let v = bias + 2.0 * (lcg(&mut rng) - 0.5);
+                let v = bias + rng.range_f32(-1.0, 1.0);
                 spec.terminals
                     .push(if v > 0.0 { (v, 0.0) } else { (0.0, -v) });
                 let p = y * w + x;
                 if x + 1 < w {
-                    spec.edges.push((p, p + 1, lcg(&mut rng), lcg(&mut rng)));
+                    spec.edges.push((p, p + 1, rng.next_f32(), rng.next_f32()));
                 }
                 if y + 1 < h {
-                    spec.edges.push((p, p + w, lcg(&mut rng), lcg(&mut rng)));
+                    spec.edges.push((p, p + w, rng.next_f32(), rng.next_f32()));
                 }
             }
         }

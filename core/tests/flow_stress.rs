@@ -10,6 +10,7 @@ use std::panic::{AssertUnwindSafe, catch_unwind};
 use fvv_core::flow::{
     Flow, FlowError, FlowParams, Gray, Preset, dis_flow, endpoint_error, flow_with_confidence, warp,
 };
+use fvv_core::rng::Rng;
 use proptest::prelude::*;
 
 const PRESETS: [Preset; 4] = [
@@ -18,18 +19,6 @@ const PRESETS: [Preset; 4] = [
     Preset::Medium,
     Preset::Accurate,
 ];
-
-/// Small deterministic generator (xorshift64*), values in [0, 1).
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> f32 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        (self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 40) as f32 / (1u64 << 24) as f32
-    }
-}
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Kind {
@@ -52,11 +41,11 @@ impl Kind {
 }
 
 fn image(kind: Kind, w: u32, h: u32, seed: u64) -> Gray {
-    let mut r = Rng(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1);
+    let mut r = Rng::new(seed);
     let data = (0..w * h)
         .map(|_| {
-            let v = r.next();
-            let hole = r.next() < 0.1;
+            let v = r.next_f32();
+            let hole = r.next_f32() < 0.1;
             match kind {
                 Kind::Constant => 0.37,
                 Kind::Black => 0.0,
@@ -91,12 +80,12 @@ enum Mask {
 }
 
 fn mask(m: Mask, n: usize, seed: u64) -> Vec<bool> {
-    let mut r = Rng(seed.wrapping_mul(31) | 1);
+    let mut r = Rng::new(seed);
     (0..n)
         .map(|_| match m {
             Mask::All => true,
             Mask::None => false,
-            Mask::Random => r.next() < 0.7,
+            Mask::Random => r.next_f32() < 0.7,
         })
         .collect()
 }
@@ -436,18 +425,18 @@ struct Texture([(f32, f32, f32, f32); 5]);
 
 impl Texture {
     fn new(seed: u64) -> Texture {
-        let mut r = Rng(seed | 1);
-        let base = r.next() * std::f32::consts::PI;
+        let mut r = Rng::new(seed);
+        let base = r.range_f32(0.0, std::f32::consts::PI);
         Texture(std::array::from_fn(|i| {
             // Directions spread over the half circle (a near-1-D texture
             // would pose the aperture problem, not test the flow).
-            let angle = base + (i as f32 + 0.5 * r.next()) * std::f32::consts::PI / 5.0;
-            let k = std::f32::consts::TAU / (10.0 + 20.0 * r.next());
+            let angle = base + (i as f32 + r.range_f32(0.0, 0.5)) * std::f32::consts::PI / 5.0;
+            let k = std::f32::consts::TAU / r.range_f32(10.0, 30.0);
             (
                 k * angle.cos(),
                 k * angle.sin(),
-                r.next() * std::f32::consts::TAU,
-                0.3 + 0.7 * r.next(),
+                r.range_f32(0.0, std::f32::consts::TAU),
+                r.range_f32(0.3, 1.0),
             )
         }))
     }
