@@ -9,7 +9,7 @@ use rayon::prelude::*;
 
 use super::patch::{PatchFit, PatchGrid};
 use super::pyramid::Level;
-use super::sample::{min_rows, sample_checked};
+use super::sample::{bilinear_weights, min_rows, sample_checked};
 
 /// Lower bound of the densification residual, in [0,1] intensity units: the
 /// paper's max(1, |d|) on 8-bit code values.
@@ -69,12 +69,7 @@ fn densify_patch_row(
     };
     let (fx, fy) = (f.u[0].floor(), f.u[1].floor());
     let (ax, ay) = (f.u[0] - fx, f.u[1] - fy);
-    let (w00, w10, w01, w11) = (
-        (1.0 - ax) * (1.0 - ay),
-        ax * (1.0 - ay),
-        (1.0 - ax) * ay,
-        ax * ay,
-    );
+    let [w00, w10, w01, w11] = bilinear_weights(ax, ay);
     let (sx, sy) = (x0 as f32 + fx, y as f32 + fy);
     let inside =
         sx >= 0.0 && sy >= 0.0 && sx + pw as f32 <= (w - 1) as f32 && sy + 1.0 <= (lv.h - 1) as f32;

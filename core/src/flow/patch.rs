@@ -13,7 +13,7 @@ use rayon::prelude::*;
 use super::FlowParams;
 use super::params::MAX_PATCH;
 use super::pyramid::{Level, rect_clear};
-use super::sample::{sample_checked, sample_flow};
+use super::sample::{bilinear_weights, sample_checked, sample_flow};
 
 /// Added (squared) to both variances in the patch gain so that flat patches
 /// get gain 1 instead of amplifying noise. Small against real texture
@@ -323,12 +323,7 @@ impl<'a> PatchCtx<'a> {
     fn sums_masked(&self, ix: usize, iy: usize, ax: f32, ay: f32) -> Option<Sums> {
         let lv = self.lv;
         let (w, pw, c) = (lv.w, self.pw, self.c);
-        let wts = [
-            (1.0 - ax) * (1.0 - ay),
-            ax * (1.0 - ay),
-            (1.0 - ax) * ay,
-            ax * ay,
-        ];
+        let wts = bilinear_weights(ax, ay);
         let mut s = Sums::default();
         for y in 0..self.ph {
             let t0 = (self.py + y) * w + self.px;
@@ -368,12 +363,7 @@ impl<'a> PatchCtx<'a> {
     ) -> Option<Sums> {
         let lv = self.lv;
         let (w, pw, c) = (lv.w, self.pw, self.c);
-        let (w00, w10, w01, w11) = (
-            (1.0 - ax) * (1.0 - ay),
-            ax * (1.0 - ay),
-            (1.0 - ax) * ay,
-            ax * ay,
-        );
+        let [w00, w10, w01, w11] = bilinear_weights(ax, ay);
         let mut s = self.tmpl;
         // Four independent lanes (one SSE register) let the compiler
         // vectorise the reductions, which strict f32 ordering forbids for a

@@ -146,18 +146,8 @@ fn fill_invalid_owned(v: &[f32], m: &[bool], w: usize, h: usize) -> Vec<f32> {
             }
         });
     let coarse = fill_invalid_owned(&cv, &cm, w2, h2);
-    // Push: bilinear upsampling of the filled coarse level, with the taps
-    // tabulated per column as in `resample_flow`.
-    let taps = |n: usize, nc: usize| -> Vec<(usize, usize, f32)> {
-        (0..n)
-            .map(|i| {
-                let c = ((i as f32 + 0.5) * 0.5 - 0.5).clamp(0.0, (nc - 1) as f32);
-                let i0 = c as usize;
-                (i0, (i0 + 1).min(nc - 1), c - i0 as f32)
-            })
-            .collect()
-    };
-    let (tx, ty) = (taps(w, w2), taps(h, h2));
+    // Push: bilinear upsampling of the filled coarse level.
+    let (tx, ty) = (axis_taps(w, w2, 2.0), axis_taps(h, h2, 2.0));
     let mut out = vec![0.0; w * h];
     out.par_chunks_mut(w)
         .zip(ty.par_iter())
@@ -278,6 +268,21 @@ fn grad_y_into(v: &[f32], w: usize, h: usize, g: &mut [f32]) {
         });
 }
 
+/// The bilinear taps along one axis of `n` texels that read a level of
+/// `nc` texels `factor` times coarser (texel centres aligned as in the box
+/// pyramid, clamped at the border): per texel, the two coarse texels and the
+/// weight of the second. Bilinear sampling is separable, so one table per
+/// axis serves a whole image instead of a computation per texel.
+fn axis_taps(n: usize, nc: usize, factor: f32) -> Vec<(usize, usize, f32)> {
+    (0..n)
+        .map(|i| {
+            let c = ((i as f32 + 0.5) / factor - 0.5).clamp(0.0, (nc - 1) as f32);
+            let i0 = c as usize;
+            (i0, (i0 + 1).min(nc - 1), c - i0 as f32)
+        })
+        .collect()
+}
+
 /// Resamples a flow from a level of size wc×hc to one of size wf×hf that is
 /// `factor` times finer (texel centres aligned as in the box pyramid),
 /// scaling the displacements by `factor`.
@@ -293,17 +298,7 @@ pub(super) fn resample_flow(
     if wc == 0 || hc == 0 {
         return out;
     }
-    // Bilinear taps are separable: one table per axis instead of per texel.
-    let taps = |n: usize, nc: usize| -> Vec<(usize, usize, f32)> {
-        (0..n)
-            .map(|i| {
-                let c = ((i as f32 + 0.5) / factor - 0.5).clamp(0.0, (nc - 1) as f32);
-                let i0 = c as usize;
-                (i0, (i0 + 1).min(nc - 1), c - i0 as f32)
-            })
-            .collect()
-    };
-    let (tx, ty) = (taps(wf, wc), taps(hf, hc));
+    let (tx, ty) = (axis_taps(wf, wc, factor), axis_taps(hf, hc, factor));
     out.par_chunks_mut(wf)
         .zip(ty.par_iter())
         .with_min_len(min_rows(wf))

@@ -87,3 +87,14 @@ pub(super) fn sample_flow(f: &[[f32; 2]], w: usize, h: usize, x: f32, y: f32) ->
     };
     [lerp(0), lerp(1)]
 }
+
+/// Weights of the four taps (x0, y0), (x1, y0), (x0, y1), (x1, y1) of a
+/// bilinear sample at fractions (`ax`, `ay`) past (x0, y0).
+pub(super) fn bilinear_weights(ax: f32, ay: f32) -> [f32; 4] {
+    [
+        (1.0 - ax) * (1.0 - ay),
+        ax * (1.0 - ay),
+        (1.0 - ax) * ay,
+        ax * ay,
+    ]
+}

@@ -611,6 +611,17 @@ mod tests {
             .prop_map(assemble)
     }
 
+    /// The size of a problem's terms, the scale of its rounding noise.
+    fn scale(o: &Owned) -> f64 {
+        1.0 + o.costs.iter().map(|c| f64::from(c.abs())).sum::<f64>()
+            + o.right
+                .iter()
+                .chain(&o.down)
+                .map(|&w| f64::from(w))
+                .sum::<f64>()
+            + o.extra.iter().map(|e| f64::from(e.2)).sum::<f64>()
+    }
+
     /// The result's basic promises, whatever the input.
     fn check_promises(o: &Owned, start: &[u8], out: &[u8], e: f64) -> Result<f64, TestCaseError> {
         let e0 = energy(&o.problem(), start).expect("valid");
@@ -639,9 +650,7 @@ mod tests {
             )
         ) {
             let e0 = energy(&o.problem(), &start).expect("valid");
-            let scale = 1.0 + o.costs.iter().map(|c| f64::from(c.abs())).sum::<f64>()
-                + o.right.iter().chain(&o.down).map(|&w| f64::from(w)).sum::<f64>()
-                + o.extra.iter().map(|e| f64::from(e.2)).sum::<f64>();
+            let scale = scale(&o);
             prop_assert!((e0 - reference_energy(&o, &start)).abs() <= 1e-9 * scale);
 
             let (out, e) = o.solve(&start);
@@ -803,9 +812,7 @@ mod tests {
             prop_assert_eq!(&out, &out_d);
             check_promises(&o, &start, &out_d, e_d)?;
             prop_assert_eq!(e, energy_with(&o.problem(), &out, TINY).expect("valid"));
-            let scale = 1.0 + o.costs.iter().map(|c| f64::from(c.abs())).sum::<f64>()
-                + o.right.iter().chain(&o.down).map(|&w| f64::from(w)).sum::<f64>()
-                + o.extra.iter().map(|e| f64::from(e.2)).sum::<f64>();
+            let scale = scale(&o);
             prop_assert!((e - reference_energy(&o, &out)).abs() <= 1e-9 * scale);
             for &alpha in &o.labels {
                 let b = best_expansion_by_cut(&o, &out, alpha);
