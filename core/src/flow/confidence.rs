@@ -14,7 +14,7 @@ use super::{Flow, FlowError, FlowParams, Gray, check_pair, compute_flow};
 /// flow a->b and b->a and sets confidence = exp(-|fwd(p) + bwd(p + fwd(p))|²
 /// / (2 fb_sigma²)) (bilinear lookup of bwd), 0 where invalid.
 ///
-/// "Invalid" is as in [`dis_flow`]: `a` invalid at p, or p + fwd(p) outside
+/// "Invalid" is as in [`dis_flow`](super::dis_flow): `a` invalid at p, or p + fwd(p) outside
 /// `b` or on an invalid texel of `b`.
 pub fn flow_with_confidence(
     a: &Gray,

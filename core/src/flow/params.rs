@@ -19,7 +19,8 @@ pub enum Preset {
     Accurate,
 }
 
-/// Parameters of [`dis_flow`] and [`flow_with_confidence`].
+/// Parameters of [`dis_flow`](super::dis_flow) and
+/// [`flow_with_confidence`](super::flow_with_confidence).
 #[derive(Debug, Clone, PartialEq)]
 pub struct FlowParams {
     /// Pyramid level the patch search stops at (0 = full resolution); the
@@ -56,8 +57,9 @@ pub struct FlowParams {
     /// unit-variance images. Makes the flow robust to lighting changes.
     pub normalize: bool,
     /// Forward-backward error, in full-resolution texels, at which
-    /// [`flow_with_confidence`] gives confidence exp(-1/2) ≈ 0.61 (an error
-    /// of 2·`fb_sigma` gives exp(-2) ≈ 0.14). Must be positive.
+    /// [`flow_with_confidence`](super::flow_with_confidence) gives
+    /// confidence exp(-1/2) ≈ 0.61 (an error of 2·`fb_sigma` gives
+    /// exp(-2) ≈ 0.14). Must be positive.
     pub fb_sigma: f32,
 }
 

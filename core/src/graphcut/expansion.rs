@@ -234,7 +234,7 @@ fn solve_component(
 /// Alpha-expansion (Boykov, Veksler, Zabih 2001) starting from `current` (labels of masked texels must be in `labels`; unmasked texels may hold any value). Returns the new labelling (same length) and the final energy. Never increases the energy.
 ///
 /// Unmasked texels are returned unchanged and masked ones only ever get
-/// candidate labels. The energy returned is [`energy`] of the labelling
+/// candidate labels. The energy returned is [`energy`](super::energy) of the labelling
 /// returned.
 pub fn alpha_expansion(
     p: &GridProblem,

@@ -202,9 +202,9 @@ impl Checked {
     }
 
     /// The energy of `labels` (see the module docs), summed in `f64` by
-    /// chunks of [`Split::chunk`] masked texels whose sums are added in order, on
-    /// one thread or several alike, so [`energy`] and [`alpha_expansion`]
-    /// agree exactly.
+    /// chunks of [`Split::chunk`] masked texels whose sums are added in
+    /// order, on one thread or several alike, so [`energy`] and
+    /// [`alpha_expansion`](super::alpha_expansion) agree exactly.
     pub(super) fn energy(&self, p: &GridProblem, labels: &[u8]) -> f64 {
         let w = p.width as usize;
         let n = self.n;

@@ -27,7 +27,7 @@ pub fn contrast_weight(a: [f32; 3], b: [f32; 3], lambda: f32, sigma: f32) -> f32
     }
 }
 
-/// The `right` and `down` weight arrays of [`GridProblem`] from a row-major
+/// The `right` and `down` weight arrays of [`GridProblem`](super::GridProblem) from a row-major
 /// colour image by [`contrast_weight`]; entries of the last column
 /// (`right`) and last row (`down`) are 0.
 pub fn contrast_weights(

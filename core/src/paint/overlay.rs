@@ -12,7 +12,7 @@ use crate::labels::LabelMap;
 
 /// Recolours the overlay preview of a rectangle: for each texel, guide
 /// colour blended with the label's colour at `opacity` (0..1) where the
-/// label is non-zero and visible[label]; alpha = 255 where guide alpha != 0
+/// label is non-zero and `visible[label]`; alpha = 255 where guide alpha != 0
 /// or label != 0, else 0. `colours[id]` is the material colour. Writes into
 /// `dst` (same size as the map), only inside `rect` (clipped to the map).
 pub fn compose_overlay(
