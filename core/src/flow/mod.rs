@@ -76,7 +76,7 @@ pub struct Gray {
 }
 
 /// Dense flow: per texel (dx, dy) in texels mapping a texel of `from` to its
-/// position in `to`, plus confidence in [0,1].
+/// position in `to`, plus confidence in [0, 1].
 #[derive(Debug, Clone, PartialEq)]
 pub struct Flow {
     /// Width in texels (that of `from`).
@@ -90,7 +90,7 @@ pub struct Flow {
     pub confidence: Vec<f32>,
 }
 
-/// Luma of an RGBA8 image in [0,1] and a validity mask from alpha.
+/// Luma of an RGBA8 image in [0, 1] and a validity mask from alpha.
 ///
 /// Luma is taken on the sRGB code values (Rec. 709 weights on the encoded
 /// channels, /255), not on linear light: code values are closer to
