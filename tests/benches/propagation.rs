@@ -108,9 +108,10 @@ fn maxflow(c: &mut Criterion) {
     g.finish();
 }
 
-/// ICM's sweep limit: enough for it to settle (it usually stops earlier,
-/// when a sweep changes nothing).
-const ICM_SWEEPS: usize = 10;
+/// ICM's sweep limit, above what it needs: on these inputs its last change
+/// comes in sweep 5, 9 and 10 at 64², 128² and 256², and it stops after
+/// the next sweep, which changes nothing.
+const ICM_SWEEPS: usize = 20;
 
 fn expansion(c: &mut Criterion) {
     let mut g = c.benchmark_group("alpha_expansion");

@@ -144,9 +144,11 @@ pub fn dinic_maxflow(net: &Network) -> f64 {
 /// the energy, but it stops in the first local minimum of single-texel
 /// changes, which expansion moves (a whole region at once) escape. A texel
 /// changes only when that lowers its local cost by more than rounding
-/// noise, so ties keep the current label and the energy never rises. As in `alpha_expansion`, unmasked
-/// texels keep their label and a label listed twice uses its first cost
-/// column. The problem is checked by [`energy`], so the errors are its.
+/// noise, so ties keep the current label and the energy never rises. A
+/// sweep costs O(texels × (neighbours + labels)). As in `alpha_expansion`,
+/// unmasked texels keep their label and a label listed twice uses its
+/// first cost column. The problem is checked by [`energy`], so the errors
+/// are its.
 pub fn icm(
     p: &GridProblem,
     current: &[u8],
