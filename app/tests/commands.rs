@@ -150,7 +150,7 @@ fn propagation_checks_run_and_cancel() {
     for f in 1..4 {
         let (m, key) = &doc.data.labels[&f];
         assert!(!key, "propagated frames are no keyframes");
-        assert!(m.ids.iter().any(|&v| v == 1), "frame {f} has the material");
+        assert!(m.ids.contains(&1), "frame {f} has the material");
         assert!(doc.data.confidence.contains_key(&f));
     }
     app.push(Command::Undo);

@@ -36,6 +36,14 @@ fn module_of(src: &Path, file: &Path) -> String {
     first.trim_end_matches(".rs").to_string()
 }
 
+/// The text without comment lines (docs may name any module).
+fn code_only(text: &str) -> String {
+    text.lines()
+        .filter(|l| !l.trim_start().starts_with("//"))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
 /// The lines before a file's first `#[cfg(test)]`.
 fn code_lines(text: &str) -> usize {
     text.lines()
@@ -53,7 +61,7 @@ fn app_modules_point_one_way() {
     let mut uses: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
     for f in &files {
         let m = module_of(&src, f);
-        let text = std::fs::read_to_string(f).expect("readable");
+        let text = code_only(&std::fs::read_to_string(f).expect("readable"));
         for other in modules {
             if other != m && text.contains(&format!("crate::{other}")) {
                 uses.entry(m.clone()).or_default().insert(other.to_string());
@@ -82,7 +90,7 @@ fn core_names_no_ui_or_gpu_crate() {
     rust_files(&root().join("core/src"), &mut files);
     assert!(!files.is_empty());
     for f in &files {
-        let text = std::fs::read_to_string(f).expect("readable");
+        let text = code_only(&std::fs::read_to_string(f).expect("readable"));
         for c in ["egui", "eframe", "wgpu"] {
             assert!(
                 !text.contains(&format!("use {c}")) && !text.contains(&format!("{c}::")),

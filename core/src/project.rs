@@ -1525,10 +1525,9 @@ mod tests {
                     .into_iter()
                     .map(|(f, (seed, key))| {
                         let mut m = LabelMap::new(uv, uv);
-                        let mut x = seed;
+                        let mut r = crate::rng::Rng::new(seed);
                         for v in &mut m.ids {
-                            x = x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
-                            *v = palette[(x >> 33) as usize % palette.len()];
+                            *v = palette[r.below(palette.len())];
                         }
                         (f, (Arc::new(m), key))
                     })

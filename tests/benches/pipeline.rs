@@ -11,14 +11,13 @@ use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_m
 use glam::Vec3;
 
 use fvv_core::camera::Camera;
-use fvv_core::layers::{LayerParams, UvAtlas, build_layers};
 use fvv_core::raster::rasterize_camera;
 use fvv_core::render::{BlendMode, RenderParams, ViewGeometry, render_view};
-use fvv_core::scene::Scene;
+use fvv_core::sequence::{Sequence, SequenceParams};
 use fvv_core::texture::LinearImage;
 
 struct Frame {
-    scene: Scene,
+    seq: Sequence,
     positions: Vec<Vec3>,
     cams: Vec<Camera>,
     images: Vec<LinearImage>,
@@ -34,20 +33,12 @@ fn frame() -> Frame {
         ..Default::default()
     };
     fvv_samples::write_sample(dir.path(), &params, &|_, _| {}).expect("sample");
-    let scene = Scene::open(dir.path()).expect("scene");
-    let positions = scene.load_positions(0).expect("mesh");
-    let cams = scene
-        .capture
-        .iter()
-        .map(|&i| scene.cameras[i].clone())
-        .collect();
-    let images = scene
-        .capture
-        .iter()
-        .map(|&i| scene.load_image(i, 0).expect("image"))
-        .collect();
+    let seq = Sequence::open(dir.path(), SequenceParams::default()).expect("scene");
+    let positions = seq.positions(0).expect("mesh");
+    let images = seq.capture_images(0).expect("images");
+    let cams = seq.cameras().to_vec();
     Frame {
-        scene,
+        seq,
         positions,
         cams,
         images,
@@ -57,8 +48,7 @@ fn frame() -> Frame {
 
 fn layers(c: &mut Criterion) {
     let f = frame();
-    let topo = &f.scene.topology;
-    let lp = LayerParams::default();
+    let layers = f.seq.params().layer.layers;
     let mut g = c.benchmark_group("layers");
     g.sample_size(10);
     let single = rayon::ThreadPoolBuilder::new()
@@ -66,20 +56,16 @@ fn layers(c: &mut Criterion) {
         .build()
         .expect("pool");
     for size in [512u32, 1024] {
-        let atlas = UvAtlas::new(topo, size, 8).expect("atlas");
+        let atlas = f.seq.atlas(size).expect("atlas");
+        let build = || {
+            f.seq
+                .build_stack_from(size, layers, &f.positions, &f.images)
+                .expect("layers")
+        };
         g.throughput(Throughput::Elements(atlas.covered.len() as u64));
-        g.bench_with_input(BenchmarkId::new("8x512", size), &size, |b, _| {
-            b.iter(|| {
-                build_layers(&atlas, topo, &f.positions, &f.cams, &f.images, &lp).expect("layers")
-            })
-        });
+        g.bench_with_input(BenchmarkId::new("8x512", size), &size, |b, _| b.iter(build));
         g.bench_with_input(BenchmarkId::new("8x512_1thread", size), &size, |b, _| {
-            b.iter(|| {
-                single.install(|| {
-                    build_layers(&atlas, topo, &f.positions, &f.cams, &f.images, &lp)
-                        .expect("layers")
-                })
-            })
+            b.iter(|| single.install(build))
         });
     }
     g.finish();
@@ -87,17 +73,11 @@ fn layers(c: &mut Criterion) {
 
 fn render(c: &mut Criterion) {
     let f = frame();
-    let topo = &f.scene.topology;
-    let atlas = UvAtlas::new(topo, 1024, 8).expect("atlas");
-    let stack = build_layers(
-        &atlas,
-        topo,
-        &f.positions,
-        &f.cams,
-        &f.images,
-        &LayerParams::default(),
-    )
-    .expect("layers");
+    let topo = &f.seq.scene().topology;
+    let stack = f
+        .seq
+        .build_stack_from(1024, 4, &f.positions, &f.images)
+        .expect("layers");
     let cam = Camera::look_at(
         "bench",
         800,
@@ -131,9 +111,10 @@ fn render(c: &mut Criterion) {
 fn raster(c: &mut Criterion) {
     let f = frame();
     let mut g = c.benchmark_group("rasterize_camera");
-    g.throughput(Throughput::Elements(f.scene.topology.tris.len() as u64));
+    let tris = &f.seq.scene().topology.tris;
+    g.throughput(Throughput::Elements(tris.len() as u64));
     g.bench_function("512x512", |b| {
-        b.iter(|| rasterize_camera(&f.cams[0], &f.positions, &f.scene.topology.tris))
+        b.iter(|| rasterize_camera(&f.cams[0], &f.positions, tris))
     });
     g.finish();
 }

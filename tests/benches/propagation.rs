@@ -16,7 +16,7 @@
 //!   energies are printed once per size so the times can be read with them.
 //!
 //! Throughput is in texels (grid nodes). Inputs are seeded
-//! (`fvv_tests::rng::rng`), so runs compare. Sample counts and times are
+//! (`fvv_core::rng::Rng`), so runs compare. Sample counts and times are
 //! kept small so that `cargo bench -p fvv-tests --bench propagation --
 //! --quick` stays well under two minutes on two cores.
 
@@ -147,10 +147,7 @@ fn expansion(c: &mut Criterion) {
     g.finish();
 }
 
-// The propagation step itself (`fvv_core::propagate`: flow, soft priors,
-// graph cut per frame) belongs here as a `propagate` group once its API
-// settles; it is being rewritten, so it is not benched yet. `fvv bench
-// propagate` measures it end to end on the sample in the meantime.
+// The propagation step that uses all three is benched in `propagate_step.rs`.
 
 criterion_group!(benches, flow, maxflow, expansion);
 criterion_main!(benches);

@@ -1,7 +1,7 @@
 //! Synthetic inputs for the benches of the label-propagation algorithms:
 //! a smooth textured image pair under a known warp (optical flow), a grid
 //! network with noisy terminal links (max-flow) and a noisy Voronoi
-//! segmentation (alpha-expansion). All are built from [`crate::rng::rng`]
+//! segmentation (alpha-expansion). All are built from `fvv_core::rng::Rng`
 //! with a fixed seed, so every run sees the same data.
 //!
 //! Sizes scale the content with the grid (warp amplitude and wavelengths,
@@ -14,7 +14,18 @@ use fvv_core::graphcut::{GridProblem, contrast_weights};
 use fvv_core::labels::palette_colour;
 use fvv_core::maxflow::Graph;
 
-use crate::rng::{below, rng};
+use fvv_core::rng::Rng;
+
+/// The project's seeded generator as a stream of `f32` in [0, 1).
+fn rng(seed: u64) -> impl FnMut() -> f32 {
+    let mut r = Rng::new(seed);
+    move || r.next_f32()
+}
+
+/// An index below `n` (> 0) from a uniform draw in [0, 1).
+fn below(u: f32, n: usize) -> usize {
+    ((u * n as f32) as usize).min(n.saturating_sub(1))
+}
 
 /// Two views of one smooth random texture, `b` warped from `a` by a known
 /// smooth motion, every texel valid.
@@ -31,7 +42,7 @@ pub struct FlowPair {
 }
 
 /// A `size²` [`FlowPair`]: a sum of 24 sinusoids (wavelengths 6..64
-/// texels, 1/f amplitudes, values in about [0.1, 0.9], as in the flow
+/// texels, 1/f amplitudes, values mapped onto [0.1, 0.9], as in the flow
 /// module's tests) under a sinusoidal warp of amplitude 2.5 % of the size
 /// and wavelengths of half and five eighths of it (largest gradient ≈ 0.3).
 #[must_use]
@@ -49,12 +60,20 @@ pub fn flow_pair(size: u32, seed: u64) -> FlowPair {
     for w in &mut waves {
         w[3] *= 0.8 / total;
     }
-    let tex = |x: f32, y: f32| {
-        0.5 + waves
+    let raw = |x: f32, y: f32| {
+        waves
             .iter()
             .map(|w| w[3] * (w[0] * x + w[1] * y + w[2]).sin())
             .sum::<f32>()
     };
+    // Mapped onto [0.1, 0.9] by its range over the grid: a random sum of
+    // sinusoids may reach past ±0.4 somewhere, and images live in [0, 1].
+    let (lo, hi) = (0..size * size).fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), i| {
+        let v = raw((i % size) as f32, (i / size) as f32);
+        (l.min(v), h.max(v))
+    });
+    let scale = 0.8 / (hi - lo).max(1e-6);
+    let tex = |x: f32, y: f32| 0.1 + scale * (raw(x, y) - lo);
     let s = size as f32;
     let amp = 0.025 * s;
     let v = |x: f32, y: f32| {

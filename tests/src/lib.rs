@@ -1,12 +1,11 @@
 //! End-to-end tests of the pipeline live in `tests/tests/`, benchmarks in
 //! `tests/benches/`; this library holds the helpers they share: the
 //! built-in sample, seeded synthetic inputs ([`inputs`], drawn from
-//! [`rng`]) and the simple reference solvers the benches time as baselines
+//! `fvv_core::rng`) and the simple reference solvers the benches time as baselines
 //! ([`reference`]). It depends on everything and nothing depends on it.
 
 pub mod inputs;
 pub mod reference;
-pub mod rng;
 
 use std::path::Path;
 

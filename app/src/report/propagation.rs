@@ -229,7 +229,11 @@ pub fn bench(frames: usize, uv_size: u32, out: &std::path::Path) -> Result<Propa
     Ok(bench)
 }
 
-fn last(r: &PropagationReport, pick: fn(&PropagationScores) -> &MethodScores) -> (f64, f64) {
+/// Picks one method's scores out of a run's.
+type Pick = fn(&PropagationScores) -> &MethodScores;
+
+/// A run's last-frame mIoU and boundary F for one method (NaN unscored).
+fn last(r: &PropagationReport, pick: Pick) -> (f64, f64) {
     r.scores
         .as_ref()
         .and_then(|s| pick(s).last_frame.as_ref())
@@ -254,7 +258,7 @@ pub fn table(b: &PropagationBench) -> String {
             r.preset, r.ms_per_frame, o.0, o.1, c.0, c.1, h.0, h.1
         ));
     }
-    let per_material = |r: &PropagationReport, pick: fn(&PropagationScores) -> &MethodScores| {
+    let per_material = |r: &PropagationReport, pick: Pick| {
         r.scores
             .as_ref()
             .and_then(|s| pick(s).last_frame.clone())
@@ -274,8 +278,7 @@ pub fn table(b: &PropagationBench) -> String {
         "---|".repeat(ids.len())
     ));
     for r in &b.presets {
-        let methods: [(&str, fn(&PropagationScores) -> &MethodScores); 2] =
-            [("ours", |s| &s.ours), ("copy", |s| &s.copy)];
+        let methods: [(&str, Pick); 2] = [("ours", |s| &s.ours), ("copy", |s| &s.copy)];
         for (name, pick) in methods {
             let m = per_material(r, pick);
             let cells: Vec<String> = ids

@@ -242,6 +242,9 @@ struct Keyframe {
     probs: Probs,
 }
 
+/// Called with a frame and its final result.
+pub type OnFrame<'a> = dyn Fn(usize, &FrameResult) + Sync + 'a;
+
 /// What [`propagate`] works on.
 pub struct PropagateRequest<'a> {
     /// The frames' top layers.
@@ -257,7 +260,7 @@ pub struct PropagateRequest<'a> {
     /// Called once for every frame of `range` as soon as its result is
     /// final (keyframes first, then in processing order, which is not
     /// always ascending).
-    pub on_frame: Option<&'a (dyn Fn(usize, &FrameResult) + Sync)>,
+    pub on_frame: Option<&'a OnFrame<'a>>,
 }
 
 /// Propagates keyframe labels through the sequence and returns the labels

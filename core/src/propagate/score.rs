@@ -151,6 +151,9 @@ pub enum ScoreError {
     Cancelled,
 }
 
+/// Frame f's ground truth, `None` where there is none.
+pub type Truth<'a> = dyn Fn(usize) -> Result<Option<LabelMap>, SequenceError> + Sync + 'a;
+
 /// What [`score_propagation`] compares.
 pub struct ScoreRequest<'a> {
     /// The frames' top layers (for the hard-warp baseline's flow).
@@ -162,7 +165,7 @@ pub struct ScoreRequest<'a> {
     /// The labels the baselines start from (the first keyframe).
     pub baseline: &'a LabelMap,
     /// Frame f's ground truth, `None` where there is none.
-    pub truth: &'a (dyn Fn(usize) -> Result<Option<LabelMap>, SequenceError> + Sync),
+    pub truth: &'a Truth<'a>,
     /// Flow of the hard-warp baseline.
     pub flow: &'a FlowParams,
     /// Boundary tolerance in texels (Chebyshev).
