@@ -170,3 +170,57 @@ fn propagation_checks_run_and_cancel() {
         app.message()
     );
 }
+
+#[test]
+fn messages_go_stale_and_deleting_a_material_says_what_it_frees() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let proj = setup(tmp.path(), true);
+    let mut app = StudioApp::headless(Some(&proj));
+    until(&mut app, "layers", StudioApp::layers_done);
+    // Deleting a painted material says what it frees.
+    app.push(Command::Delete(1));
+    app.process();
+    let msg = app.message().unwrap_or_default().to_string();
+    let painted = (UV * UV / 2) as usize;
+    assert!(
+        msg.contains(&format!("{painted} painted texels on 1 frame")),
+        "{msg}"
+    );
+    assert!(
+        app.document().expect("open").data.labels[&0]
+            .0
+            .ids
+            .iter()
+            .all(|&v| v == 0)
+    );
+    app.push(Command::Undo);
+    app.process();
+    let doc = app.document().expect("open");
+    assert_eq!(doc.data.materials.len(), 1);
+    assert_eq!(
+        doc.data.labels[&0]
+            .0
+            .ids
+            .iter()
+            .filter(|&&v| v == 1)
+            .count(),
+        painted,
+        "undo restores every texel"
+    );
+    assert_eq!(app.message(), None, "the undo made the notice stale");
+    // Painting with no material selected is refused; adding one answers it.
+    app.push(Command::Delete(1));
+    app.push(Command::StrokeBegin(
+        fvv_app::studio::Tool::Brush,
+        glam::Vec2::new(5.0, 5.0),
+    ));
+    app.process();
+    assert!(
+        app.message().unwrap_or_default().contains("add a material"),
+        "{:?}",
+        app.message()
+    );
+    app.push(Command::AddMaterial);
+    app.process();
+    assert_eq!(app.message(), None);
+}

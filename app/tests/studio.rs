@@ -253,6 +253,45 @@ fn locked_material_is_not_painted_over() {
     }
 }
 
+/// Ctrl+Z while a material's name is being typed belongs to the text
+/// field: the stroke before it stays, and so does its redo history.
+#[test]
+fn undo_while_renaming_leaves_strokes_alone() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let proj = setup(tmp.path());
+    let mut h = harness(&proj);
+    h.get_by_label("Add material").click();
+    h.run_steps(2);
+    let (a, b) = (screen(&h, 30.0, 40.0), screen(&h, 90.0, 40.0));
+    h.get_by_label("Brush").click();
+    h.run_steps(1);
+    h.hover_at(a);
+    h.step();
+    h.drag_at(a);
+    h.step();
+    h.hover_at(b);
+    h.step();
+    h.drop_at(b);
+    h.run_steps(2);
+    let painted = labels(&h);
+    assert!(painted.ids.contains(&1), "the stroke painted");
+    h.get_by_label("Rename").click();
+    h.run_steps(2);
+    h.key_press(Key::A);
+    h.key_press_modifiers(Modifiers::COMMAND, Key::Z);
+    h.run_steps(2);
+    assert_eq!(
+        labels(&h),
+        painted,
+        "Ctrl+Z in the name field undid a stroke"
+    );
+    h.key_press(Key::Enter);
+    h.run_steps(2);
+    let doc = h.state().document().expect("open");
+    assert_eq!(labels(&h), painted);
+    assert!(doc.can_undo(), "the stroke is still undoable");
+}
+
 #[test]
 fn newer_project_version_is_refused_with_a_message() {
     let tmp = tempfile::tempdir().expect("tempdir");

@@ -111,6 +111,25 @@ pub fn palette_colour(id: u8) -> [u8; 3] {
     [r as u8, g as u8, b as u8]
 }
 
+/// Appends the `w` samples of one PNG row of `bits` bits each (1, 2, 4
+/// or 8; packed most significant bits first, as PNG stores them).
+fn unpack_row(row: &[u8], bits: u32, w: usize, out: &mut Vec<u8>) {
+    if bits == 8 {
+        out.extend_from_slice(&row[..w.min(row.len())]);
+        return;
+    }
+    let per_byte = (8 / bits) as usize;
+    let mask = (1u8 << bits) - 1;
+    for x in 0..w {
+        let Some(&byte) = row.get(x / per_byte) else {
+            out.push(0);
+            continue;
+        };
+        let shift = 8 - bits as usize * (x % per_byte + 1);
+        out.push((byte >> shift) & mask);
+    }
+}
+
 /// Reads a label map (indexed or greyscale 8-bit PNG).
 pub fn read_label_png(path: &Path) -> Result<LabelMap, LabelError> {
     let p = path.display().to_string();
@@ -128,9 +147,16 @@ pub fn read_label_png(path: &Path) -> Result<LabelMap, LabelError> {
     let mut reader = dec.read_info().map_err(decode)?;
     let info = reader.info();
     let (ct, depth) = (info.color_type, info.bit_depth);
-    if !matches!(ct, png::ColorType::Indexed | png::ColorType::Grayscale)
-        || depth != png::BitDepth::Eight
-    {
+    // Palette indices (or grey values) are material ids. Tools write small
+    // palettes at 1, 2 or 4 bits per pixel; 16-bit samples cannot be ids.
+    let bits = match depth {
+        png::BitDepth::One => 1,
+        png::BitDepth::Two => 2,
+        png::BitDepth::Four => 4,
+        png::BitDepth::Eight => 8,
+        png::BitDepth::Sixteen => 16,
+    };
+    if !matches!(ct, png::ColorType::Indexed | png::ColorType::Grayscale) || bits == 16 {
         return Err(LabelError::Kind {
             path: p,
             found: format!("{ct:?} at {depth:?} bits"),
@@ -147,7 +173,7 @@ pub fn read_label_png(path: &Path) -> Result<LabelMap, LabelError> {
     let (w, h) = (out.width, out.height);
     let mut ids = Vec::with_capacity(w as usize * h as usize);
     for row in buf.chunks(out.line_size).take(h as usize) {
-        ids.extend_from_slice(&row[..w as usize]);
+        unpack_row(row, bits, w as usize, &mut ids);
     }
     Ok(LabelMap {
         width: w,
@@ -183,6 +209,52 @@ pub fn write_label_png(path: &Path, map: &LabelMap) -> Result<(), LabelError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Writes `ids` (w × h) as an indexed PNG packed at `bits` per pixel.
+    fn write_packed(path: &Path, w: u32, h: u32, ids: &[u8], bits: u8) {
+        let depth = match bits {
+            1 => png::BitDepth::One,
+            2 => png::BitDepth::Two,
+            4 => png::BitDepth::Four,
+            _ => png::BitDepth::Eight,
+        };
+        let per_byte = 8 / bits as usize;
+        let stride = (w as usize).div_ceil(per_byte);
+        let mut data = vec![0u8; stride * h as usize];
+        for y in 0..h as usize {
+            for x in 0..w as usize {
+                let shift = 8 - bits as usize * (x % per_byte + 1);
+                data[y * stride + x / per_byte] |= ids[y * w as usize + x] << shift;
+            }
+        }
+        let file = std::fs::File::create(path).expect("create");
+        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
+        enc.set_color(png::ColorType::Indexed);
+        enc.set_depth(depth);
+        enc.set_palette(
+            (0..1u16 << bits)
+                .flat_map(|i| palette_colour(i as u8))
+                .collect::<Vec<u8>>(),
+        );
+        let mut wr = enc.write_header().expect("header");
+        wr.write_image_data(&data).expect("data");
+        wr.finish().expect("finish");
+    }
+
+    #[test]
+    fn low_bit_depth_indexed_maps_are_read() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        // An odd width, so rows end inside a byte.
+        let (w, h) = (7u32, 3u32);
+        for bits in [1u8, 2, 4] {
+            let ids: Vec<u8> = (0..w * h).map(|i| (i * 5 % (1 << bits)) as u8).collect();
+            let path = dir.path().join(format!("l{bits}.png"));
+            write_packed(&path, w, h, &ids, bits);
+            let m = read_label_png(&path).expect("readable");
+            assert_eq!((m.width, m.height), (w, h), "{bits} bits");
+            assert_eq!(m.ids, ids, "{bits} bits");
+        }
+    }
 
     #[test]
     fn nearest_resampling_keeps_ids() {

@@ -80,12 +80,20 @@ impl StudioApp {
         };
         let frame = o.doc.data.view.frame;
         let guide = o.tops.get(frame).and_then(Option::as_ref).cloned();
+        let revision = o.doc.revision();
         match o.doc.apply(cmd, guide.as_deref()) {
             Ok(ch) => {
                 if ch.all || ch.frame {
                     o.overlay_frame = None;
                 }
                 o.dirty = o.dirty.union(ch.texels);
+                if ch.notice.is_some() {
+                    self.message = ch.notice;
+                } else if o.doc.revision() != revision {
+                    // An edit makes the last message stale: a refusal it
+                    // answered, or a "Saved" it has outdated.
+                    self.message = None;
+                }
             }
             Err(e) => self.message = Some(e),
         }

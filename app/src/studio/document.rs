@@ -152,7 +152,7 @@ enum LabelsChange {
 }
 
 /// What changed, so the views redraw only that.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct Changes {
     /// Texels of the current frame that changed.
     pub texels: Rect,
@@ -160,6 +160,8 @@ pub struct Changes {
     pub all: bool,
     /// The current frame changed.
     pub frame: bool,
+    /// Something the artist should be told about the edit.
+    pub notice: Option<String>,
 }
 
 /// The open document.
@@ -420,8 +422,13 @@ impl Document {
                     return Err("unlock the material before deleting it".into());
                 }
                 let before = self.data.materials.clone();
+                let name = self
+                    .material(id)
+                    .map(|m| m.name.clone())
+                    .unwrap_or_default();
                 self.data.materials.retain(|m| m.id != id);
                 let mut cleared = Vec::new();
+                let mut freed = 0usize;
                 for (&f, (map, _)) in &mut self.data.labels {
                     let Some(first) = map.ids.iter().position(|&v| v == id) else {
                         continue;
@@ -431,9 +438,18 @@ impl Document {
                     for v in &mut map.ids[first..] {
                         if *v == id {
                             *v = 0;
+                            freed += 1;
                         }
                     }
                     cleared.push((f, edit_between(&snapshot, map)));
+                }
+                if freed > 0 {
+                    let frames = cleared.len();
+                    ch.notice = Some(format!(
+                        "Deleted {name}: {freed} painted texel{} on {frames} frame{} are unlabelled now (Undo restores them)",
+                        if freed == 1 { "" } else { "s" },
+                        if frames == 1 { "" } else { "s" },
+                    ));
                 }
                 let after = self.data.materials.clone();
                 self.push(Edit::Materials {

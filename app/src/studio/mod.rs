@@ -97,6 +97,8 @@ pub struct StudioApp {
     close_after_save: bool,
     autosave: Option<Job<Saved>>,
     last_autosave: Instant,
+    /// The window title last sent.
+    title: String,
     queue: Vec<AppCommand>,
     /// Propagation speed against accuracy.
     preset: Preset,
@@ -170,6 +172,7 @@ impl StudioApp {
             close_after_save: false,
             autosave: None,
             last_autosave: Instant::now(),
+            title: String::new(),
             queue: Vec::new(),
             preset: Preset::Medium,
         }
@@ -254,6 +257,15 @@ impl eframe::App for StudioApp {
         self.poll_propagation(ctx.cumulative_frame_nr());
         self.refresh_overlay(&ctx);
         self.dialogs(&ctx);
+        let title = window_title(
+            self.open
+                .as_ref()
+                .map(|o| (o.doc.project_dir.as_path(), o.doc.is_dirty())),
+        );
+        if title != self.title {
+            ctx.send_viewport_cmd(egui::ViewportCommand::Title(title.clone()));
+            self.title = title;
+        }
         if self.close_after_save && !self.saving() {
             self.close_after_save = false;
             if self.open.as_ref().is_some_and(|o| !o.doc.is_dirty()) {
@@ -264,6 +276,21 @@ impl eframe::App for StudioApp {
             // Wake for the autosave even when nothing else happens.
             ctx.request_repaint_after(AUTOSAVE_EVERY);
         }
+    }
+}
+
+/// The window title: the project's folder name, `*` while it has unsaved
+/// changes.
+fn window_title(project: Option<(&Path, bool)>) -> String {
+    match project {
+        Some((dir, dirty)) => {
+            let name = dir.file_name().map_or_else(
+                || dir.display().to_string(),
+                |n| n.to_string_lossy().into_owned(),
+            );
+            format!("{name}{} — fvv studio", if dirty { " *" } else { "" })
+        }
+        None => "fvv studio".into(),
     }
 }
 
@@ -281,4 +308,23 @@ pub fn run(path: Option<PathBuf>) -> anyhow::Result<()> {
         Box::new(move |cc| Ok(Box::new(StudioApp::new(cc, path.as_deref())))),
     )
     .map_err(|e| anyhow::anyhow!("the studio window could not start: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn title_names_the_project_and_marks_unsaved_changes() {
+        let dir = Path::new("/captures/take1.fvvproj");
+        assert_eq!(
+            window_title(Some((dir, false))),
+            "take1.fvvproj — fvv studio"
+        );
+        assert_eq!(
+            window_title(Some((dir, true))),
+            "take1.fvvproj * — fvv studio"
+        );
+        assert_eq!(window_title(None), "fvv studio");
+    }
 }

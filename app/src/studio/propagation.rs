@@ -265,9 +265,10 @@ impl StudioApp {
                 self.repaint_after(Duration::from_millis(50));
                 return;
             }
-            self.message = Some(landing_summary(&o.doc, run, &p));
+            let summary = landing_summary(&o.doc, run, &p);
             o.propagation = None;
             self.apply(Command::ApplyPropagation(p).into());
+            self.message = Some(summary);
         } else if finished {
             o.propagation = None;
         }

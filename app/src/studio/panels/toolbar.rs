@@ -8,7 +8,14 @@ use crate::studio::{AppCommand, Command, StudioApp, Tool};
 
 impl StudioApp {
     pub(in crate::studio) fn shortcuts(&mut self, ui: &mut egui::Ui) {
+        // While a text field has the keyboard, its keys are its own: Ctrl+Z
+        // undoes typing there, not a stroke. Only Ctrl+S still saves.
+        let typing = ui.ctx().egui_wants_keyboard_input();
         let (undo, redo, redo_y, save, grow, shrink, esc, enter) = ui.input_mut(|i| {
+            let save = i.consume_shortcut(&KeyboardShortcut::new(Modifiers::COMMAND, Key::S));
+            if typing {
+                return (false, false, false, save, false, false, false, false);
+            }
             // Ctrl+Shift+Z before Ctrl+Z: the plain shortcut would also match it.
             let redo = i.consume_shortcut(&KeyboardShortcut::new(
                 Modifiers::COMMAND | Modifiers::SHIFT,
@@ -18,16 +25,13 @@ impl StudioApp {
                 i.consume_shortcut(&KeyboardShortcut::new(Modifiers::COMMAND, Key::Z)),
                 redo,
                 i.consume_shortcut(&KeyboardShortcut::new(Modifiers::COMMAND, Key::Y)),
-                i.consume_shortcut(&KeyboardShortcut::new(Modifiers::COMMAND, Key::S)),
+                save,
                 i.key_pressed(Key::CloseBracket),
                 i.key_pressed(Key::OpenBracket),
                 i.key_pressed(Key::Escape),
                 i.key_pressed(Key::Enter),
             )
         });
-        if ui.ctx().egui_wants_keyboard_input() && !(undo || redo || redo_y || save) {
-            return;
-        }
         if undo {
             self.push(Command::Undo);
         }
