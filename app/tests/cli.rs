@@ -195,6 +195,67 @@ fn bad_input_gives_clear_errors() {
     );
 }
 
+/// One unreadable mesh does not sink the sequence: every other frame is
+/// built, the failure is named, the exit is non-zero and the folder says
+/// it is incomplete; once the mesh is fixed, a rerun builds only that
+/// frame and completes the folder.
+#[test]
+fn layers_build_every_good_frame_and_resume() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let scene = tmp.path().join("s");
+    sample(&scene, &[]);
+    let s = scene.to_str().expect("utf8");
+    let out = tmp.path().join("layers");
+    let o = out.to_str().expect("utf8");
+    let obj = scene.join("meshes/frame_0001.obj");
+    let good = std::fs::read(&obj).expect("obj");
+    std::fs::write(&obj, b"v 0 0\nf 1 2 99\n").expect("break the mesh");
+    let args = [
+        "layers",
+        s,
+        "--out",
+        o,
+        "--uv-size",
+        "64",
+        "--layers",
+        "2",
+        "--json",
+    ];
+    let (ok, stdout, err) = fvv(&args);
+    assert!(!ok, "a failed frame is a failed run");
+    assert!(
+        err.contains("frame 1") && err.contains("frame_0001.obj"),
+        "{err}"
+    );
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("json still printed");
+    assert_eq!(v["complete"], false);
+    assert_eq!(v["failed"][0]["frame"], 1);
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("layers.json")).expect("manifest"))
+            .expect("json");
+    assert_eq!(m["complete"], false);
+    let frames = m["frames"].as_array().expect("frames").len();
+    assert!(frames >= 2, "the good frames are there: {m}");
+    assert!(out.join("frame_0000/layer_1.png").exists());
+    assert!(!out.join("frame_0001").exists());
+    let before = std::fs::metadata(out.join("frame_0000/layer_0.png"))
+        .and_then(|m| m.modified())
+        .expect("mtime");
+
+    std::fs::write(&obj, good).expect("fix the mesh");
+    let (ok, stdout, err) = fvv(&args);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("json");
+    assert_eq!(v["complete"], true);
+    assert_eq!(v["built"], 1, "only the missing frame is built: {v}");
+    assert_eq!(v["kept"], v["frames"].as_u64().expect("frames") - 1);
+    let after = std::fs::metadata(out.join("frame_0000/layer_0.png"))
+        .and_then(|m| m.modified())
+        .expect("mtime");
+    assert_eq!(before, after, "kept frames are not rewritten");
+    assert!(out.join("frame_0001/layer_1.png").exists());
+}
+
 #[test]
 fn propagate_writes_every_frame_and_scores_the_contract_fields() {
     let tmp = tempfile::tempdir().expect("tempdir");

@@ -44,6 +44,16 @@ pub enum LayerFileError {
         /// What is wrong.
         message: String,
     },
+    /// The folder does not hold the frame.
+    #[error("{dir}: frame {frame} is not in this layer folder ({why})")]
+    Missing {
+        /// The layer folder.
+        dir: PathBuf,
+        /// The frame asked for.
+        frame: usize,
+        /// Its recorded failure, or that it was not built.
+        why: String,
+    },
 }
 
 /// `layers.json`.
@@ -67,6 +77,127 @@ pub struct LayersManifest {
     /// (a cache is valid only for the same ones).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub build: Option<String>,
+    /// Whether every frame of the scene is present. A folder being built,
+    /// or one where frames failed, says `false`; a later build into it
+    /// builds only the frames it lacks. Older files, written only when
+    /// complete, read as `true`.
+    #[serde(default = "yes")]
+    pub complete: bool,
+    /// Frames that could not be built, and why.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub failed: Vec<FailedFrame>,
+}
+
+fn yes() -> bool {
+    true
+}
+
+/// A frame whose layers could not be built.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FailedFrame {
+    /// The frame.
+    pub frame: usize,
+    /// Why.
+    pub error: String,
+}
+
+impl LayersManifest {
+    /// Whether layers in a folder with this manifest can stand in for
+    /// layers described by `want`: same cameras, size, λ and builder.
+    #[must_use]
+    pub fn fits(&self, want: &LayersManifest) -> bool {
+        self.uv_size == want.uv_size
+            && self.layers == want.layers
+            && self.cameras == want.cameras
+            && self.build == want.build
+    }
+}
+
+/// A layer folder being filled frame by frame, resumable: frames already
+/// in a folder made for the same layers are kept, and after every frame
+/// written the manifest lists it (written atomically), so an interrupted
+/// build leaves a folder that says what it holds. Safe to share between
+/// threads.
+#[derive(Debug)]
+pub struct LayerFolder {
+    dir: PathBuf,
+    manifest: std::sync::Mutex<LayersManifest>,
+}
+
+impl LayerFolder {
+    /// Opens `dir` for the layers `want` describes (its `frames`, `failed`
+    /// and `complete` are ignored): the frames of a fitting folder are
+    /// kept, anything else starts empty. Nothing is written yet.
+    #[must_use]
+    pub fn open(dir: &Path, want: LayersManifest) -> Self {
+        let kept = read_manifest(dir)
+            .ok()
+            .filter(|m| m.fits(&want))
+            .map(|m| m.frames)
+            .unwrap_or_default();
+        Self {
+            dir: dir.to_path_buf(),
+            manifest: std::sync::Mutex::new(LayersManifest {
+                frames: kept,
+                failed: Vec::new(),
+                complete: false,
+                ..want
+            }),
+        }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, LayersManifest> {
+        self.manifest
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    /// The folder.
+    #[must_use]
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Whether frame `frame` is in the folder.
+    #[must_use]
+    pub fn contains(&self, frame: usize) -> bool {
+        self.lock().frames.binary_search(&frame).is_ok()
+    }
+
+    /// Frame `frame`'s stack, read back.
+    pub fn read(&self, frame: usize) -> Result<LayerStack, LayerFileError> {
+        let m = self.lock().clone();
+        read_stack(&self.dir, frame, &m)
+    }
+
+    /// Writes frame `frame`'s stack, then the manifest that lists it.
+    pub fn write(&self, frame: usize, stack: &LayerStack) -> Result<(), LayerFileError> {
+        write_stack(&self.dir, frame, stack)?;
+        let mut m = self.lock();
+        if let Err(i) = m.frames.binary_search(&frame) {
+            m.frames.insert(i, frame);
+        }
+        m.failed.retain(|f| f.frame != frame);
+        write_manifest(&self.dir, &m)
+    }
+
+    /// Records that frame `frame` could not be built.
+    pub fn fail(&self, frame: usize, error: String) -> Result<(), LayerFileError> {
+        let mut m = self.lock();
+        m.failed.retain(|f| f.frame != frame);
+        m.failed.push(FailedFrame { frame, error });
+        m.failed.sort_by_key(|f| f.frame);
+        write_manifest(&self.dir, &m)
+    }
+
+    /// Marks the folder complete when it holds every one of `frames`
+    /// frames, and writes the manifest; returns it.
+    pub fn finish(&self, frames: usize) -> Result<LayersManifest, LayerFileError> {
+        let mut m = self.lock();
+        m.complete = m.frames.len() == frames && m.frames.iter().copied().eq(0..frames);
+        write_manifest(&self.dir, &m)?;
+        Ok(m.clone())
+    }
 }
 
 /// Folder of one frame's layers.
@@ -167,6 +298,17 @@ pub fn read_stack(
     frame: usize,
     m: &LayersManifest,
 ) -> Result<LayerStack, LayerFileError> {
+    if !m.frames.contains(&frame) {
+        let why = m.failed.iter().find(|f| f.frame == frame).map_or_else(
+            || "not built".to_string(),
+            |f| format!("it failed: {}", f.error),
+        );
+        return Err(LayerFileError::Missing {
+            dir: dir.to_path_buf(),
+            frame,
+            why,
+        });
+    }
     let mut layers: Vec<RgbaImage> = Vec::with_capacity(m.layers);
     for k in 0..m.layers {
         let path = layer_path(dir, frame, k);
@@ -223,6 +365,8 @@ mod tests {
             cameras: vec!["a".into(), "b".into()],
             frames: vec![3],
             build: None,
+            complete: true,
+            failed: Vec::new(),
         };
         write_manifest(dir.path(), &m).expect("manifest");
         write_stack(dir.path(), 3, &stack).expect("stack");
@@ -236,6 +380,60 @@ mod tests {
         };
         let e = read_stack(dir.path(), 3, &short).expect_err("camera map out of range");
         assert!(e.to_string().contains("layer_0.png"), "{e}");
+    }
+
+    #[test]
+    fn a_folder_resumes_and_says_what_it_lacks() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let want = LayersManifest {
+            format: FORMAT.into(),
+            version: VERSION,
+            scene: "s".into(),
+            layers: 1,
+            uv_size: 4,
+            cameras: vec!["a".into()],
+            frames: Vec::new(),
+            build: Some("b".into()),
+            complete: true,
+            failed: Vec::new(),
+        };
+        let mut img = RgbaImage::new(4, 4);
+        img.put_pixel(0, 0, image::Rgba([9, 9, 9, 1]));
+        let stack = LayerStack {
+            size: 4,
+            cameras: 1,
+            layers: vec![img],
+        };
+        let folder = LayerFolder::open(dir.path(), want.clone());
+        folder.write(0, &stack).expect("frame 0");
+        folder.fail(1, "mesh unreadable".into()).expect("frame 1");
+        folder.write(2, &stack).expect("frame 2");
+        let m = folder.finish(3).expect("manifest");
+        assert!(!m.complete);
+        assert_eq!(m.frames, vec![0, 2]);
+        assert_eq!(m.failed.len(), 1);
+        let e = read_stack(dir.path(), 1, &read_manifest(dir.path()).expect("read"))
+            .expect_err("frame 1 is missing");
+        assert!(e.to_string().contains("mesh unreadable"), "{e}");
+
+        // Reopened for the same layers: frames 0 and 2 are kept.
+        let again = LayerFolder::open(dir.path(), want.clone());
+        assert!(again.contains(0) && again.contains(2) && !again.contains(1));
+        assert_eq!(again.read(2).expect("kept"), stack);
+        again.write(1, &stack).expect("frame 1");
+        let m = again.finish(3).expect("manifest");
+        assert!(m.complete && m.failed.is_empty());
+        assert_eq!(read_manifest(dir.path()).expect("read"), m);
+
+        // For other layers (another λ or builder), nothing is kept.
+        let other = LayerFolder::open(
+            dir.path(),
+            LayersManifest {
+                build: Some("c".into()),
+                ..want
+            },
+        );
+        assert!(!other.contains(0));
     }
 
     #[test]

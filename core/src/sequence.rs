@@ -19,7 +19,7 @@ use rayon::prelude::*;
 use thiserror::Error;
 
 use crate::camera::Camera;
-use crate::layer_files::{self, LayerFileError, LayersManifest};
+use crate::layer_files::{self, LayerFileError, LayerFolder, LayersManifest};
 use crate::layers::{LayerError, LayerParams, LayerStack, UvAtlas, build_layers, seam_pairs};
 use crate::raster::{NO_TRI, rasterize_uv};
 use crate::scene::{Scene, SceneError};
@@ -140,8 +140,8 @@ pub struct Sequence {
     cameras: Vec<Camera>,
     params: SequenceParams,
     atlases: Mutex<HashMap<u32, Arc<UvAtlas>>>,
-    /// Serialises read-modify-write of the cache manifests.
-    cache_lock: Mutex<()>,
+    /// Cache folders opened so far, by (size, λ).
+    folders: Mutex<HashMap<(u32, usize), Arc<LayerFolder>>>,
 }
 
 impl Sequence {
@@ -165,7 +165,7 @@ impl Sequence {
             cameras,
             params,
             atlases: Mutex::new(HashMap::new()),
-            cache_lock: Mutex::new(()),
+            folders: Mutex::new(HashMap::new()),
         })
     }
 
@@ -312,18 +312,17 @@ impl Sequence {
     ) -> Result<LayerStack, SequenceError> {
         self.check_frame(frame)?;
         let layers = layers.clamp(1, self.cameras.len());
-        let Some(dir) = self.cache_dir(size, layers) else {
+        let Some(folder) = self.cache(size, layers) else {
             return self.build_stack(frame, size, layers);
         };
-        if let Some(m) = self.valid_cache(&dir, size, layers)
-            && m.frames.contains(&frame)
-            && let Ok(stack) = layer_files::read_stack(&dir, frame, &m)
+        if folder.contains(frame)
+            && let Ok(stack) = folder.read(frame)
         {
             return Ok(stack);
         }
         let stack = self.build_stack(frame, size, layers)?;
         // The cache is a convenience: failing to write it is not an error.
-        let _ = self.write_cache(&dir, frame, size, &stack);
+        let _ = folder.write(frame, &stack);
         Ok(stack)
     }
 
@@ -340,62 +339,40 @@ impl Sequence {
     /// Whether the cache already holds frame `frame`'s stack of `layers` at `size`².
     #[must_use]
     pub fn is_cached(&self, frame: usize, size: u32, layers: usize) -> bool {
-        self.cache_dir(size, layers)
-            .and_then(|d| self.valid_cache(&d, size, layers))
-            .is_some_and(|m| m.frames.contains(&frame))
+        self.cache(size, layers.clamp(1, self.cameras.len()))
+            .is_some_and(|f| f.contains(frame))
     }
 
-    /// The cache folder of stacks of `layers` layers at `size`².
-    fn cache_dir(&self, size: u32, layers: usize) -> Option<PathBuf> {
-        let root = self.params.cache.as_ref()?;
-        Some(root.join(format!("uv{size}-l{layers}")))
-    }
-
-    /// What makes a cached stack valid beyond cameras, size and λ: the
-    /// builder's parameters and the gutter.
-    fn fingerprint(&self) -> String {
-        format!("gutter {} {:?}", self.params.gutter, self.params.layer)
-    }
-
-    fn valid_cache(&self, dir: &Path, size: u32, layers: usize) -> Option<LayersManifest> {
-        let fp = self.fingerprint();
-        layer_files::read_manifest(dir).ok().filter(|m| {
-            m.uv_size == size
-                && m.layers == layers
-                && m.cameras == self.camera_names()
-                && m.build.as_deref() == Some(fp.as_str())
-        })
-    }
-
-    fn write_cache(
-        &self,
-        dir: &Path,
-        frame: usize,
-        size: u32,
-        stack: &LayerStack,
-    ) -> Result<(), SequenceError> {
-        layer_files::write_stack(dir, frame, stack)?;
-        let _guard = self
-            .cache_lock
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner);
-        let mut m = self
-            .valid_cache(dir, size, stack.layers.len())
-            .unwrap_or_else(|| LayersManifest {
-                format: layer_files::FORMAT.into(),
-                version: layer_files::VERSION,
-                scene: self.scene.root.display().to_string(),
-                layers: stack.layers.len(),
-                uv_size: size,
-                cameras: self.camera_names(),
-                frames: Vec::new(),
-                build: Some(self.fingerprint()),
-            });
-        if let Err(i) = m.frames.binary_search(&frame) {
-            m.frames.insert(i, frame);
+    /// The manifest of layers of `layers` layers at `size`² built by this
+    /// sequence (no frames yet): what a folder of them must fit.
+    #[must_use]
+    pub fn manifest(&self, size: u32, layers: usize) -> LayersManifest {
+        LayersManifest {
+            format: layer_files::FORMAT.into(),
+            version: layer_files::VERSION,
+            scene: self.scene.root.display().to_string(),
+            layers,
+            uv_size: size,
+            cameras: self.camera_names(),
+            frames: Vec::new(),
+            build: Some(format!(
+                "gutter {} {:?}",
+                self.params.gutter, self.params.layer
+            )),
+            complete: false,
+            failed: Vec::new(),
         }
-        layer_files::write_manifest(dir, &m)?;
-        Ok(())
+    }
+
+    /// The cache folder of stacks of `layers` layers at `size`², opened once.
+    fn cache(&self, size: u32, layers: usize) -> Option<Arc<LayerFolder>> {
+        let root = self.params.cache.as_ref()?;
+        let mut map = self.folders.lock().unwrap_or_else(PoisonError::into_inner);
+        let folder = map.entry((size, layers)).or_insert_with(|| {
+            let dir = root.join(format!("uv{size}-l{layers}"));
+            Arc::new(LayerFolder::open(&dir, self.manifest(size, layers)))
+        });
+        Some(folder.clone())
     }
 }
 

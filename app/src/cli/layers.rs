@@ -4,11 +4,11 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::{Result, bail};
 use clap::Args;
 
 use fvv_core::eval::EvalParams;
-use fvv_core::layer_files::{self, LayersManifest};
+use fvv_core::layer_files::{LayerFolder, LayersManifest};
 
 use super::eval::{print_layer_table, run_eval};
 use super::{BlendArgs, open_sequence};
@@ -81,34 +81,46 @@ pub(super) fn run(a: &LayersArgs) -> Result<()> {
     };
     let layers = count.min(seq.cameras().len());
     seq.atlas(a.uv_size)?;
-    let manifest = LayersManifest {
-        format: layer_files::FORMAT.into(),
-        version: layer_files::VERSION,
-        scene: a.scene.display().to_string(),
-        layers,
-        uv_size: a.uv_size,
-        cameras: seq.camera_names(),
-        frames: (0..frames).collect(),
-        build: None,
-    };
+    // A folder of the same layers that a failed or interrupted run left is
+    // resumed: only the frames it lacks are built.
+    let folder = LayerFolder::open(
+        &a.out,
+        LayersManifest {
+            scene: a.scene.display().to_string(),
+            ..seq.manifest(a.uv_size, layers)
+        },
+    );
     let (pb, _) = bar("layers");
     pb.set_length(frames as u64);
-    let mut build_ms = 0.0;
+    let (mut build_ms, mut built, mut kept) = (0.0, 0usize, 0usize);
+    let mut failed = Vec::new();
     for f in 0..frames {
-        let positions = seq.positions(f)?;
-        let images = seq.capture_images(f)?;
+        pb.inc(1);
+        if folder.contains(f) {
+            kept += 1;
+            continue;
+        }
+        // One bad frame does not stop the others: each is built on its own.
         let t = Instant::now();
         let stack = seq
-            .build_stack_from(a.uv_size, layers, &positions, &images)
-            .with_context(|| format!("frame {f}"))?;
-        build_ms += t.elapsed().as_secs_f64() * 1e3;
-        layer_files::write_stack(&a.out, f, &stack)?;
-        pb.inc(1);
+            .positions(f)
+            .and_then(|p| Ok((p, seq.capture_images(f)?)))
+            .and_then(|(p, imgs)| seq.build_stack_from(a.uv_size, layers, &p, &imgs));
+        match stack {
+            Ok(stack) => {
+                build_ms += t.elapsed().as_secs_f64() * 1e3;
+                built += 1;
+                folder.write(f, &stack)?;
+            }
+            Err(e) => {
+                folder.fail(f, e.to_string())?;
+                failed.push((f, e.to_string()));
+            }
+        }
     }
-    // The manifest goes last: a folder without one is an interrupted build.
-    layer_files::write_manifest(&a.out, &manifest)?;
+    let manifest = folder.finish(frames)?;
     pb.finish_and_clear();
-    let ms = build_ms / frames.max(1) as f64;
+    let ms = build_ms / built.max(1) as f64;
     if a.json {
         let v = serde_json::json!({
             "out": a.out.display().to_string(),
@@ -121,6 +133,10 @@ pub(super) fn run(a: &LayersArgs) -> Result<()> {
             "uv_size": a.uv_size,
             "frames": frames,
             "build_ms_per_frame": ms,
+            "built": built,
+            "kept": kept,
+            "complete": manifest.complete,
+            "failed": manifest.failed,
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
@@ -130,9 +146,20 @@ pub(super) fn run(a: &LayersArgs) -> Result<()> {
             println!("chose λ = {}", r.layers);
         }
         println!(
-            "wrote {frames} frames × {layers} layers at {}² to {} ({ms:.1} ms/frame to build)",
+            "{} frames × {layers} layers at {}² in {} ({built} built, {ms:.1} ms/frame; {kept} kept from an earlier run)",
+            manifest.frames.len(),
             a.uv_size,
             a.out.display()
+        );
+    }
+    if !failed.is_empty() {
+        for (f, e) in &failed {
+            eprintln!("frame {f}: {e}");
+        }
+        bail!(
+            "{} of {frames} frames could not be built (listed in {}); fix them and run again: only the missing frames are built",
+            failed.len(),
+            a.out.join("layers.json").display()
         );
     }
     Ok(())

@@ -1,6 +1,6 @@
 //! The status bar: background jobs with their progress and Cancel, the project, and the last message.
 
-use crate::studio::{AppCommand, StudioApp};
+use crate::studio::{AppCommand, Command, StudioApp};
 
 impl StudioApp {
     pub(in crate::studio) fn status_bar(&mut self, ui: &mut egui::Ui) {
@@ -18,6 +18,26 @@ impl StudioApp {
                     if ui.button("Cancel").clicked() {
                         cmds.push(AppCommand::CancelLayers);
                     }
+                }
+                if !o.failed.is_empty() {
+                    let n = o.failed.len();
+                    ui.menu_button(
+                        format!("{n} frame{} failed", if n == 1 { "" } else { "s" }),
+                        |ui| {
+                            for (f, e) in &o.failed {
+                                if ui
+                                    .button(format!("Frame {f}"))
+                                    .on_hover_text(e)
+                                    .clicked()
+                                {
+                                    cmds.push(Command::SetFrame(*f).into());
+                                    ui.close();
+                                }
+                            }
+                        },
+                    )
+                    .response
+                    .on_hover_text("Frames whose layers could not be built; click one to go there");
                 }
                 if self.save.is_some() {
                     ui.spinner();
