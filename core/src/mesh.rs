@@ -305,6 +305,48 @@ pub fn open_triangles(tris: &[[u32; 3]]) -> Vec<bool> {
         .collect()
 }
 
+/// The UV chart of every triangle: triangles that share a texture
+/// coordinate index lie in one chart (a connected piece of the atlas);
+/// charts are numbered from 0 in order of their first triangle.
+#[must_use]
+pub fn uv_charts(tri_uvs: &[[u32; 3]]) -> Vec<u32> {
+    let n = tri_uvs
+        .iter()
+        .flatten()
+        .map(|&i| i as usize + 1)
+        .max()
+        .unwrap_or(0);
+    // Union-find over texture coordinates, with path halving.
+    let mut parent: Vec<usize> = (0..n).collect();
+    fn root(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
+    }
+    for t in tri_uvs {
+        let a = root(&mut parent, t[0] as usize);
+        for &v in &t[1..] {
+            let b = root(&mut parent, v as usize);
+            parent[b] = a;
+        }
+    }
+    let mut ids = vec![u32::MAX; n];
+    let mut next = 0;
+    tri_uvs
+        .iter()
+        .map(|t| {
+            let r = root(&mut parent, t[0] as usize);
+            if ids[r] == u32::MAX {
+                ids[r] = next;
+                next += 1;
+            }
+            ids[r]
+        })
+        .collect()
+}
+
 /// Centroid of the positions (zero for an empty slice).
 #[must_use]
 pub fn centroid(positions: &[Vec3]) -> Vec3 {
@@ -317,6 +359,15 @@ pub fn centroid(positions: &[Vec3]) -> Vec3 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn charts_are_the_pieces_that_share_texture_coordinates() {
+        // Two triangles sharing an edge in UV, one apart, one joined to the
+        // first through a single shared coordinate.
+        let tri_uvs = [[0, 1, 2], [2, 1, 3], [4, 5, 6], [3, 7, 8]];
+        assert_eq!(uv_charts(&tri_uvs), vec![0, 0, 1, 0]);
+        assert!(uv_charts(&[]).is_empty());
+    }
 
     const QUAD: &str = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n\
                         f 1/1 2/2 3/3\nf 1/1 3/3/1 -1/-1\n";

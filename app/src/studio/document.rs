@@ -58,6 +58,9 @@ pub enum Command {
     StrokeBegin(Tool, Vec2),
     /// Continue the stroke.
     StrokeTo(Vec2),
+    /// Lift the pen within the stroke: the next point joins nothing before
+    /// it (painting in 3D across a UV seam).
+    StrokeLift,
     /// End the stroke (one undo step).
     StrokeEnd,
     /// Flood fill from a texel position.
@@ -517,6 +520,11 @@ impl Document {
                     ch.texels = stroke
                         .add_point(Arc::make_mut(map), &locks, guide, p)
                         .map_err(|e| e.to_string())?;
+                }
+            }
+            Command::StrokeLift => {
+                if let Some((_, stroke, _)) = &mut self.stroke {
+                    stroke.lift();
                 }
             }
             Command::StrokeEnd => {

@@ -54,6 +54,8 @@ struct Open {
     doc: Document,
     seq: Arc<Sequence>,
     tops: Vec<Option<Arc<RgbaImage>>>,
+    /// The UV chart of every triangle.
+    charts: Vec<u32>,
     /// Frames whose top layer could not be built, and why.
     failed: Vec<(usize, String)>,
     layers: Option<Job<LayerMsg>>,
@@ -79,6 +81,8 @@ pub struct StudioApp {
     polygon: Vec<Vec2>,
     lasso: bool,
     stroke_on: Option<Surface>,
+    /// The UV chart of the last surface point a 3D stroke passed over.
+    stroke_chart: Option<u32>,
     paint_in_3d: bool,
     orbit: Orbit,
     wgpu: bool,
@@ -153,6 +157,7 @@ impl StudioApp {
             polygon: Vec::new(),
             lasso: false,
             stroke_on: None,
+            stroke_chart: None,
             paint_in_3d: false,
             orbit: Orbit {
                 yaw: 0.5,

@@ -8,6 +8,7 @@ use glam::Vec2;
 use image::RgbaImage;
 
 use fvv_core::labels::LabelMap;
+use fvv_core::mesh::uv_charts;
 use fvv_core::paint::Rect;
 use fvv_core::project::{self, ProjectData, Settings, Slot, ViewState};
 use fvv_core::scene::Scene;
@@ -119,10 +120,12 @@ impl StudioApp {
             self.orbit.pitch = doc.data.view.orbit_pitch;
             self.orbit.distance = doc.data.view.orbit_distance;
         }
+        let charts = uv_charts(&seq.scene().topology.tri_uvs);
         self.open = Some(Open {
             doc,
             seq,
             tops: vec![None; frames],
+            charts,
             failed: Vec::new(),
             layers: job.ok(),
             overlay: RgbaImage::new(uv, uv),

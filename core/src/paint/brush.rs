@@ -297,6 +297,14 @@ impl Stroke {
         Ok(dirty)
     }
 
+    /// Lifts the pen: the next point starts a new run of dabs instead of
+    /// joining the last one with a line (a stroke that jumps across a UV
+    /// seam, or leaves the surface and comes back, joins nothing between).
+    pub fn lift(&mut self) {
+        self.prev = None;
+        self.since_last = 0.0;
+    }
+
     /// Ends the stroke and returns its undo record (covering the union of
     /// everything it changed). A map of another size than the stroke's gives
     /// an empty record.

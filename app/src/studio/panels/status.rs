@@ -25,11 +25,7 @@ impl StudioApp {
                         format!("{n} frame{} failed", if n == 1 { "" } else { "s" }),
                         |ui| {
                             for (f, e) in &o.failed {
-                                if ui
-                                    .button(format!("Frame {f}"))
-                                    .on_hover_text(e)
-                                    .clicked()
-                                {
+                                if ui.button(format!("Frame {f}")).on_hover_text(e).clicked() {
                                     cmds.push(Command::SetFrame(*f).into());
                                     ui.close();
                                 }

@@ -7,7 +7,7 @@ use crate::studio::panels::canvas::Surface;
 use fvv_core::raster::pick;
 
 use crate::studio::view3d::{self, MeshCallback};
-use crate::studio::{StudioApp, Tool};
+use crate::studio::{Command, StudioApp, Tool};
 
 impl StudioApp {
     pub(in crate::studio) fn view_3d(&mut self, ui: &mut egui::Ui, rect: egui::Rect) {
@@ -54,7 +54,7 @@ impl StudioApp {
                     i.pointer.interact_pos(),
                 )
             });
-            let texel = pos.filter(|p| rect.contains(*p)).and_then(|p| {
+            let hit = pos.filter(|p| rect.contains(*p)).and_then(|p| {
                 let (x, y) = ((p.x - rect.left()) * ppp, (p.y - rect.top()) * ppp);
                 let (_, positions) = o.positions.as_ref()?;
                 let topo = &o.seq.scene().topology;
@@ -64,17 +64,10 @@ impl StudioApp {
                     + topo.uvs[tu[1] as usize] * b[1]
                     + topo.uvs[tu[2] as usize] * b[2];
                 let s = o.doc.data.uv_size as f32;
-                Some(Vec2::new(uv.x * s, (1.0 - uv.y) * s))
+                let chart = *o.charts.get(t as usize)?;
+                Some((Vec2::new(uv.x * s, (1.0 - uv.y) * s), chart))
             });
-            self.tool_input(
-                Surface::View3d,
-                resp.hovered(),
-                pressed,
-                down,
-                released,
-                false,
-                texel,
-            );
+            self.surface_input(resp.hovered(), pressed, down, released, hit);
         }
         let cb = MeshCallback {
             uniforms: view3d::uniforms_for(&cam, self.orbit.target),
@@ -82,5 +75,130 @@ impl StudioApp {
             pending: self.pending3d.clone(),
         };
         painter.add(egui_wgpu::Callback::new_paint_callback(rect, cb));
+    }
+
+    /// Pointer input on the surface for the active tool. `hit` is the
+    /// texel under the pointer and the UV chart it lies in. Consecutive
+    /// hits in one chart join with a line, as on the canvas; when the
+    /// pointer crosses into another chart (a UV seam: the next texel is far
+    /// away in the atlas) or leaves the surface, the pen is lifted, so the
+    /// stroke paints nothing that the pointer did not pass over.
+    pub(in crate::studio) fn surface_input(
+        &mut self,
+        over: bool,
+        pressed: bool,
+        down: bool,
+        released: bool,
+        hit: Option<(Vec2, u32)>,
+    ) {
+        let chart = hit.map(|h| h.1);
+        if self.stroke_on == Some(Surface::View3d) && down && chart != self.stroke_chart {
+            self.push(Command::StrokeLift);
+        }
+        self.stroke_chart = chart;
+        self.tool_input(
+            Surface::View3d,
+            over,
+            pressed,
+            down,
+            released,
+            false,
+            hit.map(|h| h.0),
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use fvv_core::project::{self, MaterialEntry, ProjectData, Settings, Slot, ViewState};
+    use fvv_core::raster::{NO_TRI, rasterize_uv};
+    use glam::Vec2;
+
+    use crate::studio::{Command, StudioApp};
+
+    const UV: u32 = 128;
+
+    /// A drag on the surface from texel `a` in one chart to texel `b` in
+    /// another (`charts` as the hits report them); returns the labels.
+    fn drag(dir: &std::path::Path, a: Vec2, b: Vec2, charts: (u32, u32)) -> Vec<u8> {
+        let mut app = StudioApp::headless(Some(dir));
+        let mut s = Settings::default();
+        s.brush_radius = 2.0;
+        app.push(Command::Settings(s));
+        app.process();
+        app.surface_input(true, true, true, false, Some((a, charts.0)));
+        app.process();
+        // Halfway there the pointer is on the other chart already.
+        app.surface_input(true, false, true, false, Some((b, charts.1)));
+        app.process();
+        app.surface_input(true, false, false, true, Some((b, charts.1)));
+        app.process();
+        app.document()
+            .and_then(|d| d.current_labels())
+            .map(|m| m.ids.clone())
+            .unwrap_or_default()
+    }
+
+    #[test]
+    fn a_drag_across_a_seam_paints_only_where_the_pointer_was() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let scene = tmp.path().join("scene");
+        let params = fvv_samples::SampleParams {
+            frames: 1,
+            image_size: 64,
+            uv_size: 64,
+            ..Default::default()
+        };
+        fvv_samples::write_sample(&scene, &params, &|_, _| {}).expect("sample");
+        let proj = tmp.path().join("p.fvvproj");
+        let data = ProjectData {
+            scene: project::relative_scene_path(&proj, &scene),
+            uv_size: UV,
+            materials: vec![MaterialEntry {
+                id: 1,
+                name: "m".into(),
+                colour: [255, 0, 0],
+                visible: true,
+                locked: false,
+            }],
+            labels: Default::default(),
+            confidence: Default::default(),
+            settings: Settings::default(),
+            view: ViewState::default(),
+        };
+        project::save(&proj, &data, Slot::Main).expect("project");
+        // Two texels in different charts, far apart in the atlas.
+        let topo = fvv_core::scene::Scene::open(&scene)
+            .expect("scene")
+            .topology;
+        let charts = fvv_core::mesh::uv_charts(&topo.tri_uvs);
+        let vis = rasterize_uv(&topo.uvs, &topo.tri_uvs, UV, UV);
+        let chart_at = |x: u32, y: u32| {
+            let t = vis.tri[(y * UV + x) as usize];
+            (t != NO_TRI).then(|| charts[t as usize])
+        };
+        let texels: Vec<(u32, u32, u32)> = (0..UV * UV)
+            .filter_map(|i| Some((i % UV, i / UV, chart_at(i % UV, i / UV)?)))
+            .collect();
+        let &(ax, ay, ca) = texels.first().expect("a chart texel");
+        let &(bx, by, cb) = texels
+            .iter()
+            .rev()
+            .find(|t| t.2 != ca && (t.0.abs_diff(ax) + t.1.abs_diff(ay)) > 40)
+            .expect("a far texel in another chart");
+        let (a, b) = (
+            Vec2::new(ax as f32 + 0.5, ay as f32 + 0.5),
+            Vec2::new(bx as f32 + 0.5, by as f32 + 0.5),
+        );
+        let mid = (a + b) * 0.5;
+        let at = |ids: &[u8], p: Vec2| ids[(p.y as u32 * UV + p.x as u32) as usize];
+        let across = drag(&proj, a, b, (ca, cb));
+        assert_eq!(at(&across, a), 1, "the first point is painted");
+        assert_eq!(at(&across, b), 1, "the last point is painted");
+        assert_eq!(at(&across, mid), 0, "nothing between the charts");
+        // Within one chart the same drag joins the points: the check above
+        // can fail.
+        let within = drag(&proj, a, b, (ca, ca));
+        assert_eq!(at(&within, mid), 1);
     }
 }
