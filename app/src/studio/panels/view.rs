@@ -122,9 +122,10 @@ mod tests {
     /// another (`charts` as the hits report them); returns the labels.
     fn drag(dir: &std::path::Path, a: Vec2, b: Vec2, charts: (u32, u32)) -> Vec<u8> {
         let mut app = StudioApp::headless(Some(dir));
-        let mut s = Settings::default();
-        s.brush_radius = 2.0;
-        app.push(Command::Settings(s));
+        app.push(Command::Settings(Settings {
+            brush_radius: 2.0,
+            ..Settings::default()
+        }));
         app.process();
         app.surface_input(true, true, true, false, Some((a, charts.0)));
         app.process();
