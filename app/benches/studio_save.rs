@@ -7,7 +7,7 @@
 //!
 //! Beside it, in the same run, the baseline: the same save called on the
 //! calling thread, which is how long one UI frame took when the studio
-//! saved on the UI thread.
+//! saved on the UI thread; and a save of unchanged maps (digests only).
 //!
 //! `cargo bench -p fvv-app --bench studio_save` (add `-- --frames N
 //! --size S` for other sizes). Prints one JSON object.
@@ -101,17 +101,14 @@ fn main() {
     let proj = tmp.path().join("scene.fvvproj");
     let data = project(&scene, &proj, frames, size);
 
-    // Baseline: the save on the calling thread, twice (the first into an
-    // empty folder, the second over it: every map changed, so both encode
-    // every map).
+    // Baseline: the same save on the calling thread into an empty folder
+    // (every map encoded), which is how long the UI froze when the studio
+    // saved on its own thread.
     let base = tmp.path().join("baseline.fvvproj");
-    let mut blocking_ms = Vec::new();
-    for _ in 0..2 {
-        let t = Instant::now();
-        project::save(&base, &data, Slot::Main).expect("baseline save");
-        blocking_ms.push(t.elapsed().as_secs_f64() * 1e3);
-    }
-    // The same data again: nothing changed, nothing is encoded.
+    let t = Instant::now();
+    project::save(&base, &data, Slot::Main).expect("baseline save");
+    let blocking_ms = t.elapsed().as_secs_f64() * 1e3;
+    // The same data again: nothing changed, only digests and the JSON.
     let t = Instant::now();
     project::save(&base, &data, Slot::Main).expect("unchanged save");
     let unchanged_ms = t.elapsed().as_secs_f64() * 1e3;
@@ -125,11 +122,12 @@ fn main() {
     // the two cores and blur what is measured.
     h.state_mut().push(AppCommand::CancelLayers);
     h.run_steps(5);
-    // Change every frame, so the save has every map to encode again.
+    // Change every frame (erase a dab: every map starts with material 1
+    // there), so the save has every map to encode again.
     for f in 0..frames {
         h.state_mut().push(Command::SetFrame(f));
         h.state_mut().push(Command::StrokeBegin(
-            fvv_app::studio::Tool::Brush,
+            fvv_app::studio::Tool::Eraser,
             glam::Vec2::new(10.0, 10.0),
         ));
         h.state_mut().push(Command::StrokeEnd);
@@ -156,6 +154,13 @@ fn main() {
     let dirty = h.state().document().is_some_and(|d| d.is_dirty());
     let saved = project::load(&proj, Slot::Main).expect("saved project loads");
     assert_eq!(saved.labels.len(), frames, "every frame saved");
+    // Every map was written again: the erased dab is on disk.
+    let erased = saved
+        .labels
+        .values()
+        .filter(|(m, _)| m.ids[(10 * size + 10) as usize] == 0)
+        .count();
+    assert_eq!(erased, frames, "every frame's edit saved");
     idle.sort_by(f64::total_cmp);
     during.sort_by(f64::total_cmp);
     let report = serde_json::json!({
@@ -164,6 +169,7 @@ fn main() {
         "label_size": size,
         "threads": rayon::current_num_threads(),
         "saved_clean": !dirty,
+        "frames_rewritten": erased,
         "save_ms": save_ms,
         "ui_frames_during_save": during.len(),
         "ui_frame_ms_during_save": {
