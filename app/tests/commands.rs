@@ -224,3 +224,31 @@ fn messages_go_stale_and_deleting_a_material_says_what_it_frees() {
     app.process();
     assert_eq!(app.message(), None);
 }
+
+#[test]
+fn the_layer_cache_is_written_on_open_and_can_be_cleared() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let proj = setup(tmp.path(), false);
+    let cache = proj.join("cache/layers");
+    let mut app = StudioApp::headless(Some(&proj));
+    until(&mut app, "layers", StudioApp::layers_done);
+    let manifest = cache.join(format!("uv{UV}-l1/layers.json"));
+    assert!(
+        manifest.exists(),
+        "the top layers are cached as they are built"
+    );
+    app.push(AppCommand::ClearLayerCache);
+    app.process();
+    assert!(!cache.exists());
+    assert!(
+        app.message()
+            .unwrap_or_default()
+            .starts_with("Cleared the layer cache"),
+        "{:?}",
+        app.message()
+    );
+    // A reopened project builds and caches them again.
+    let mut app = StudioApp::headless(Some(&proj));
+    until(&mut app, "layers", StudioApp::layers_done);
+    assert!(manifest.exists());
+}

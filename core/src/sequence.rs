@@ -364,6 +364,20 @@ impl Sequence {
         }
     }
 
+    /// Deletes the cache folder and forgets what it held; layers are built
+    /// again as they are asked for. Nothing to do without a cache.
+    pub fn clear_cache(&self) -> std::io::Result<()> {
+        let Some(root) = &self.params.cache else {
+            return Ok(());
+        };
+        let mut map = self.folders.lock().unwrap_or_else(PoisonError::into_inner);
+        map.clear();
+        match std::fs::remove_dir_all(root) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e),
+            _ => Ok(()),
+        }
+    }
+
     /// The cache folder of stacks of `layers` layers at `size`², opened once.
     fn cache(&self, size: u32, layers: usize) -> Option<Arc<LayerFolder>> {
         let root = self.params.cache.as_ref()?;

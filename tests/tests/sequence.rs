@@ -46,6 +46,13 @@ fn stacks_come_from_the_cache_when_it_fits() {
     .expect("scene");
     assert!(!other.is_cached(1, 64, 2));
     assert_ne!(other.layer_stack(1, 64, 2).expect("built"), built);
+
+    // Clearing the cache removes the folder; the next request builds again.
+    again.clear_cache().expect("cleared");
+    assert!(!cache.exists());
+    assert!(!again.is_cached(1, 64, 2));
+    assert_eq!(again.layer_stack(1, 64, 2).expect("rebuilt"), built);
+    assert!(again.is_cached(1, 64, 2));
 }
 
 #[test]

@@ -26,6 +26,8 @@ pub enum AppCommand {
     RestoreRecovery,
     /// Delete the autosaved work.
     DiscardRecovery,
+    /// Delete the project's layer cache (top layers are built again).
+    ClearLayerCache,
 }
 
 impl From<Command> for AppCommand {
@@ -63,6 +65,7 @@ impl StudioApp {
                 self.recovery = None;
                 self.restore_recovery();
             }
+            AppCommand::ClearLayerCache => self.clear_layer_cache(),
             AppCommand::DiscardRecovery => {
                 self.recovery = None;
                 if let Some(o) = &self.open
@@ -97,6 +100,25 @@ impl StudioApp {
             }
             Err(e) => self.message = Some(e),
         }
+    }
+
+    fn clear_layer_cache(&mut self) {
+        let Some(o) = &self.open else {
+            return;
+        };
+        if o.layers.is_some() || o.propagation.is_some() {
+            self.message =
+                Some("The layer cache is in use: wait for the layers or the propagation to finish, or cancel them.".into());
+            return;
+        }
+        let dir = super::open::layer_cache(&o.doc.project_dir);
+        self.message = Some(match o.seq.clear_cache() {
+            Ok(()) => format!(
+                "Cleared the layer cache ({}); layers the studio has shown stay until it is reopened.",
+                dir.display()
+            ),
+            Err(e) => format!("Could not clear the layer cache {}: {e}", dir.display()),
+        });
     }
 
     /// Starts writing a snapshot of the document; one asked for while a

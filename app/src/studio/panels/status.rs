@@ -45,6 +45,16 @@ impl StudioApp {
                     ""
                 };
                 ui.label(format!("{}{dirty}", o.doc.project_dir.display()));
+                if ui
+                    .small_button("Clear layer cache")
+                    .on_hover_text(format!(
+                        "Delete the top layers kept in {}; they are built again when needed",
+                        crate::studio::open::layer_cache(&o.doc.project_dir).display()
+                    ))
+                    .clicked()
+                {
+                    cmds.push(AppCommand::ClearLayerCache);
+                }
             }
             if let Some(m) = self.message.clone() {
                 ui.separator();
