@@ -252,3 +252,51 @@ fn the_layer_cache_is_written_on_open_and_can_be_cleared() {
     until(&mut app, "layers", StudioApp::layers_done);
     assert!(manifest.exists());
 }
+
+#[test]
+fn a_project_with_a_damaged_label_map_opens_with_that_frame_marked() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let proj = setup(tmp.path(), true);
+    // Frame 2 gets labels too, then its file is corrupted.
+    let mut data = project::load(&proj, Slot::Main).expect("load");
+    let map = data.labels[&0].0.clone();
+    data.labels.insert(2, (map, true));
+    project::save(&proj, &data, Slot::Main).expect("save");
+    let file = std::fs::read_dir(proj.join("labels"))
+        .expect("labels")
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.to_string_lossy().contains("frame_0002"))
+        .expect("frame 2's file");
+    std::fs::write(&file, b"\x89PNG garbage").expect("corrupt");
+    let mut app = StudioApp::headless(Some(&proj));
+    let doc = app.document().expect("the project opens");
+    assert!(doc.data.labels.contains_key(&0), "frame 0 is intact");
+    assert!(!doc.data.labels.contains_key(&2));
+    assert!(doc.damaged.contains_key(&2));
+    let msg = app.message().unwrap_or_default().to_string();
+    assert!(
+        msg.contains("frame 2") && msg.contains("could not be read"),
+        "{msg}"
+    );
+    assert!(proj.join("damaged").read_dir().expect("kept").count() == 1);
+    // Propagation fills the other frames and leaves the damaged one alone.
+    until(&mut app, "layers", StudioApp::layers_done);
+    app.push(AppCommand::Propagate(None));
+    app.process();
+    until(&mut app, "propagation", |a| !a.propagating());
+    let doc = app.document().expect("open");
+    assert!(doc.data.labels.contains_key(&1) && doc.data.labels.contains_key(&3));
+    assert!(!doc.data.labels.contains_key(&2), "{:?}", app.message());
+    // Painting it (in the unpainted right half) answers the damage.
+    app.push(Command::SetFrame(2));
+    app.push(Command::StrokeBegin(
+        fvv_app::studio::Tool::Brush,
+        glam::Vec2::new(50.0, 8.0),
+    ));
+    app.push(Command::StrokeEnd);
+    app.process();
+    let doc = app.document().expect("open");
+    assert!(doc.damaged.is_empty());
+    assert!(doc.data.labels.contains_key(&2));
+}

@@ -315,8 +315,38 @@ fn save_lock() -> std::sync::MutexGuard<'static, ()> {
         .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
-/// Loads a project's main save or autosave.
+/// Loads a project's main save or autosave; any unreadable label map is
+/// an error (see [`load_salvaging`] to open the rest).
 pub fn load(dir: &Path, slot: Slot) -> Result<ProjectData, ProjectError> {
+    let (data, damaged) = load_salvaging(dir, slot)?;
+    match damaged.into_iter().next() {
+        Some(d) => Err(d.error),
+        None => Ok(data),
+    }
+}
+
+/// A frame whose label map could not be used.
+#[derive(Debug)]
+pub struct DamagedFrame {
+    /// The frame.
+    pub frame: usize,
+    /// Whether the artist painted it (a keyframe).
+    pub keyframe: bool,
+    /// Its label file, absolute.
+    pub file: PathBuf,
+    /// Why it could not be used.
+    pub error: ProjectError,
+}
+
+/// Loads a project's main save or autosave, leaving out the frames whose
+/// label map is missing, unreadable or inconsistent with the project (a
+/// wrong size, an id that is no material): they are returned apart, with
+/// the reason, so the rest of the project opens. Errors of the project
+/// file itself are still errors.
+pub fn load_salvaging(
+    dir: &Path,
+    slot: Slot,
+) -> Result<(ProjectData, Vec<DamagedFrame>), ProjectError> {
     let path = dir.join(slot.json());
     let bytes = std::fs::read(&path).map_err(|cause| ProjectError::Io {
         path: path.clone(),
@@ -338,14 +368,20 @@ pub fn load(dir: &Path, slot: Slot) -> Result<ProjectData, ProjectError> {
         }
     }
     let ids = material_ids(&file.materials);
-    let maps: Vec<(usize, (Arc<LabelMap>, bool))> = file
+    // Label paths that leave the project are an error of the project file.
+    let paths = file
+        .frames
+        .iter()
+        .map(|f| label_path(dir, &path, &f.labels))
+        .collect::<Result<Vec<_>, _>>()?;
+    let maps: Vec<Result<LabelMap, ProjectError>> = file
         .frames
         .par_iter()
-        .map(|f| {
-            let full = label_path(dir, &path, &f.labels)?;
+        .zip(&paths)
+        .map(|(f, full)| {
             if !full.is_file() {
                 return Err(invalid(
-                    &full,
+                    full,
                     format!(
                         "label map of frame {} is missing (listed in {})",
                         f.frame,
@@ -353,24 +389,59 @@ pub fn load(dir: &Path, slot: Slot) -> Result<ProjectData, ProjectError> {
                     ),
                 ));
             }
-            let map = read_label_png(&full)?;
-            check_map(&full, f.frame, &map, file.uv_size, &ids)?;
-            Ok((f.frame, (Arc::new(map), f.keyframe)))
+            let map = read_label_png(full)?;
+            check_map(full, f.frame, &map, file.uv_size, &ids)?;
+            Ok(map)
         })
-        // Collected in order first, so the error reported is always the
-        // first frame's, whatever thread finished first.
-        .collect::<Vec<_>>()
-        .into_iter()
-        .collect::<Result<_, ProjectError>>()?;
-    Ok(ProjectData {
-        scene: file.scene,
-        uv_size: file.uv_size,
-        materials: file.materials,
-        labels: maps.into_iter().collect(),
-        confidence,
-        settings: file.settings,
-        view: file.view,
-    })
+        .collect();
+    let mut labels = BTreeMap::new();
+    let mut damaged = Vec::new();
+    // In frame order, so the first error reported is always the first
+    // frame's, whatever thread finished first.
+    for ((f, full), map) in file.frames.iter().zip(paths).zip(maps) {
+        match map {
+            Ok(m) => {
+                labels.insert(f.frame, (Arc::new(m), f.keyframe));
+            }
+            Err(error) => {
+                confidence.remove(&f.frame);
+                damaged.push(DamagedFrame {
+                    frame: f.frame,
+                    keyframe: f.keyframe,
+                    file: full,
+                    error,
+                });
+            }
+        }
+    }
+    Ok((
+        ProjectData {
+            scene: file.scene,
+            uv_size: file.uv_size,
+            materials: file.materials,
+            labels,
+            confidence,
+            settings: file.settings,
+            view: file.view,
+        },
+        damaged,
+    ))
+}
+
+/// Copies a damaged frame's label file into `<project>/damaged/`, which
+/// saves never touch, so whatever it still holds survives the next save
+/// (which no longer references it). Returns the copy's path.
+pub fn keep_damaged(dir: &Path, slot: Slot, d: &DamagedFrame) -> Result<PathBuf, ProjectError> {
+    let folder = dir.join("damaged");
+    let io = |path: PathBuf| move |cause| ProjectError::Io { path, cause };
+    std::fs::create_dir_all(&folder).map_err(io(folder.clone()))?;
+    let name = d.file.file_name().map_or_else(
+        || format!("frame_{:04}.png", d.frame),
+        |n| n.to_string_lossy().into_owned(),
+    );
+    let to = folder.join(format!("{}-{name}", slot.folder()));
+    std::fs::copy(&d.file, &to).map_err(io(to.clone()))?;
+    Ok(to)
 }
 
 /// Some(saved_at_unix_ms of recovery.json) when a recovery exists that is
@@ -1095,6 +1166,35 @@ mod tests {
         assert_eq!((f.format.as_str(), f.version, f.generation), (FORMAT, 1, 2));
         assert_eq!(f.frames[1].labels, "labels/frame_12345.g1.png");
         assert_eq!(f.frames[1].digest, Some(label_digest(&d2.labels[&12345].0)));
+    }
+
+    #[test]
+    fn a_damaged_label_map_leaves_the_rest_loadable() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let dir = tmp.path();
+        let d = data(0);
+        save(dir, &d, Slot::Main).expect("save");
+        std::fs::write(dir.join("labels/frame_0003.g1.png"), b"not a png").expect("corrupt");
+        let e = load(dir, Slot::Main).expect_err("strict load refuses");
+        assert!(e.to_string().contains("frame_0003.g1.png"), "{e}");
+        let (got, damaged) = load_salvaging(dir, Slot::Main).expect("the rest loads");
+        assert_eq!(damaged.len(), 1);
+        assert_eq!((damaged[0].frame, damaged[0].keyframe), (3, false));
+        assert!(damaged[0].error.to_string().contains("frame_0003.g1.png"));
+        let mut want = d.clone();
+        want.labels.remove(&3);
+        want.confidence.remove(&3);
+        assert_eq!(got, want);
+        // The damaged file is kept apart, and survives the next save.
+        let kept = keep_damaged(dir, Slot::Main, &damaged[0]).expect("kept");
+        save(dir, &got, Slot::Main).expect("save");
+        assert_eq!(std::fs::read(&kept).expect("copy"), b"not a png");
+        assert_eq!(load(dir, Slot::Main).expect("clean now"), want);
+        // A wrong-sized map is damage of the frame, not of the project.
+        write_label_png(&dir.join("labels/frame_0000.g1.png"), &LabelMap::new(2, 2))
+            .expect("write");
+        let (_, damaged) = load_salvaging(dir, Slot::Main).expect("loads");
+        assert_eq!(damaged.iter().map(|d| d.frame).collect::<Vec<_>>(), vec![0]);
     }
 
     #[test]

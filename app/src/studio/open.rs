@@ -10,7 +10,7 @@ use image::RgbaImage;
 use fvv_core::labels::LabelMap;
 use fvv_core::mesh::uv_charts;
 use fvv_core::paint::Rect;
-use fvv_core::project::{self, ProjectData, Settings, Slot, ViewState};
+use fvv_core::project::{self, DamagedFrame, ProjectData, Settings, Slot, ViewState};
 use fvv_core::scene::Scene;
 use fvv_core::sequence::{Sequence, SequenceParams};
 
@@ -24,21 +24,23 @@ pub fn layer_cache(project_dir: &Path) -> PathBuf {
     project_dir.join("cache").join("layers")
 }
 
-/// Resolves what `fvv studio <path>` opens: the project folder, its data and its scene.
-fn open_project(path: &Path) -> Result<(PathBuf, ProjectData, Scene), String> {
+/// What opening a path gives: the project folder, its data, its scene,
+/// and the frames whose labels could not be read.
+type Opened = (PathBuf, ProjectData, Scene, Vec<DamagedFrame>);
+
+/// Resolves what `fvv studio <path>` opens.
+fn open_project(path: &Path) -> Result<Opened, String> {
     if path.join("project.json").exists()
         || (path.join("recovery.json").exists() && !path.join("scene.json").exists())
     {
         let dir = path.to_path_buf();
-        let data = match project::load(&dir, Slot::Main) {
-            Ok(d) => d,
-            Err(e) => return Err(format!("Could not open the project: {e}")),
-        };
+        let (data, damaged) = project::load_salvaging(&dir, Slot::Main)
+            .map_err(|e| format!("Could not open the project: {e}"))?;
         let scene_dir = project::resolve_scene_path(&dir, &data.scene);
         let scene = Scene::open(&scene_dir)
             .map_err(|e| format!("The project's scene could not be opened: {e}"))?;
         check_uv(&data)?;
-        return Ok((dir, data, scene));
+        return Ok((dir, data, scene, damaged));
     }
     let scene = Scene::open(path).map_err(|e| format!("Could not open the scene: {e}"))?;
     let dir = default_project_dir(&scene.root);
@@ -54,7 +56,7 @@ fn open_project(path: &Path) -> Result<(PathBuf, ProjectData, Scene), String> {
         settings: Settings::default(),
         view: ViewState::default(),
     };
-    Ok((dir, data, scene))
+    Ok((dir, data, scene, Vec::new()))
 }
 
 fn check_uv(data: &ProjectData) -> Result<(), String> {
@@ -80,19 +82,20 @@ impl StudioApp {
     /// Opens a project folder, or a scene (with its project beside it,
     /// `<scene>.fvvproj`, created on the first save).
     pub fn open_path(&mut self, path: &Path) {
-        let opened = open_project(path).and_then(|(dir, data, scene)| {
+        let opened = open_project(path).and_then(|(dir, data, scene, damaged)| {
             let params = SequenceParams {
                 cache: Some(layer_cache(&dir)),
                 ..SequenceParams::default()
             };
             let seq = Sequence::new(scene, params)
                 .map_err(|e| format!("The scene cannot be used: {e}"))?;
-            Ok((dir, data, seq))
+            Ok((dir, data, seq, damaged))
         });
         match opened {
-            Ok((dir, data, seq)) => {
+            Ok((dir, data, seq, damaged)) => {
                 self.recovery = project::recovery_available(&dir);
                 self.install(dir, data, Arc::new(seq));
+                self.mark_damaged(Slot::Main, &damaged);
             }
             Err(e) => self.message = Some(e),
         }
@@ -148,8 +151,8 @@ impl StudioApp {
             return;
         };
         let dir = o.doc.project_dir.clone();
-        match project::load(&dir, Slot::Recovery) {
-            Ok(data) => {
+        match project::load_salvaging(&dir, Slot::Recovery) {
+            Ok((data, damaged)) => {
                 let seq = o.seq.clone();
                 self.install(dir, data, seq);
                 if let Some(o) = &mut self.open {
@@ -157,8 +160,43 @@ impl StudioApp {
                     o.doc.force_dirty();
                 }
                 self.message = Some("Restored the autosaved work; save to keep it.".into());
+                // Intact frames are restored even when some are not.
+                self.mark_damaged(Slot::Recovery, &damaged);
             }
             Err(e) => self.message = Some(format!("Could not restore: {e}")),
         }
+    }
+
+    /// Records frames whose labels could not be read: each stays empty and
+    /// out of propagation's reach until painted, a copy of its file is kept
+    /// under `<project>/damaged/`, and the artist is told.
+    fn mark_damaged(&mut self, slot: Slot, damaged: &[DamagedFrame]) {
+        let Some(o) = &mut self.open else {
+            return;
+        };
+        if damaged.is_empty() {
+            return;
+        }
+        let dir = o.doc.project_dir.clone();
+        for d in damaged {
+            let kept = project::keep_damaged(&dir, slot, d).map_or_else(
+                |_| String::new(),
+                |p| format!("; its file is kept as {}", p.display()),
+            );
+            o.doc.damaged.insert(d.frame, format!("{}{kept}", d.error));
+        }
+        let frames: Vec<String> = damaged.iter().map(|d| d.frame.to_string()).collect();
+        let first = &damaged[0];
+        self.message = Some(format!(
+            "The labels of frame{} {} could not be read ({}{}); the rest of the project is open. Those frames stay empty, and propagation leaves them alone, until you paint them.",
+            if frames.len() == 1 { "" } else { "s" },
+            frames.join(", "),
+            first.error,
+            if damaged.len() > 1 {
+                ", and more: see Damaged frames"
+            } else {
+                ""
+            },
+        ));
     }
 }

@@ -95,6 +95,10 @@ impl Document {
             } else {
                 0.0
             };
+            if self.damaged.contains_key(&f) {
+                // A damaged frame waits for the artist.
+                continue;
+            }
             let change = match self.data.labels.get(&f) {
                 Some((_, true)) => continue,
                 Some((old, false)) => {

@@ -137,6 +137,10 @@ pub struct Document {
     /// mIoU of each frame's labels against the scene's ground truth, as
     /// measured by the propagation run that produced them (not saved).
     pub truth_iou: BTreeMap<usize, f32>,
+    /// Frames whose saved labels could not be read, and why: they stay
+    /// empty, and propagation leaves them alone, until the artist paints
+    /// them.
+    pub damaged: BTreeMap<usize, String>,
     undo: Vec<Edit>,
     redo: Vec<Edit>,
     stroke: Option<(usize, Stroke, bool)>,
@@ -158,6 +162,7 @@ impl Document {
             data,
             selected,
             truth_iou: BTreeMap::new(),
+            damaged: BTreeMap::new(),
             undo: Vec::new(),
             redo: Vec::new(),
             stroke: None,
@@ -275,6 +280,8 @@ impl Document {
     /// later frame starts from what is known.
     fn map_for_edit(&mut self) -> (usize, bool) {
         let f = self.data.view.frame;
+        // Painting a damaged frame is the artist's answer to it.
+        self.damaged.remove(&f);
         if self.data.labels.contains_key(&f) {
             return (f, false);
         }

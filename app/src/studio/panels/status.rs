@@ -35,6 +35,24 @@ impl StudioApp {
                     .response
                     .on_hover_text("Frames whose layers could not be built; click one to go there");
                 }
+                if !o.doc.damaged.is_empty() {
+                    let n = o.doc.damaged.len();
+                    ui.menu_button(
+                        format!("{n} damaged frame{}", if n == 1 { "" } else { "s" }),
+                        |ui| {
+                            for (f, e) in &o.doc.damaged {
+                                if ui.button(format!("Frame {f}")).on_hover_text(e).clicked() {
+                                    cmds.push(Command::SetFrame(*f).into());
+                                    ui.close();
+                                }
+                            }
+                        },
+                    )
+                    .response
+                    .on_hover_text(
+                        "Frames whose saved labels could not be read; paint one to replace it",
+                    );
+                }
                 if self.save.is_some() {
                     ui.spinner();
                     ui.label("Saving");

@@ -330,9 +330,15 @@ impl StudioApp {
                         cmds.push(Command::SetKeyframe(cur, true));
                     }
                 }
-                None => {
-                    ui.weak("No labels on this frame");
-                }
+                None => match o.doc.damaged.get(&cur) {
+                    Some(e) => {
+                        ui.colored_label(Color32::from_rgb(235, 120, 60), "Damaged labels")
+                            .on_hover_text(e);
+                    }
+                    None => {
+                        ui.weak("No labels on this frame");
+                    }
+                },
             }
         });
         ui.horizontal(|ui| {
