@@ -300,3 +300,35 @@ fn a_project_with_a_damaged_label_map_opens_with_that_frame_marked() {
     assert!(doc.damaged.is_empty());
     assert!(doc.data.labels.contains_key(&2));
 }
+
+#[test]
+fn a_project_whose_scene_moved_is_pointed_at_its_new_place() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let proj = setup(tmp.path(), true);
+    let moved = tmp.path().join("elsewhere/take1");
+    std::fs::create_dir_all(moved.parent().expect("parent")).expect("mkdir");
+    std::fs::rename(tmp.path().join("scene"), &moved).expect("move the scene");
+    let mut app = StudioApp::headless(Some(&proj));
+    assert!(app.document().is_none());
+    assert!(app.asks_for_scene(), "{:?}", app.message());
+    assert!(app.message().unwrap_or_default().contains("scene"));
+    app.push(AppCommand::Relocate(moved.clone()));
+    app.process();
+    let doc = app.document().expect("open on the new scene");
+    assert!(doc.is_dirty(), "the new place is a change to save");
+    assert_eq!(doc.data.labels.len(), 1, "the labels came along");
+    assert!(!app.asks_for_scene());
+    app.push(AppCommand::Save);
+    app.process();
+    until(&mut app, "save", |a| !a.saving());
+    let saved = project::load(&proj, Slot::Main).expect("saved");
+    assert_eq!(
+        project::resolve_scene_path(&proj, &saved.scene)
+            .canonicalize()
+            .expect("exists"),
+        moved.canonicalize().expect("exists")
+    );
+    // Reopened as it is now, it finds its scene.
+    let app = StudioApp::headless(Some(&proj));
+    assert!(app.document().is_some(), "{:?}", app.message());
+}

@@ -16,6 +16,10 @@ pub struct StudioArgs {
     /// Where the built-in sample is written when no path is given.
     #[arg(long, default_value = "out/studio/sample")]
     pub sample_dir: PathBuf,
+    /// The project's scene at a new place (the scene folder moved); the
+    /// project records it when saved.
+    #[arg(long, requires = "path")]
+    pub scene: Option<PathBuf>,
 }
 
 pub(super) fn run(a: &StudioArgs) -> Result<()> {
@@ -29,5 +33,5 @@ pub(super) fn run(a: &StudioArgs) -> Result<()> {
             a.sample_dir.clone()
         }
     };
-    crate::studio::run(Some(path))
+    crate::studio::run(Some(path), a.scene.clone())
 }

@@ -28,6 +28,8 @@ pub enum AppCommand {
     DiscardRecovery,
     /// Delete the project's layer cache (top layers are built again).
     ClearLayerCache,
+    /// Open the project whose scene moved on the scene at this folder.
+    Relocate(std::path::PathBuf),
 }
 
 impl From<Command> for AppCommand {
@@ -66,6 +68,11 @@ impl StudioApp {
                 self.restore_recovery();
             }
             AppCommand::ClearLayerCache => self.clear_layer_cache(),
+            AppCommand::Relocate(scene) => {
+                if let Some((project, _)) = self.relocate.clone() {
+                    self.open_with_scene(&project, &scene);
+                }
+            }
             AppCommand::DiscardRecovery => {
                 self.recovery = None;
                 if let Some(o) = &self.open

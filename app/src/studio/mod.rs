@@ -103,6 +103,8 @@ pub struct StudioApp {
     last_autosave: Instant,
     /// The window title last sent.
     title: String,
+    /// A project whose scene was not found, and the new place being typed.
+    relocate: Option<(PathBuf, String)>,
     queue: Vec<AppCommand>,
     /// Propagation speed against accuracy.
     preset: Preset,
@@ -178,6 +180,7 @@ impl StudioApp {
             autosave: None,
             last_autosave: Instant::now(),
             title: String::new(),
+            relocate: None,
             queue: Vec::new(),
             preset: Preset::Medium,
         }
@@ -215,6 +218,13 @@ impl StudioApp {
     #[must_use]
     pub fn propagating(&self) -> bool {
         self.open.as_ref().is_some_and(|o| o.propagation.is_some())
+    }
+
+    /// A project was found whose scene is not where it says: the artist
+    /// is asked for the new place.
+    #[must_use]
+    pub fn asks_for_scene(&self) -> bool {
+        self.relocate.is_some()
     }
 
     /// An explicit save is being written.
@@ -299,8 +309,9 @@ fn window_title(project: Option<(&Path, bool)>) -> String {
     }
 }
 
-/// Runs the studio in a window.
-pub fn run(path: Option<PathBuf>) -> anyhow::Result<()> {
+/// Runs the studio in a window on `path`; `scene` is a project's scene at
+/// a new place.
+pub fn run(path: Option<PathBuf>, scene: Option<PathBuf>) -> anyhow::Result<()> {
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_inner_size([1400.0, 860.0])
@@ -310,7 +321,15 @@ pub fn run(path: Option<PathBuf>) -> anyhow::Result<()> {
     eframe::run_native(
         "fvv studio",
         options,
-        Box::new(move |cc| Ok(Box::new(StudioApp::new(cc, path.as_deref())))),
+        Box::new(move |cc| {
+            let mut app = StudioApp::new(cc, None);
+            match (&path, &scene) {
+                (Some(p), Some(s)) => app.open_with_scene(p, s),
+                (Some(p), None) => app.open_path(p),
+                _ => {}
+            }
+            Ok(Box::new(app))
+        }),
     )
     .map_err(|e| anyhow::anyhow!("the studio window could not start: {e}"))
 }

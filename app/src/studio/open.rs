@@ -28,24 +28,60 @@ pub fn layer_cache(project_dir: &Path) -> PathBuf {
 /// and the frames whose labels could not be read.
 type Opened = (PathBuf, ProjectData, Scene, Vec<DamagedFrame>);
 
-/// Resolves what `fvv studio <path>` opens.
-fn open_project(path: &Path) -> Result<Opened, String> {
+/// Why a path could not be opened.
+enum OpenError {
+    /// The message says why.
+    Failed(String),
+    /// The project is fine but its scene is not where it says: the artist
+    /// may point it at the scene's new place.
+    SceneMoved {
+        /// The project folder.
+        project: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
+}
+
+/// Resolves what `fvv studio <path>` opens; `scene`, when given, is the
+/// scene a project now uses (it moved), recorded in the project.
+fn open_project(path: &Path, scene: Option<&Path>) -> Result<Opened, OpenError> {
     if path.join("project.json").exists()
         || (path.join("recovery.json").exists() && !path.join("scene.json").exists())
     {
         let dir = path.to_path_buf();
-        let (data, damaged) = project::load_salvaging(&dir, Slot::Main)
-            .map_err(|e| format!("Could not open the project: {e}"))?;
-        let scene_dir = project::resolve_scene_path(&dir, &data.scene);
-        let scene = Scene::open(&scene_dir)
-            .map_err(|e| format!("The project's scene could not be opened: {e}"))?;
-        check_uv(&data)?;
-        return Ok((dir, data, scene, damaged));
+        let (mut data, damaged) = project::load_salvaging(&dir, Slot::Main)
+            .map_err(|e| OpenError::Failed(format!("Could not open the project: {e}")))?;
+        let scene_dir = match scene {
+            Some(s) => s.to_path_buf(),
+            None => project::resolve_scene_path(&dir, &data.scene),
+        };
+        let opened = Scene::open(&scene_dir).map_err(|e| {
+            let message = format!("The project's scene could not be opened: {e}");
+            match scene {
+                Some(_) => OpenError::Failed(message),
+                None => OpenError::SceneMoved {
+                    project: dir.clone(),
+                    message,
+                },
+            }
+        })?;
+        if scene.is_some() {
+            data.scene = project::relative_scene_path(&dir, &opened.root);
+        }
+        check_uv(&data).map_err(OpenError::Failed)?;
+        return Ok((dir, data, opened, damaged));
     }
-    let scene = Scene::open(path).map_err(|e| format!("Could not open the scene: {e}"))?;
+    if scene.is_some() {
+        return Err(OpenError::Failed(format!(
+            "{} is no project folder: a new scene can only be given to a project",
+            path.display()
+        )));
+    }
+    let scene = Scene::open(path)
+        .map_err(|e| OpenError::Failed(format!("Could not open the scene: {e}")))?;
     let dir = default_project_dir(&scene.root);
     if dir.join("project.json").exists() {
-        return open_project(&dir);
+        return open_project(&dir, None);
     }
     let data = ProjectData {
         scene: project::relative_scene_path(&dir, &scene.root),
@@ -82,22 +118,47 @@ impl StudioApp {
     /// Opens a project folder, or a scene (with its project beside it,
     /// `<scene>.fvvproj`, created on the first save).
     pub fn open_path(&mut self, path: &Path) {
-        let opened = open_project(path).and_then(|(dir, data, scene, damaged)| {
+        self.open_with(path, None);
+    }
+
+    /// Opens the project at `project` on the scene at `scene` (the scene
+    /// moved); the project records the new place when it is saved.
+    pub fn open_with_scene(&mut self, project: &Path, scene: &Path) {
+        self.open_with(project, Some(scene));
+    }
+
+    fn open_with(&mut self, path: &Path, scene: Option<&Path>) {
+        self.relocate = None;
+        let opened = open_project(path, scene).and_then(|(dir, data, sc, damaged)| {
             let params = SequenceParams {
                 cache: Some(layer_cache(&dir)),
                 ..SequenceParams::default()
             };
-            let seq = Sequence::new(scene, params)
-                .map_err(|e| format!("The scene cannot be used: {e}"))?;
+            let seq = Sequence::new(sc, params)
+                .map_err(|e| OpenError::Failed(format!("The scene cannot be used: {e}")))?;
             Ok((dir, data, seq, damaged))
         });
         match opened {
             Ok((dir, data, seq, damaged)) => {
                 self.recovery = project::recovery_available(&dir);
                 self.install(dir, data, Arc::new(seq));
+                if let (Some(s), Some(o)) = (scene, &mut self.open) {
+                    // The new place is a change of the project, to be saved.
+                    o.doc.force_dirty();
+                    self.message = Some(format!(
+                        "The project now uses the scene in {}; save to keep it.",
+                        s.display()
+                    ));
+                }
                 self.mark_damaged(Slot::Main, &damaged);
             }
-            Err(e) => self.message = Some(e),
+            Err(OpenError::Failed(e)) => self.message = Some(e),
+            Err(OpenError::SceneMoved { project, message }) => {
+                self.message = Some(format!(
+                    "{message}. If the scene moved, give its new folder."
+                ));
+                self.relocate = Some((project, String::new()));
+            }
         }
     }
 

@@ -3,7 +3,7 @@
 use egui::{Color32, Key, PointerButton, Pos2, Sense, Stroke as UiStroke};
 use glam::Vec2;
 
-use crate::studio::{Command, StudioApp, Tool};
+use crate::studio::{AppCommand, Command, StudioApp, Tool};
 
 /// Where a stroke started, so it continues in the same view.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -56,6 +56,30 @@ impl StudioApp {
         let resp = ui.interact(rect, egui::Id::unique("uv-canvas"), Sense::click_and_drag());
         self.canvas.rect = rect;
         let Some(o) = &self.open else {
+            if let Some((project, typed)) = &mut self.relocate {
+                let mut go = None;
+                let area = egui::Rect::from_center_size(rect.center(), egui::vec2(460.0, 90.0));
+                ui.scope_builder(egui::UiBuilder::new().max_rect(area), |ui| {
+                    ui.label(format!(
+                        "The scene of {} is not where the project says. Its new folder:",
+                        project.display()
+                    ));
+                    ui.horizontal(|ui| {
+                        ui.add(
+                            egui::TextEdit::singleline(typed)
+                                .hint_text("path to the scene folder")
+                                .desired_width(320.0),
+                        );
+                        if ui.button("Use this scene").clicked() && !typed.trim().is_empty() {
+                            go = Some(std::path::PathBuf::from(typed.trim()));
+                        }
+                    });
+                });
+                if let Some(p) = go {
+                    self.push(AppCommand::Relocate(p));
+                }
+                return;
+            }
             ui.painter().text(
                 rect.center(),
                 egui::Align2::CENTER_CENTER,
