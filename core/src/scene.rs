@@ -207,36 +207,68 @@ pub struct SceneFile {
     pub lights: Lights,
 }
 
+/// Why a path template cannot be expanded.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+pub enum TemplateError {
+    /// A `{` without its `}`.
+    #[error("unclosed `{{` in template `{0}`")]
+    Unclosed(String),
+    /// `{camera}` in a template of a per-frame file.
+    #[error("`{{camera}}` is not allowed in `{0}`")]
+    CameraNotAllowed(String),
+    /// `{frame:0N}` with an N that is no number.
+    #[error("bad padding `{key}` in template `{template}`")]
+    BadPadding {
+        /// The placeholder.
+        key: String,
+        /// The template.
+        template: String,
+    },
+    /// A placeholder other than `frame`, `frame:0N` and `camera`.
+    #[error("unknown placeholder `{{{key}}}` in template `{template}`")]
+    Unknown {
+        /// The placeholder.
+        key: String,
+        /// The template.
+        template: String,
+    },
+}
+
 /// Expands `{frame:0N}`, `{frame}` and `{camera}` in a path template.
 pub fn expand_template(
     template: &str,
     frame: usize,
     camera: Option<&str>,
-) -> Result<String, String> {
+) -> Result<String, TemplateError> {
     let mut out = String::with_capacity(template.len() + 8);
     let mut rest = template;
     while let Some(start) = rest.find('{') {
         out.push_str(&rest[..start]);
         let Some(len) = rest[start..].find('}') else {
-            return Err(format!("unclosed `{{` in template `{template}`"));
+            return Err(TemplateError::Unclosed(template.into()));
         };
         let key = &rest[start + 1..start + len];
         match key {
             "camera" => match camera {
                 Some(c) => out.push_str(c),
-                None => return Err(format!("`{{camera}}` is not allowed in `{template}`")),
+                None => return Err(TemplateError::CameraNotAllowed(template.into())),
             },
             "frame" => out.push_str(&frame.to_string()),
             k if k.starts_with("frame:0") => {
-                let width: usize = k["frame:0".len()..]
-                    .parse()
-                    .map_err(|_| format!("bad padding `{k}` in template `{template}`"))?;
+                let width: usize =
+                    k["frame:0".len()..]
+                        .parse()
+                        .map_err(|_| TemplateError::BadPadding {
+                            key: k.into(),
+                            template: template.into(),
+                        })?;
                 out.push_str(&format!("{frame:0width$}"));
             }
             k => {
-                return Err(format!(
-                    "unknown placeholder `{{{k}}}` in template `{template}`"
-                ));
+                return Err(TemplateError::Unknown {
+                    key: k.into(),
+                    template: template.into(),
+                });
             }
         }
         rest = &rest[start + len + 1..];
@@ -421,11 +453,10 @@ impl Scene {
         camera: Option<&str>,
     ) -> Result<PathBuf, SceneError> {
         self.check_frame(frame)?;
-        let rel =
-            expand_template(template, frame, camera).map_err(|message| SceneError::Invalid {
-                path: self.root.join("scene.json"),
-                message,
-            })?;
+        let rel = expand_template(template, frame, camera).map_err(|e| SceneError::Invalid {
+            path: self.root.join("scene.json"),
+            message: e.to_string(),
+        })?;
         Ok(self.root.join(rel))
     }
 

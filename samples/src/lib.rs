@@ -104,6 +104,9 @@ pub enum SampleError {
     /// The parameters are unusable.
     #[error("invalid sample parameters: {0}")]
     Invalid(String),
+    /// A path template of the scene format cannot be expanded.
+    #[error(transparent)]
+    Template(#[from] fvv_core::scene::TemplateError),
     /// The caller asked to stop.
     #[error("cancelled")]
     Cancelled,
@@ -220,9 +223,7 @@ fn path_of(
     frame: usize,
     camera: Option<&str>,
 ) -> Result<PathBuf, SampleError> {
-    expand_template(template, frame, camera)
-        .map(|rel| dir.join(rel))
-        .map_err(SampleError::Invalid)
+    Ok(dir.join(expand_template(template, frame, camera)?))
 }
 
 fn write_png(path: &Path, rgba: &[u8], size: u32) -> Result<(), SampleError> {
