@@ -332,3 +332,41 @@ fn a_project_whose_scene_moved_is_pointed_at_its_new_place() {
     let app = StudioApp::headless(Some(&proj));
     assert!(app.document().is_some(), "{:?}", app.message());
 }
+
+#[test]
+fn iou_is_not_plotted_when_material_ids_do_not_match_the_truth() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let proj = setup(tmp.path(), true);
+    // Renumber the artist's material to 9, which the sample's truth lacks.
+    let mut data = project::load(&proj, Slot::Main).expect("load");
+    data.materials[0].id = 9;
+    let mut map = LabelMap::clone(&data.labels[&0].0);
+    for v in &mut map.ids {
+        if *v == 1 {
+            *v = 9;
+        }
+    }
+    data.labels.insert(0, (Arc::new(map), true));
+    project::save(&proj, &data, Slot::Main).expect("save");
+    let mut app = StudioApp::headless(Some(&proj));
+    until(&mut app, "layers", StudioApp::layers_done);
+    app.push(AppCommand::Propagate(None));
+    app.process();
+    until(&mut app, "propagation", |a| !a.propagating());
+    let msg = app.message().unwrap_or_default().to_string();
+    assert!(msg.contains("No IoU is plotted"), "{msg}");
+    assert!(msg.contains("this project 9"), "{msg}");
+    assert!(app.document().expect("open").truth_iou.is_empty());
+    // With matching ids the same run is scored.
+    let proj = setup(&tmp.path().join("matching"), true);
+    let mut app = StudioApp::headless(Some(&proj));
+    until(&mut app, "layers", StudioApp::layers_done);
+    app.push(AppCommand::Propagate(None));
+    app.process();
+    until(&mut app, "propagation", |a| !a.propagating());
+    assert_eq!(
+        app.document().expect("open").truth_iou.len(),
+        4,
+        "every frame scored"
+    );
+}

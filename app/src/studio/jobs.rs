@@ -185,8 +185,13 @@ pub struct PropagatedMsg {
     pub frame: usize,
     /// Propagation's confidence in it, 0..=1 (1 on keyframes).
     pub confidence: f32,
-    /// mIoU against the scene's ground truth, when it has one.
+    /// mIoU against the scene's ground truth, when it has one and its
+    /// material ids are the labels' (see `mismatch`).
     pub iou: Option<f32>,
+    /// The ground truth's material ids and the labels', when no id of the
+    /// labels is in the truth: then an IoU would only say the numbering
+    /// differs, and none is given.
+    pub mismatch: Option<(Vec<u8>, Vec<u8>)>,
     /// The frame's top layer with the new labels over it, at most
     /// [`PREVIEW_SIZE`] on a side.
     pub preview: RgbaImage,
@@ -280,10 +285,16 @@ fn run_propagation(
     };
     let on_frame = |f: usize, r: &FrameResult| {
         let guide = tops.guide(f);
+        let (iou, mismatch) = match truth_iou(&input.seq, f, &r.labels) {
+            Some(Truth::Score(v)) => (Some(v), None),
+            Some(Truth::Mismatch(t, l)) => (None, Some((t, l))),
+            None => (None, None),
+        };
         out.send(PropagateMsg::Frame(PropagatedMsg {
             frame: f,
             confidence: r.confidence,
-            iou: truth_iou(&input.seq, f, &r.labels),
+            iou,
+            mismatch,
             preview: preview(guide.as_deref(), &r.labels, &input.palette, input.opacity),
         }));
     };
@@ -300,13 +311,37 @@ fn run_propagation(
     )
 }
 
-/// mIoU of `labels` against the scene's ground truth for frame `f`, when
-/// the scene has one (brought to the labels' size by nearest sampling,
-/// which keeps ids intact).
-fn truth_iou(seq: &Sequence, f: usize, labels: &LabelMap) -> Option<f32> {
+/// How a frame's labels compare with the scene's ground truth.
+enum Truth {
+    /// mIoU over the truth's materials.
+    Score(f32),
+    /// No material id of the labels occurs in the truth: the truth's ids
+    /// and the labels', ascending, 0 left out.
+    Mismatch(Vec<u8>, Vec<u8>),
+}
+
+/// `labels` against the scene's ground truth for frame `f`, when the scene
+/// has one (brought to the labels' size by nearest sampling, which keeps
+/// ids intact).
+fn truth_iou(seq: &Sequence, f: usize, labels: &LabelMap) -> Option<Truth> {
     let truth = seq.scene().load_labels(f).ok()??;
     let truth = truth.resampled_nearest(labels.width, labels.height);
-    label_scores(labels, &truth, 2).ok().map(|s| s.miou as f32)
+    let ids = |m: &LabelMap| {
+        let mut seen = [false; 256];
+        for &v in &m.ids {
+            seen[v as usize] = true;
+        }
+        (1..=255u8)
+            .filter(|&i| seen[i as usize])
+            .collect::<Vec<u8>>()
+    };
+    let (t, l) = (ids(&truth), ids(labels));
+    if !l.is_empty() && !l.iter().any(|i| t.contains(i)) {
+        return Some(Truth::Mismatch(t, l));
+    }
+    label_scores(labels, &truth, 2)
+        .ok()
+        .map(|s| Truth::Score(s.miou as f32))
 }
 
 /// The overlay of `labels` on `guide` (blank when None), shrunk to at

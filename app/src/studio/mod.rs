@@ -67,6 +67,8 @@ struct Open {
     empty_guide: RgbaImage,
     empty_labels: LabelMap,
     propagation: Option<PropagationRun>,
+    /// Why the timeline plots no IoU although the scene has ground truth.
+    truth_note: Option<String>,
     /// The frame the last propagation run finished last, and its preview.
     preview: Option<(usize, egui::TextureHandle)>,
 }

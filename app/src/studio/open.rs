@@ -200,6 +200,7 @@ impl StudioApp {
             empty_guide: RgbaImage::new(uv, uv),
             empty_labels: LabelMap::new(uv, uv),
             propagation: None,
+            truth_note: None,
             preview: None,
         });
         if let Ok(mut p) = self.pending3d.lock() {

@@ -45,8 +45,21 @@ pub(super) struct PropagationRun {
     pub(super) live: BTreeMap<usize, (f32, Option<f32>)>,
     /// The artist pressed Cancel: whatever still comes back is dropped.
     pub(super) cancelled: bool,
+    /// The truth's and the labels' material ids, when they do not match.
+    pub(super) mismatch: Option<(Vec<u8>, Vec<u8>)>,
     /// Results waiting for a stroke in progress to end.
     pub(super) ready: Option<Propagation>,
+}
+
+/// Says that IoU is not shown because the ids do not match, if so.
+pub(super) fn mismatch_note(m: Option<&(Vec<u8>, Vec<u8>)>) -> Option<String> {
+    let (truth, labels) = m?;
+    let list = |v: &[u8]| v.iter().map(u8::to_string).collect::<Vec<_>>().join(", ");
+    Some(format!(
+        "No IoU is plotted: the scene's ground truth numbers its materials {} and this project {}, so they cannot be compared",
+        list(truth),
+        list(labels)
+    ))
 }
 
 /// The message shown when a run's results land.
@@ -88,6 +101,10 @@ fn landing_summary(doc: &Document, run: &PropagationRun, p: &Propagation) -> Str
         .any(|(f, m)| doc.data.labels.get(f).is_none_or(|(l, _)| **l != *m));
     if stale {
         s.push_str(". Keyframes were edited while it ran: propagate again to carry those edits");
+    }
+    if let Some(note) = mismatch_note(run.mismatch.as_ref()) {
+        s.push_str(". ");
+        s.push_str(&note);
     }
     s.push_str(". Undo reverts it.");
     s
@@ -169,6 +186,7 @@ impl StudioApp {
                     cancel_shown_on: None,
                     live: BTreeMap::new(),
                     cancelled: false,
+                    mismatch: None,
                     ready: None,
                 });
             }
@@ -199,6 +217,9 @@ impl StudioApp {
             match msg {
                 PropagateMsg::Frame(m) => {
                     run.live.insert(m.frame, (m.confidence, m.iou));
+                    if run.mismatch.is_none() {
+                        run.mismatch = m.mismatch;
+                    }
                     let size = [m.preview.width() as usize, m.preview.height() as usize];
                     let img = egui::ColorImage::from_rgba_unmultiplied(size, m.preview.as_raw());
                     match (&mut o.preview, &self.ctx) {
@@ -266,6 +287,7 @@ impl StudioApp {
                 return;
             }
             let summary = landing_summary(&o.doc, run, &p);
+            o.truth_note = mismatch_note(run.mismatch.as_ref());
             o.propagation = None;
             self.apply(Command::ApplyPropagation(p).into());
             self.message = Some(summary);

@@ -425,6 +425,13 @@ impl StudioApp {
                 }
             }
         });
+        let note = o.propagation.as_ref().map_or_else(
+            || o.truth_note.clone(),
+            |r| crate::studio::propagation::mismatch_note(r.mismatch.as_ref()),
+        );
+        if let Some(note) = note {
+            ui.weak(note);
+        }
         self.queue.extend(cmds.into_iter().map(AppCommand::from));
         if cancel_shown && let Some(run) = self.open.as_mut().and_then(|o| o.propagation.as_mut()) {
             run.cancel_shown_on = Some(now);

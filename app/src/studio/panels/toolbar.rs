@@ -111,18 +111,30 @@ impl StudioApp {
         });
         ui.horizontal_wrapped(|ui| {
             ui.spacing_mut().slider_width = 110.0;
+            // Each value box keeps one width whatever it shows, so nothing
+            // moves as values change; each label stands before its slider.
+            ui.spacing_mut().interact_size.x = 52.0;
             if let Some(o) = &self.open {
                 let mut s: Settings = o.doc.data.settings.clone();
                 let before = s.clone();
-                ui.add(
-                    egui::Slider::new(&mut s.brush_radius, 0.5..=256.0)
-                        .logarithmic(true)
-                        .text("Radius"),
-                );
-                ui.add(egui::Slider::new(&mut s.brush_hardness, 0.0..=1.0).text("Hardness"));
-                ui.add(egui::Slider::new(&mut s.fill_tolerance, 0.0..=1.0).text("Fill tolerance"));
-                ui.add(egui::Slider::new(&mut s.snap_tolerance, 0.0..=1.0).text("Snap tolerance"));
-                ui.add(egui::Slider::new(&mut s.overlay_opacity, 0.0..=1.0).text("Opacity"));
+                let sliders: [(&str, &mut f32, std::ops::RangeInclusive<f32>, bool); 5] = [
+                    ("Radius", &mut s.brush_radius, 0.5..=256.0, true),
+                    ("Hardness", &mut s.brush_hardness, 0.0..=1.0, false),
+                    ("Fill tolerance", &mut s.fill_tolerance, 0.0..=1.0, false),
+                    ("Snap tolerance", &mut s.snap_tolerance, 0.0..=1.0, false),
+                    ("Opacity", &mut s.overlay_opacity, 0.0..=1.0, false),
+                ];
+                for (name, value, range, log) in sliders {
+                    ui.group(|ui| {
+                        let label = ui.label(name);
+                        ui.add(
+                            egui::Slider::new(value, range)
+                                .logarithmic(log)
+                                .fixed_decimals(if log { 1 } else { 2 }),
+                        )
+                        .labelled_by(label.id);
+                    });
+                }
                 if s != before {
                     self.push(Command::Settings(s));
                 }
