@@ -12,7 +12,7 @@
 //! UV canvas only.
 //!
 //! Rule: the studio depends on `fvv-core` and egui/eframe/wgpu only; it
-//! never imports from the command line ([`crate::cli`]) or the reports.
+//! never imports from the command line or the reports.
 
 mod commands;
 pub mod document;
