@@ -96,6 +96,8 @@ pub fn scatter(spec: &Scatter, width: u32, height: u32) -> Result<RgbImage> {
             .chain(spec.baselines.iter().map(|b| b.y))
             .collect();
         let (x0, x1) = axis_range(&xs, true);
+        // Room on the right for the last point's label.
+        let x1 = x1 + 0.12 * (x1 - x0);
         let (y0, y1) = axis_range(&ys, false);
         let err = |e: &dyn std::fmt::Display| anyhow!("drawing the plot: {e}");
         let mut chart = ChartBuilder::on(&root)
@@ -128,20 +130,19 @@ pub fn scatter(spec: &Scatter, width: u32, height: u32) -> Result<RgbImage> {
                 )))
                 .map_err(|e| err(&e))?;
         }
+        // Each point with its label beside it, a few pixels off; labels of
+        // neighbouring points alternate above and below, so close points
+        // stay legible.
         chart
-            .draw_series(
-                spec.points
-                    .iter()
-                    .map(|p| Circle::new((p.x, p.y), 5, POINT.filled())),
-            )
-            .map_err(|e| err(&e))?;
-        chart
-            .draw_series(spec.points.iter().map(|p| {
-                Text::new(
-                    p.label.clone(),
-                    (p.x, p.y),
-                    (FONT, 14).into_font().color(&RGBColor(150, 20, 20)),
-                )
+            .draw_series(spec.points.iter().enumerate().map(|(i, p)| {
+                let dy = if i % 2 == 0 { -18 } else { 6 };
+                EmptyElement::at((p.x, p.y))
+                    + Circle::new((0, 0), 5, POINT.filled())
+                    + Text::new(
+                        p.label.clone(),
+                        (8, dy),
+                        (FONT, 14).into_font().color(&RGBColor(150, 20, 20)),
+                    )
             }))
             .map_err(|e| err(&e))?;
         root.present().map_err(|e| err(&e))?;
