@@ -370,3 +370,57 @@ fn iou_is_not_plotted_when_material_ids_do_not_match_the_truth() {
         "every frame scored"
     );
 }
+
+#[test]
+fn save_as_moves_the_project_and_open_keeps_unsaved_work() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let proj = setup(tmp.path(), true);
+    let before = std::fs::read(proj.join("project.json")).expect("read");
+    let mut app = StudioApp::headless(Some(&proj));
+    until(&mut app, "layers", StudioApp::layers_done);
+    paint_dab(&mut app, 50.0);
+    let painted = app
+        .document()
+        .and_then(|d| d.current_labels())
+        .cloned()
+        .expect("painted");
+    // Refused into a folder that holds a project already.
+    app.push(AppCommand::SaveAs(proj.clone()));
+    app.process();
+    assert!(!app.saving());
+    assert!(app.message().unwrap_or_default().contains("already holds"));
+    let copy = tmp.path().join("copies/take2.fvvproj");
+    app.push(AppCommand::SaveAs(copy.clone()));
+    app.process();
+    until(&mut app, "save as", |a| !a.saving());
+    let doc = app.document().expect("open");
+    assert_eq!(doc.project_dir, copy);
+    assert!(!doc.is_dirty());
+    let saved = project::load(&copy, Slot::Main).expect("the copy loads");
+    assert_eq!(&*saved.labels[&0].0, &painted);
+    assert!(
+        project::resolve_scene_path(&copy, &saved.scene)
+            .join("scene.json")
+            .exists(),
+        "the copy finds the scene: {}",
+        saved.scene
+    );
+    assert_eq!(
+        std::fs::read(proj.join("project.json")).expect("read"),
+        before,
+        "the old project is untouched"
+    );
+    // Opening another project with unsaved changes keeps them recoverable.
+    paint_dab(&mut app, 60.0);
+    let dirty = app
+        .document()
+        .and_then(|d| d.current_labels())
+        .cloned()
+        .expect("painted");
+    app.push(AppCommand::Open(proj.clone()));
+    app.process();
+    assert_eq!(app.document().expect("open").project_dir, proj);
+    let rec = project::load(&copy, Slot::Recovery).expect("recovery written");
+    assert_eq!(&*rec.labels[&0].0, &dirty);
+    assert!(project::recovery_available(&copy).is_some());
+}

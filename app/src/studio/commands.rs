@@ -30,6 +30,14 @@ pub enum AppCommand {
     ClearLayerCache,
     /// Open the project whose scene moved on the scene at this folder.
     Relocate(std::path::PathBuf),
+    /// Show the folder dialog to open a scene or project.
+    OpenDialog,
+    /// Open a scene or project folder (what the dialog answers).
+    Open(std::path::PathBuf),
+    /// Show the folder dialog to save the project elsewhere.
+    SaveAsDialog,
+    /// Make this folder the project's and save there (the old one stays).
+    SaveAs(std::path::PathBuf),
 }
 
 impl From<Command> for AppCommand {
@@ -68,6 +76,10 @@ impl StudioApp {
                 self.restore_recovery();
             }
             AppCommand::ClearLayerCache => self.clear_layer_cache(),
+            AppCommand::OpenDialog => self.start_dialog(jobs::Pick::Open),
+            AppCommand::SaveAsDialog => self.start_dialog(jobs::Pick::SaveAs),
+            AppCommand::Open(path) => self.open_other(&path),
+            AppCommand::SaveAs(dir) => self.save_as(dir),
             AppCommand::Relocate(scene) => {
                 if let Some((project, _)) = self.relocate.clone() {
                     self.open_with_scene(&project, &scene);
@@ -107,6 +119,64 @@ impl StudioApp {
             }
             Err(e) => self.message = Some(e),
         }
+    }
+
+    fn start_dialog(&mut self, pick: jobs::Pick) {
+        if self.dialog.is_some() {
+            return;
+        }
+        // Beside the open project, else where the studio was started.
+        let start = self
+            .open
+            .as_ref()
+            .and_then(|o| o.doc.project_dir.parent().map(std::path::Path::to_path_buf))
+            .or_else(|| std::env::current_dir().ok());
+        match jobs::pick_folder(pick, start, self.wake.clone()) {
+            Ok(job) => self.dialog = Some((pick, job)),
+            Err(e) => self.message = Some(format!("Could not show the folder dialog: {e}")),
+        }
+    }
+
+    /// Opens another scene or project; unsaved work of the open one is
+    /// written to its recovery file first, so nothing is lost.
+    fn open_other(&mut self, path: &std::path::Path) {
+        if let Some(o) = &self.open
+            && o.doc.is_dirty()
+            && let Err(e) = project::save(&o.doc.project_dir, &o.doc.data, Slot::Recovery)
+        {
+            self.message = Some(format!(
+                "Not opened: the unsaved changes could not be kept in the recovery file ({e})"
+            ));
+            return;
+        }
+        // Jobs of the old project end with it.
+        self.open = None;
+        self.save = None;
+        self.autosave = None;
+        self.open_path(path);
+    }
+
+    /// Makes `dir` the project folder and saves there.
+    fn save_as(&mut self, dir: std::path::PathBuf) {
+        let Some(o) = &mut self.open else {
+            return;
+        };
+        if dir.join("project.json").exists() || dir.join("scene.json").exists() {
+            self.message = Some(format!(
+                "{} already holds a project or a scene: choose a new or empty folder",
+                dir.display()
+            ));
+            return;
+        }
+        if self.save.is_some() {
+            self.message = Some("A save is still being written; try again when it is done.".into());
+            return;
+        }
+        let scene_root = o.seq.scene().root.clone();
+        o.doc.data.scene = project::relative_scene_path(&dir, &scene_root);
+        o.doc.project_dir = dir;
+        o.doc.force_dirty();
+        self.start_save();
     }
 
     fn clear_layer_cache(&mut self) {
@@ -161,6 +231,19 @@ impl StudioApp {
 
     /// Takes what the layer and save jobs reported; starts an autosave when due.
     pub(super) fn poll_jobs(&mut self) {
+        if let Some((pick, job)) = &self.dialog {
+            let (answers, ended) = job.poll();
+            let pick = *pick;
+            if ended {
+                self.dialog = None;
+            }
+            for picked in answers.into_iter().flatten() {
+                self.queue.push(match pick {
+                    jobs::Pick::Open => AppCommand::Open(picked),
+                    jobs::Pick::SaveAs => AppCommand::SaveAs(picked),
+                });
+            }
+        }
         let Some(o) = &mut self.open else {
             return;
         };

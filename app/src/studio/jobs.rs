@@ -423,6 +423,34 @@ pub fn save(
     })
 }
 
+/// What a file dialog was opened for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pick {
+    /// A scene or project folder to open.
+    Open,
+    /// A new project folder to save into.
+    SaveAs,
+}
+
+/// Shows the system's folder dialog on its own thread (it blocks until the
+/// artist answers); the folder picked, or `None` when cancelled.
+pub fn pick_folder(
+    pick: Pick,
+    start: Option<PathBuf>,
+    wake: Wake,
+) -> std::io::Result<Job<Option<PathBuf>>> {
+    Job::start("fvv-dialog", wake, move |_, out| {
+        let mut dialog = rfd::FileDialog::new().set_title(match pick {
+            Pick::Open => "Open a scene or project folder",
+            Pick::SaveAs => "Save the project as (a new folder)",
+        });
+        if let Some(dir) = start {
+            dialog = dialog.set_directory(dir);
+        }
+        out.send(dialog.pick_folder());
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

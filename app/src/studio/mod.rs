@@ -107,6 +107,8 @@ pub struct StudioApp {
     title: String,
     /// A project whose scene was not found, and the new place being typed.
     relocate: Option<(PathBuf, String)>,
+    /// The folder dialog being shown, and what for.
+    dialog: Option<(jobs::Pick, Job<Option<PathBuf>>)>,
     queue: Vec<AppCommand>,
     /// Propagation speed against accuracy.
     preset: Preset,
@@ -183,6 +185,7 @@ impl StudioApp {
             last_autosave: Instant::now(),
             title: String::new(),
             relocate: None,
+            dialog: None,
             queue: Vec::new(),
             preset: Preset::Medium,
         }

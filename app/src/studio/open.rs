@@ -129,6 +129,8 @@ impl StudioApp {
 
     fn open_with(&mut self, path: &Path, scene: Option<&Path>) {
         self.relocate = None;
+        // What was said of the previous path is stale now.
+        self.message = None;
         let opened = open_project(path, scene).and_then(|(dir, data, sc, damaged)| {
             let params = SequenceParams {
                 cache: Some(layer_cache(&dir)),

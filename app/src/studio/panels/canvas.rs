@@ -80,13 +80,17 @@ impl StudioApp {
                 }
                 return;
             }
-            ui.painter().text(
-                rect.center(),
-                egui::Align2::CENTER_CENTER,
-                "Open a scene or project",
-                egui::FontId::proportional(16.0),
-                Color32::GRAY,
-            );
+            let area = egui::Rect::from_center_size(rect.center(), egui::vec2(260.0, 60.0));
+            let mut open = false;
+            ui.scope_builder(egui::UiBuilder::new().max_rect(area), |ui| {
+                ui.vertical_centered(|ui| {
+                    ui.label(egui::RichText::new("Open a scene or project").color(Color32::GRAY));
+                    open = ui.button("Open…").clicked();
+                });
+            });
+            if open {
+                self.push(AppCommand::OpenDialog);
+            }
             return;
         };
         let size = o.doc.data.uv_size;

@@ -11,6 +11,21 @@ impl StudioApp {
         // While a text field has the keyboard, its keys are its own: Ctrl+Z
         // undoes typing there, not a stroke. Only Ctrl+S still saves.
         let typing = ui.ctx().egui_wants_keyboard_input();
+        let (open, save_as) = ui.input_mut(|i| {
+            (
+                i.consume_shortcut(&KeyboardShortcut::new(Modifiers::COMMAND, Key::O)),
+                i.consume_shortcut(&KeyboardShortcut::new(
+                    Modifiers::COMMAND | Modifiers::SHIFT,
+                    Key::S,
+                )),
+            )
+        });
+        if open {
+            self.push(AppCommand::OpenDialog);
+        }
+        if save_as {
+            self.push(AppCommand::SaveAsDialog);
+        }
         let (undo, redo, redo_y, save, grow, shrink, esc, enter) = ui.input_mut(|i| {
             let save = i.consume_shortcut(&KeyboardShortcut::new(Modifiers::COMMAND, Key::S));
             if typing {
@@ -65,6 +80,20 @@ impl StudioApp {
     pub(in crate::studio) fn top_bar(&mut self, ui: &mut egui::Ui) {
         ui.horizontal_wrapped(|ui| {
             let has_doc = self.open.is_some();
+            if ui
+                .button("Open…")
+                .on_hover_text("Open a scene or project folder (Ctrl+O)")
+                .clicked()
+            {
+                self.push(AppCommand::OpenDialog);
+            }
+            if ui
+                .add_enabled(has_doc, egui::Button::new("Save as…"))
+                .on_hover_text("Save the project into a new folder (Ctrl+Shift+S)")
+                .clicked()
+            {
+                self.push(AppCommand::SaveAsDialog);
+            }
             if ui
                 .add_enabled(has_doc, egui::Button::new("Save"))
                 .on_hover_text("Ctrl+S")
