@@ -424,3 +424,37 @@ fn save_as_moves_the_project_and_open_keeps_unsaved_work() {
     assert_eq!(&*rec.labels[&0].0, &dirty);
     assert!(project::recovery_available(&copy).is_some());
 }
+
+#[test]
+fn a_damaged_autosave_restores_its_intact_frames() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let proj = setup(tmp.path(), true);
+    // An autosave holding frames 0 and 3; frame 3's file is then corrupted.
+    let mut rec = project::load(&proj, Slot::Main).expect("load");
+    let map = rec.labels[&0].0.clone();
+    rec.labels.insert(3, (map, true));
+    project::save(&proj, &rec, Slot::Recovery).expect("autosave");
+    let bad = std::fs::read_dir(proj.join("recovery"))
+        .expect("recovery folder")
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.to_string_lossy().contains("frame_0003"))
+        .expect("frame 3's file");
+    std::fs::write(&bad, b"garbage").expect("corrupt");
+    let mut app = StudioApp::headless(Some(&proj));
+    app.push(AppCommand::RestoreRecovery);
+    app.process();
+    let doc = app.document().expect("open");
+    assert!(doc.is_dirty(), "restored work is unsaved");
+    assert!(
+        doc.data.labels.contains_key(&0),
+        "the intact frame is restored"
+    );
+    assert!(!doc.data.labels.contains_key(&3));
+    assert!(doc.damaged.contains_key(&3));
+    assert!(
+        app.message().unwrap_or_default().contains("frame 3"),
+        "{:?}",
+        app.message()
+    );
+}
