@@ -140,6 +140,11 @@ impl StudioApp {
     /// Opens another scene or project; unsaved work of the open one is
     /// written to its recovery file first, so nothing is lost.
     fn open_other(&mut self, path: &std::path::Path) {
+        if self.save.is_some() || self.autosave.is_some() {
+            self.message =
+                Some("A save is still being written; open again when it is done.".into());
+            return;
+        }
         if let Some(o) = &self.open
             && o.doc.is_dirty()
             && let Err(e) = project::save(&o.doc.project_dir, &o.doc.data, Slot::Recovery)
@@ -151,8 +156,6 @@ impl StudioApp {
         }
         // Jobs of the old project end with it.
         self.open = None;
-        self.save = None;
-        self.autosave = None;
         self.open_path(path);
     }
 
