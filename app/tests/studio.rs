@@ -56,6 +56,20 @@ fn wait_for_save(h: &mut Harness<'_, StudioApp>) {
     h.run_steps(1);
 }
 
+/// A press at `a`, `steps` pointer moves on the way, and a release at `b`
+/// (`a == b` is a click), each followed by a frame.
+fn drag(h: &mut Harness<'_, StudioApp>, a: Pos2, b: Pos2, steps: usize) {
+    h.hover_at(a);
+    h.step();
+    h.drag_at(a);
+    h.step();
+    for k in 1..=steps {
+        h.hover_at(a + (b - a) * (k as f32 / steps as f32));
+        h.step();
+    }
+    h.drop_at(b);
+}
+
 fn labels(h: &Harness<'_, StudioApp>) -> LabelMap {
     h.state()
         .document()
@@ -125,15 +139,7 @@ fn paint_fill_undo_redo_save_reopen() {
     h.get_by_label("Brush").click();
     h.run_steps(1);
     let (a, b) = (screen(&h, 20.0, 64.0), screen(&h, 100.0, 64.0));
-    h.hover_at(a);
-    h.step();
-    h.drag_at(a);
-    h.step();
-    for k in 1..=8 {
-        h.hover_at(a + (b - a) * (k as f32 / 8.0));
-        h.step();
-    }
-    h.drop_at(b);
+    drag(&mut h, a, b, 8);
     h.run_steps(2);
     let painted = labels(&h);
     let r = h
@@ -159,11 +165,7 @@ fn paint_fill_undo_redo_save_reopen() {
     h.run_steps(1);
     let guide_seed = (64u32, 20u32);
     let s = screen(&h, guide_seed.0 as f32 + 0.5, guide_seed.1 as f32 + 0.5);
-    h.hover_at(s);
-    h.step();
-    h.drag_at(s);
-    h.step();
-    h.drop_at(s);
+    drag(&mut h, s, s, 0);
     h.run_steps(2);
     let filled = labels(&h);
     let changed = filled
@@ -236,13 +238,7 @@ fn locked_material_is_not_painted_over() {
         h.get_by_label(tool).click();
         h.run_steps(1);
         let before = labels(&h);
-        h.hover_at(a);
-        h.step();
-        h.drag_at(a);
-        h.step();
-        h.hover_at(b);
-        h.step();
-        h.drop_at(b);
+        drag(&mut h, a, b, 1);
         h.run_steps(2);
         assert_eq!(labels(&h) != before, expect_change, "{tool}");
         if tool == "Brush" {
@@ -265,13 +261,7 @@ fn undo_while_renaming_leaves_strokes_alone() {
     let (a, b) = (screen(&h, 30.0, 40.0), screen(&h, 90.0, 40.0));
     h.get_by_label("Brush").click();
     h.run_steps(1);
-    h.hover_at(a);
-    h.step();
-    h.drag_at(a);
-    h.step();
-    h.hover_at(b);
-    h.step();
-    h.drop_at(b);
+    drag(&mut h, a, b, 1);
     h.run_steps(2);
     let painted = labels(&h);
     assert!(painted.ids.contains(&1), "the stroke painted");
@@ -441,11 +431,7 @@ fn click_timeline(h: &mut Harness<'_, StudioApp>, f: usize) {
         r.left() + r.width() * (f as f32 + 0.5) / FRAMES as f32,
         r.top() + 8.0,
     );
-    h.hover_at(p);
-    h.step();
-    h.drag_at(p);
-    h.step();
-    h.drop_at(p);
+    drag(h, p, p, 0);
     h.run_steps(2);
 }
 
@@ -513,11 +499,7 @@ fn propagate_all_frames_lands_as_one_undo_step() {
     h.state_mut().push(Command::SetFrame(1));
     h.run_steps(2);
     let p = screen(&h, 60.0, 60.0);
-    h.hover_at(p);
-    h.step();
-    h.drag_at(p);
-    h.step();
-    h.drop_at(p);
+    drag(&mut h, p, p, 0);
     h.run_steps(2);
     let painted = data(&h);
     assert!(painted.labels[&1].1, "the painted frame is a keyframe");
