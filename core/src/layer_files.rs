@@ -152,12 +152,6 @@ impl LayerFolder {
             .unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 
-    /// The folder.
-    #[must_use]
-    pub fn dir(&self) -> &Path {
-        &self.dir
-    }
-
     /// Whether frame `frame` is in the folder.
     #[must_use]
     pub fn contains(&self, frame: usize) -> bool {

@@ -404,8 +404,7 @@ impl TopLayers for Sequence {
 }
 
 /// `img` at the grid's size: as it is when it fits, else resampled.
-#[must_use]
-pub fn fit_to(img: RgbaImage, grid: &UvGrid) -> RgbaImage {
+fn fit_to(img: RgbaImage, grid: &UvGrid) -> RgbaImage {
     if img.dimensions() == (grid.width, grid.height) {
         img
     } else {
@@ -416,8 +415,7 @@ pub fn fit_to(img: RgbaImage, grid: &UvGrid) -> RgbaImage {
 /// A top layer resampled to `width` × `height` over the same UV square:
 /// colour bilinear over the taps with data, alpha (the camera map) from
 /// the tap with data nearest the sample; alpha 0 where no tap has data.
-#[must_use]
-pub fn resample_layer(src: &RgbaImage, width: u32, height: u32) -> RgbaImage {
+fn resample_layer(src: &RgbaImage, width: u32, height: u32) -> RgbaImage {
     if src.width() == 0 || src.height() == 0 {
         return RgbaImage::new(width, height);
     }

@@ -9,8 +9,7 @@ use std::collections::BTreeMap;
 
 use serde::Serialize;
 
-use super::PropagateError;
-use crate::flow::{Flow, FlowParams, flow_with_confidence, gray_from_rgba};
+use crate::flow::{Flow, FlowError, FlowParams, flow_with_confidence, gray_from_rgba};
 use crate::labels::LabelMap;
 use crate::metrics::{LabelScores, MetricError, label_scores};
 use crate::progress::Progress;
@@ -142,7 +141,7 @@ pub enum ScoreError {
     },
     /// The flow of the hard-warp baseline.
     #[error(transparent)]
-    Propagate(#[from] PropagateError),
+    Flow(#[from] FlowError),
     /// The label scores.
     #[error(transparent)]
     Metric(#[from] MetricError),
@@ -207,8 +206,7 @@ pub fn score_propagation(
         if let Some(p) = &prev_top {
             let (cg, cv) = gray_from_rgba(&cur);
             let (pg, pv) = gray_from_rgba(p);
-            let flow =
-                flow_with_confidence(&cg, &cv, &pg, &pv, req.flow).map_err(PropagateError::from)?;
+            let flow = flow_with_confidence(&cg, &cv, &pg, &pv, req.flow)?;
             hard = hard_warp(&hard, &flow);
             for (id, &c) in hard.ids.iter_mut().zip(&req.grid.covered) {
                 if !c {
