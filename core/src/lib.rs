@@ -10,6 +10,7 @@
 
 pub mod camera;
 pub mod color;
+pub mod detail;
 pub mod eval;
 pub mod flow;
 pub mod graphcut;
@@ -24,6 +25,7 @@ pub mod progress;
 pub mod project;
 pub mod propagate;
 pub mod raster;
+pub mod relight;
 pub mod render;
 pub mod rng;
 pub mod scene;

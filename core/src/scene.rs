@@ -156,11 +156,28 @@ pub struct MaterialDesc {
     pub name: String,
 }
 
-/// A directional light.
+/// A directional light. Version 1 defines the direction only; `strength`
+/// and `ambient` are the optional extra fields the format allows, read when
+/// a scene gives them (the built-in sample does) and estimated otherwise.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LightDesc {
     /// Unit vector from the scene towards the light.
     pub direction_to_light: [f64; 3],
+    /// Diffuse strength `i_d` of Eq. 2: the radiance of a white surface
+    /// facing the light, without the ambient term.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub strength: Option<f64>,
+    /// Ambient strength `i_a` of Eq. 2 that goes with this light.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ambient: Option<f64>,
+}
+
+impl LightDesc {
+    /// The unit direction towards the light (zero if the file's is zero).
+    #[must_use]
+    pub fn direction(&self) -> Vec3 {
+        Vec3::from_array(self.direction_to_light.map(|v| v as f32)).normalize_or_zero()
+    }
 }
 
 /// The lights a capture was taken under.
@@ -536,14 +553,16 @@ impl Scene {
         self.cameras.iter().position(|c| c.name == name)
     }
 
-    /// The capture light, if given.
+    /// The capture light's direction, if given.
     #[must_use]
     pub fn capture_light(&self) -> Option<Vec3> {
-        self.file
-            .lights
-            .capture
-            .as_ref()
-            .map(|l| Vec3::from_array(l.direction_to_light.map(|v| v as f32)))
+        self.file.lights.capture.as_ref().map(LightDesc::direction)
+    }
+
+    /// The novel light's direction, if given.
+    #[must_use]
+    pub fn novel_light(&self) -> Option<Vec3> {
+        self.file.lights.novel.as_ref().map(LightDesc::direction)
     }
 }
 

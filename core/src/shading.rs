@@ -84,7 +84,48 @@ pub struct ShadowMap {
     params: ShadowParams,
 }
 
+/// The placement of a [`ShadowMap`] and its lookup parameters: what a GPU
+/// needs, beside [`ShadowMap::heights`], to repeat [`ShadowMap::lit`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ShadowFrame {
+    /// Unit direction towards the light.
+    pub dir: Vec3,
+    /// Map x axis in world space.
+    pub right: Vec3,
+    /// Map y axis in world space.
+    pub up: Vec3,
+    /// World (right, up) coordinates of the map's corner.
+    pub origin: Vec2,
+    /// Texels per world unit.
+    pub scale: f32,
+    /// Width and height in texels.
+    pub res: u32,
+    /// Lookup parameters.
+    pub params: ShadowParams,
+}
+
 impl ShadowMap {
+    /// Where the map lies and how it is looked up.
+    #[must_use]
+    pub fn frame(&self) -> ShadowFrame {
+        ShadowFrame {
+            dir: self.dir,
+            right: self.right,
+            up: self.up,
+            origin: self.origin,
+            scale: self.scale,
+            res: self.res,
+            params: self.params,
+        }
+    }
+
+    /// Height along the light direction of the surface nearest the light,
+    /// per texel, row-major; `f32::NEG_INFINITY` where nothing is.
+    #[must_use]
+    pub fn heights(&self) -> &[f32] {
+        &self.height
+    }
+
     /// Builds the map of `positions`/`tris` lit from `dir_to_light`.
     #[must_use]
     pub fn new(

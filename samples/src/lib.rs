@@ -30,12 +30,12 @@ use fvv_core::mesh::{vertex_normals, write_obj};
 use fvv_core::scene::{
     CameraDesc, FORMAT, LightDesc, Lights, MaterialDesc, SceneFile, VERSION, expand_template,
 };
-use fvv_core::shading::{ShadowMap, ShadowParams};
+use fvv_core::shading::{PhongParams, ShadowMap, ShadowParams};
 
 pub use figure::Figure;
 pub use materials::{MATERIALS, material_at};
 
-use render::{Light, encode_png, label_map, render_view};
+use render::{Light, encode_png, label_map, material_maps, render_view};
 
 /// Path template of the per-frame meshes, relative to `scene.json`.
 pub const MESH_TEMPLATE: &str = "meshes/frame_{frame:04}.obj";
@@ -119,6 +119,30 @@ fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> SampleError + '_ {
     }
 }
 
+/// The sample's exact surface in UV space (the exact mesh, not the proxy),
+/// for scoring what is estimated from its images.
+#[derive(Debug, Clone)]
+pub struct SurfaceTruth {
+    /// Material label per texel (0 = no surface).
+    pub labels: fvv_core::labels::LabelMap,
+    /// Linear albedo per texel, row-major.
+    pub albedo: Vec<Vec3>,
+    /// Specular strength `i_s` per texel (constant per material).
+    pub specular: Vec<f32>,
+}
+
+/// The exact labels, albedo and specular strength on a `size`² texel grid
+/// of the figure's UV atlas.
+#[must_use]
+pub fn surface_truth(size: u32) -> SurfaceTruth {
+    let (labels, albedo, specular) = material_maps(&Figure::new(), size);
+    SurfaceTruth {
+        labels,
+        albedo,
+        specular,
+    }
+}
+
 /// Unit direction towards the light the capture images are lit by.
 #[must_use]
 pub fn capture_light() -> Vec3 {
@@ -156,8 +180,11 @@ pub fn cameras(image_size: u32) -> Result<(Vec<Camera>, Vec<Camera>), SampleErro
 }
 
 fn light_desc(d: Vec3) -> Option<LightDesc> {
+    let p = PhongParams::default();
     Some(LightDesc {
         direction_to_light: d.to_array().map(f64::from),
+        strength: Some(f64::from(p.diffuse)),
+        ambient: Some(f64::from(p.ambient)),
     })
 }
 

@@ -98,6 +98,40 @@ pub(crate) fn label_map(fig: &Figure, uv_st: &[Vec2], size: u32) -> LabelMap {
     map
 }
 
+/// Per texel of a `size`² map of the exact mesh: label, linear albedo and
+/// specular strength, the figure's own material functions at the surface
+/// point the texel's centre lands on. Uncovered texels: 0, black, 0.
+pub(crate) fn material_maps(fig: &Figure, size: u32) -> (LabelMap, Vec<Vec3>, Vec<f32>) {
+    let topo = fig.topology();
+    let parts = fig.triangle_parts();
+    let uv_st = fig.uv_st();
+    let vb = rasterize_uv(&topo.uvs, &topo.tri_uvs, size, size);
+    let per_texel: Vec<(u8, Vec3, f32)> = (0..vb.tri.len())
+        .into_par_iter()
+        .map(|i| {
+            let ti = vb.tri[i];
+            if ti == NO_TRI {
+                return (0, Vec3::ZERO, 0.0);
+            }
+            let b = vb.bary3(i);
+            let tu = topo.tri_uvs[ti as usize];
+            let st = uv_st[tu[0] as usize] * b[0]
+                + uv_st[tu[1] as usize] * b[1]
+                + uv_st[tu[2] as usize] * b[2];
+            material_at(parts[ti as usize] as usize, st.x, st.y)
+        })
+        .collect();
+    let mut labels = LabelMap::new(size, size);
+    let mut albedo = Vec::with_capacity(per_texel.len());
+    let mut specular = Vec::with_capacity(per_texel.len());
+    for (i, (l, a, s)) in per_texel.into_iter().enumerate() {
+        labels.ids[i] = l;
+        albedo.push(a);
+        specular.push(s);
+    }
+    (labels, albedo, specular)
+}
+
 /// PNG bytes of an RGBA8 buffer; fast compression, since the sample writes
 /// over a thousand images and most of each is empty background.
 pub(crate) fn encode_png(

@@ -1,0 +1,1 @@
+//! Relighting accuracy against a scene's relit photographs.
