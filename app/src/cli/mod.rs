@@ -12,6 +12,7 @@ mod demo;
 mod eval;
 mod layers;
 mod propagate;
+mod relight_eval;
 mod render;
 mod sample;
 mod studio;
@@ -29,6 +30,7 @@ pub use demo::DemoArgs;
 pub use eval::EvalArgs;
 pub use layers::{LayerCount, LayersArgs};
 pub use propagate::PropagateArgs;
+pub use relight_eval::RelightEvalArgs;
 pub use render::RenderArgs;
 pub use sample::SampleArgs;
 pub use studio::StudioArgs;
@@ -62,6 +64,8 @@ pub enum Command {
     Studio(StudioArgs),
     /// Carry keyframe material labels through every frame (probabilistic motion diffusion).
     Propagate(PropagateArgs),
+    /// Relight under the scene's novel light and score against its relit photographs.
+    RelightEval(RelightEvalArgs),
 }
 
 /// Runs a parsed command line.
@@ -75,6 +79,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Demo(a) => demo::run(&a),
         Command::Studio(a) => studio::run(&a),
         Command::Propagate(a) => propagate::run(&a),
+        Command::RelightEval(a) => relight_eval::run(&a),
     }
 }
 

@@ -21,6 +21,15 @@
 mod estimate;
 mod eval;
 
+pub use estimate::{
+    CaptureLight, EstimateError, EstimateParams, FrameInput, MaterialEstimate, MaterialStats,
+    albedo_map, capture_shading, estimate_materials, frame_detail,
+};
+pub use eval::{
+    CameraScores, FrameScores, LabelSource, RelightEvalError, RelightEvalParams, RelightEvalReport,
+    RelightScores, labels_on_atlas, relight_eval, texture_view,
+};
+
 use glam::Vec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};

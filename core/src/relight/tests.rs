@@ -91,7 +91,7 @@ fn degenerate_inputs_give_defined_values() {
             Vec3::NAN,
             Vec3::NAN,
             &l,
-            &[f32::NAN]
+            &[f32::NAN],
         )
         .is_finite()
     );
