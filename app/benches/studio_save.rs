@@ -58,6 +58,7 @@ fn project(scene: &Path, proj: &Path, frames: usize, size: u32) -> ProjectData {
         })
         .collect();
     ProjectData {
+        relight: Default::default(),
         scene: project::relative_scene_path(proj, scene),
         uv_size: size,
         materials,

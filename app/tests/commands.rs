@@ -36,6 +36,7 @@ fn setup(dir: &Path, painted: bool) -> PathBuf {
         labels.insert(0, (Arc::new(m), true));
     }
     let data = ProjectData {
+        relight: Default::default(),
         scene: project::relative_scene_path(&proj, &scene),
         uv_size: UV,
         materials: vec![MaterialEntry {

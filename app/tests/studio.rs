@@ -105,6 +105,7 @@ fn setup_scene(dir: &Path, frames: usize, truth_uv: u32) -> (std::path::PathBuf,
     fvv_samples::write_sample(&scene, &params, &|_, _| {}).expect("sample");
     let proj = dir.join("scene.fvvproj");
     let data = ProjectData {
+        relight: Default::default(),
         scene: project::relative_scene_path(&proj, &scene),
         uv_size: UV,
         materials: Vec::new(),

@@ -40,6 +40,7 @@ fn version(v: u32) -> ProjectData {
         })
         .collect::<BTreeMap<_, _>>();
     ProjectData {
+        relight: Default::default(),
         scene: "../scene".into(),
         uv_size: SIZE,
         materials: (1..=2)

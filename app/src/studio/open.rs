@@ -84,6 +84,7 @@ fn open_project(path: &Path, scene: Option<&Path>) -> Result<Opened, OpenError> 
         return open_project(&dir, None);
     }
     let data = ProjectData {
+        relight: Default::default(),
         scene: project::relative_scene_path(&dir, &scene.root),
         uv_size: DEFAULT_UV_SIZE,
         materials: Vec::new(),

@@ -3,7 +3,7 @@
 //! A project is a folder:
 //!
 //! ```text
-//! <project>/project.json                 the project (format "fvv-project", version 1)
+//! <project>/project.json                 the project (format "fvv-project", version 2)
 //! <project>/labels/frame_NNNN.gG.png     label map of frame NNNN written by save generation G
 //! <project>/recovery.json                autosave (same schema), present only when there are
 //!                                        unsaved changes newer than project.json
@@ -20,7 +20,7 @@
 //! | field | meaning |
 //! |---|---|
 //! | `format` | always `"fvv-project"` |
-//! | `version` | format version, 1; a newer version is refused, never guessed at |
+//! | `version` | format version, 2 (1 is read unchanged: it lacks `relight`); a newer version is refused, never guessed at |
 //! | `scene` | the scene folder, relative to the project folder, `/` separators (absolute when no relative path exists, e.g. another drive) |
 //! | `uv_size` | side of every (square) label map, in texels |
 //! | `generation` | counts saves; names this save's label files |
@@ -28,6 +28,7 @@
 //! | `frames` | `[{ "frame", "keyframe", "labels": path relative to the project folder, "confidence" }]` sorted by frame; `confidence` (0..=1, how sure label propagation was of the frame) is optional and absent on frames never propagated |
 //! | `settings` | `{ "overlay_opacity", "brush_radius", "brush_hardness", "fill_tolerance", "snap_tolerance" }`; optional, and a missing field takes its default (0.5, 12, 0.8, 0.08, 0.1) |
 //! | `view` | `{ "frame", "zoom", "pan": [x, y], "orbit_yaw", "orbit_pitch", "orbit_distance" }`; optional, a missing field is 0 |
+//! | `relight` | `{ "sigma", "materials": { "<id>": { "kd": [r, g, b], "is", "rho" } }, "capture", "lighting" }`: detail filter σ in texels (default 8); per material id the albedo k_d (linear RGB), specular strength i_s and detail weight ρ of Eq. 2, absent until estimated; the capture light's strengths `{ "ambient", "diffuse", "lights" }` once estimated; the preview's lights `{ "ambient", "diffuse", "lights": [{ "direction": [x, y, z], "strength" }] }`. Optional (version 2) |
 //! | `saved_at_unix_ms` | when it was written (milliseconds since 1970); later saves always have larger values |
 //!
 //! Every label id in a map is 0 (none) or one of `materials`' ids, and every
@@ -35,7 +36,7 @@
 //!
 //! ```json
 //! {
-//!   "format": "fvv-project", "version": 1, "scene": "../captures/take1",
+//!   "format": "fvv-project", "version": 2, "scene": "../captures/take1",
 //!   "uv_size": 2048, "generation": 7,
 //!   "materials": [{ "id": 1, "name": "skin", "colour": [255, 170, 120], "visible": true, "locked": false }],
 //!   "frames": [{ "frame": 0, "keyframe": true, "labels": "labels/frame_0000.g7.png" }],
@@ -43,6 +44,9 @@
 //!                 "fill_tolerance": 0.08, "snap_tolerance": 0.1 },
 //!   "view": { "frame": 0, "zoom": 1.0, "pan": [0.0, 0.0], "orbit_yaw": 0.0,
 //!             "orbit_pitch": 0.0, "orbit_distance": 3.0 },
+//!   "relight": { "sigma": 8.0, "materials": { "1": { "kd": [0.55, 0.32, 0.21], "is": 0.08, "rho": 1.0 } },
+//!                "lighting": { "ambient": 0.25, "diffuse": 0.75,
+//!                              "lights": [{ "direction": [0.0, 0.707, 0.707], "strength": 1.0 }] } },
 //!   "saved_at_unix_ms": 1767225600000
 //! }
 //! ```
@@ -72,6 +76,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::labels::{LabelError, LabelMap, read_label_png};
+use crate::relight::{Lighting, MaterialParams};
 
 mod paths;
 mod save;
@@ -82,8 +87,9 @@ use save::save_steps;
 
 /// The format name in `project.json`.
 pub const FORMAT: &str = "fvv-project";
-/// The newest format version this build writes and reads.
-pub const VERSION: u32 = 1;
+/// The newest format version this build writes and reads. Version 2 added
+/// [`RelightSettings`]; version-1 files load with its defaults.
+pub const VERSION: u32 = 2;
 
 /// One material of the project.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -166,6 +172,33 @@ impl Default for Settings {
     }
 }
 
+/// Relighting: the detail filter, each material's parameters of Eq. 2 (as
+/// estimated, then as the artist overrode them) and the preview's lights.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct RelightSettings {
+    /// Detail filter cutoff: σ of the low-pass in texels of the label grid.
+    pub sigma: f32,
+    /// k_d, i_s and ρ per material id; a material without an entry has not
+    /// been estimated yet.
+    pub materials: BTreeMap<u8, MaterialParams>,
+    /// The capture light's strengths, as given or estimated.
+    pub capture: Option<Lighting>,
+    /// The lights the preview (and an export) relights with.
+    pub lighting: Lighting,
+}
+
+impl Default for RelightSettings {
+    fn default() -> Self {
+        Self {
+            sigma: crate::detail::DetailParams::default().sigma,
+            materials: BTreeMap::new(),
+            capture: None,
+            lighting: Lighting::default(),
+        }
+    }
+}
+
 /// The JSON file (`project.json` or `recovery.json`), as stored.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ProjectFile {
@@ -189,6 +222,9 @@ pub struct ProjectFile {
     /// Last view.
     #[serde(default)]
     pub view: ViewState,
+    /// Relighting (version 2; absent in version 1).
+    #[serde(default)]
+    pub relight: RelightSettings,
     /// Milliseconds since the Unix epoch when written.
     pub saved_at_unix_ms: u64,
 }
@@ -213,6 +249,8 @@ pub struct ProjectData {
     pub settings: Settings,
     /// Last view.
     pub view: ViewState,
+    /// Relighting.
+    pub relight: RelightSettings,
 }
 
 /// Why a project could not be saved or loaded.
@@ -429,6 +467,7 @@ pub fn load_salvaging(
             confidence,
             settings: file.settings,
             view: file.view,
+            relight: file.relight,
         },
         damaged,
     ))

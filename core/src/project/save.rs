@@ -178,6 +178,7 @@ pub(super) fn save_steps(
         frames: Vec::new(),
         settings: data.settings.clone(),
         view: data.view.clone(),
+        relight: data.relight.clone(),
         saved_at_unix_ms: 0,
     };
     check_header(&json_path, &probe)?;

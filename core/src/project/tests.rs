@@ -36,6 +36,7 @@ fn data(seed: u8) -> ProjectData {
     labels.insert(3, (Arc::new(map(6, seed + 1, &[1, 5])), false));
     labels.insert(12345, (Arc::new(map(6, seed + 2, &[0])), true));
     ProjectData {
+        relight: Default::default(),
         scene: "../scene".into(),
         uv_size: 6,
         materials: vec![
@@ -116,7 +117,10 @@ fn save_and_load_round_trip_and_layout() {
     );
     let text = std::fs::read_to_string(dir.join("project.json")).expect("read");
     let f: ProjectFile = serde_json::from_str(&text).expect("schema");
-    assert_eq!((f.format.as_str(), f.version, f.generation), (FORMAT, 1, 2));
+    assert_eq!(
+        (f.format.as_str(), f.version, f.generation),
+        (FORMAT, VERSION, 2)
+    );
     assert_eq!(f.frames[1].labels, "labels/frame_12345.g1.png");
     assert_eq!(f.frames[1].digest, Some(label_digest(&d2.labels[&12345].0)));
 }
@@ -308,7 +312,7 @@ fn newer_version_other_format_and_garbage_are_refused_clearly() {
             e,
             ProjectError::NewerVersion {
                 version: 7,
-                supported: 1,
+                supported: VERSION,
                 ..
             }
         ),
@@ -316,7 +320,7 @@ fn newer_version_other_format_and_garbage_are_refused_clearly() {
     );
     let msg = e.to_string();
     assert!(
-        msg.contains("version 7") && msg.contains("up to 1"),
+        msg.contains("version 7") && msg.contains(&format!("up to {VERSION}")),
         "{msg}"
     );
     // Saving over it is refused rather than destroying it.
@@ -451,7 +455,37 @@ fn older_files_without_settings_or_view_load_with_defaults() {
         }
     );
     assert_eq!(d.view, ViewState::default());
+    assert_eq!(d.relight, RelightSettings::default());
     assert!(d.labels.is_empty());
+}
+
+#[test]
+fn relight_settings_round_trip_and_version_1_files_still_load() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let dir = tmp.path();
+    let mut d = data(3);
+    d.relight.sigma = 13.5;
+    d.relight.materials.insert(
+        5,
+        MaterialParams {
+            kd: glam::Vec3::new(0.5, 0.25, 0.125),
+            is: 0.07,
+            rho: 0.0,
+        },
+    );
+    d.relight.lighting.lights[0].strength = 1.5;
+    save(dir, &d, Slot::Main).expect("save");
+    let text = std::fs::read_to_string(dir.join("project.json")).expect("json");
+    assert!(text.contains("\"version\": 2"), "{text}");
+    assert_eq!(load(dir, Slot::Main).expect("load"), d);
+    // The same project written by a version-1 build: no `relight` field.
+    let mut v: serde_json::Value = serde_json::from_str(&text).expect("json");
+    v["version"] = 1.into();
+    v.as_object_mut().expect("object").remove("relight");
+    std::fs::write(dir.join("project.json"), v.to_string()).expect("write");
+    let old = load(dir, Slot::Main).expect("version 1 loads");
+    assert_eq!(old.relight, RelightSettings::default());
+    assert_eq!((old.labels, old.materials), (d.labels, d.materials));
 }
 
 #[test]
@@ -585,6 +619,7 @@ fn project() -> impl Strategy<Value = ProjectData> {
                 })
                 .collect();
             ProjectData {
+                relight: Default::default(),
                 scene,
                 uv_size: uv,
                 materials,

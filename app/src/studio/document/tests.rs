@@ -9,6 +9,7 @@ fn doc() -> Document {
     Document::new(
         PathBuf::from("p"),
         ProjectData {
+            relight: Default::default(),
             scene: "s".into(),
             uv_size: 32,
             materials: Vec::new(),

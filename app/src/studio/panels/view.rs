@@ -153,6 +153,7 @@ mod tests {
         fvv_samples::write_sample(&scene, &params, &|_, _| {}).expect("sample");
         let proj = tmp.path().join("p.fvvproj");
         let data = ProjectData {
+            relight: Default::default(),
             scene: project::relative_scene_path(&proj, &scene),
             uv_size: UV,
             materials: vec![MaterialEntry {
