@@ -47,6 +47,10 @@ pub struct RelightEvalArgs {
     /// high-pass of the top layer) instead of dividing it out.
     #[arg(long)]
     pub no_deshade: bool,
+    /// Take each texel's diffuse colour from the top layer alone instead of
+    /// the median over the layers.
+    #[arg(long)]
+    pub top_layer_only: bool,
     /// Ambient share of the capture light (i_a, with i_d = 1 − i_a) instead
     /// of the scene's strengths or the estimate.
     #[arg(long)]
@@ -79,6 +83,7 @@ pub(super) fn run(a: &RelightEvalArgs) -> Result<()> {
     };
     params.estimate.detail.sigma = a.sigma;
     params.estimate.deshade = !a.no_deshade;
+    params.estimate.layer_median = !a.top_layer_only;
     let source = a
         .labels
         .clone()

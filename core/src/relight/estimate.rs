@@ -54,6 +54,11 @@ pub struct EstimateParams {
     pub min_ambient: f32,
     /// ρ every material starts with.
     pub rho: f32,
+    /// Take each texel's diffuse colour as the median over the layers that
+    /// hold it, each with its own specular term removed, instead of the top
+    /// layer alone: highlights sharper than the model's lobe, seen by one
+    /// camera only, are voted out.
+    pub layer_median: bool,
     /// 8-bit value at or above which a colour channel counts as saturated.
     pub saturated: u8,
 }
@@ -66,6 +71,7 @@ impl Default for EstimateParams {
             max_samples: 200_000,
             min_ambient: 0.02,
             rho: 1.0,
+            layer_median: true,
             saturated: 250,
         }
     }
@@ -335,19 +341,58 @@ pub fn albedo_map(
             let Some((rgb, cam)) = texel_rgb(frame.stack, 0, i) else {
                 return Vec3::ZERO;
             };
-            let c = decode(rgb);
             if !params.deshade {
-                return c;
+                return decode(rgb);
             }
             let m = super::material_of(&est.materials, frame.labels[i]);
-            let eye = frame.cameras.get(cam as usize - 1).copied();
-            let g = eye.map_or(0.0, |e| {
-                specular_factor(frame.surface, i, e, light, sh.lit[i])
-            });
+            // Each layer's view with its own specular term taken out.
+            let diffuse = |rgb: [u8; 3], cam: u8| {
+                let g = frame.cameras.get(cam as usize - 1).map_or(0.0, |&e| {
+                    specular_factor(frame.surface, i, e, light, sh.lit[i])
+                });
+                (decode(rgb) - Vec3::splat(m.is * g)).max(Vec3::ZERO)
+            };
+            let c = if params.layer_median {
+                let mut views = [Vec3::ZERO; crate::layers::MAX_LAYERS];
+                let mut n = 0;
+                for layer in 0..frame.stack.layers.len().min(views.len()) {
+                    if let Some((rgb, cam)) = texel_rgb(frame.stack, layer, i) {
+                        views[n] = diffuse(rgb, cam);
+                        n += 1;
+                    }
+                }
+                median_rgb(&mut views[..n])
+            } else {
+                diffuse(rgb, cam)
+            };
             let shade = (ia + id * sh.s[i]).max(1e-3);
-            ((c - Vec3::splat(m.is * g)).max(Vec3::ZERO) / shade).min(Vec3::splat(4.0))
+            (c / shade).min(Vec3::splat(4.0))
         })
         .collect())
+}
+
+/// Per-channel median of a few colours (the mean of the middle two for an
+/// even count).
+fn median_rgb(v: &mut [Vec3]) -> Vec3 {
+    let n = v.len();
+    if n == 0 {
+        return Vec3::ZERO;
+    }
+    let mut out = Vec3::ZERO;
+    for k in 0..3 {
+        let mut ch: [f32; crate::layers::MAX_LAYERS] = [0.0; crate::layers::MAX_LAYERS];
+        for (c, x) in ch.iter_mut().zip(v.iter()) {
+            *c = x[k];
+        }
+        let ch = &mut ch[..n];
+        ch.sort_unstable_by(f32::total_cmp);
+        out[k] = if n % 2 == 1 {
+            ch[n / 2]
+        } else {
+            0.5 * (ch[n / 2 - 1] + ch[n / 2])
+        };
+    }
+    out
 }
 
 /// The detail split of one frame's albedo map (see [`albedo_map`]):

@@ -310,17 +310,54 @@ fn score_albedo(
     }
 }
 
-/// One frame's inputs, owned.
-struct Frame {
-    stack: LayerStack,
-    surface: SurfaceTexels,
-    labels: Vec<u8>,
-    positions: Vec<Vec3>,
-    shadow_capture: ShadowMap,
+/// One frame's relighting inputs, owned: what [`FrameInput`] borrows.
+#[derive(Debug, Clone)]
+pub struct RelightFrame {
+    /// The frame's λ layers.
+    pub stack: LayerStack,
+    /// The surface per texel.
+    pub surface: SurfaceTexels,
+    /// Labels on the atlas grid.
+    pub labels: Vec<u8>,
+    /// Vertex positions.
+    pub positions: Vec<Vec3>,
+    /// Shadow map under the capture light.
+    pub shadow_capture: ShadowMap,
 }
 
-impl Frame {
-    fn input<'a>(&'a self, cameras: &'a [Vec3]) -> FrameInput<'a> {
+impl RelightFrame {
+    /// Loads frame `f` of `seq` at `uv_size` with `layers` layers (through
+    /// the sequence's cache), puts `labels` on the atlas grid and builds
+    /// the capture light's shadow map.
+    pub fn load(
+        seq: &Sequence,
+        labels: &LabelMap,
+        f: usize,
+        uv_size: u32,
+        layers: usize,
+        capture: Vec3,
+        shadow: ShadowParams,
+    ) -> Result<Self, RelightEvalError> {
+        let scene = seq.scene();
+        let atlas = seq.atlas(uv_size)?;
+        let positions = seq.positions(f)?;
+        let stack = seq.layer_stack(f, uv_size, layers)?;
+        let surface = SurfaceTexels::new(&atlas, &scene.topology, &positions)?;
+        let labels = labels_on_atlas(labels, &atlas);
+        let shadow_capture = ShadowMap::new(&positions, &scene.topology.tris, capture, shadow);
+        Ok(Self {
+            stack,
+            surface,
+            labels,
+            positions,
+            shadow_capture,
+        })
+    }
+
+    /// The borrowed view the estimate reads; `cameras` are the capture
+    /// cameras' centres in camera-map order.
+    #[must_use]
+    pub fn input<'a>(&'a self, cameras: &'a [Vec3]) -> FrameInput<'a> {
         FrameInput {
             stack: &self.stack,
             surface: &self.surface,
@@ -362,21 +399,16 @@ fn load_frame(
     f: usize,
     p: &RelightEvalParams,
     capture: Vec3,
-) -> Result<Frame, RelightEvalError> {
-    let scene = seq.scene();
-    let atlas = seq.atlas(p.uv_size)?;
-    let positions = seq.positions(f)?;
-    let stack = seq.layer_stack(f, p.uv_size, p.layers)?;
-    let surface = SurfaceTexels::new(&atlas, &scene.topology, &positions)?;
-    let labels = labels_on_atlas(&load_labels(seq, source, f)?, &atlas);
-    let shadow_capture = ShadowMap::new(&positions, &scene.topology.tris, capture, p.shadow);
-    Ok(Frame {
-        stack,
-        surface,
-        labels,
-        positions,
-        shadow_capture,
-    })
+) -> Result<RelightFrame, RelightEvalError> {
+    RelightFrame::load(
+        seq,
+        &load_labels(seq, source, f)?,
+        f,
+        p.uv_size,
+        p.layers,
+        capture,
+        p.shadow,
+    )
 }
 
 /// Bilinear lookup of shaded texels (empty ones carry no weight) into a
