@@ -1,5 +1,6 @@
 //! Every WGSL file in `shaders/` parses and validates with naga, and the
-//! uniform blocks mirrored in Rust have the size the shader expects.
+//! uniform blocks mirrored in Rust (the studio's and the player's) have the
+//! size the shader expects.
 
 use std::path::PathBuf;
 
@@ -31,26 +32,38 @@ fn all_shaders_validate() {
         .filter_map(|(p, _)| p.file_name().map(|n| n.to_string_lossy().into_owned()))
         .collect();
     assert!(
-        names.contains(&"studio_mesh.wgsl".to_string()) && names.contains(&"blit.wgsl".to_string()),
+        ["studio_mesh.wgsl", "blit.wgsl", "relight.wgsl"]
+            .iter()
+            .all(|n| names.iter().any(|m| m == n)),
         "{names:?}"
     );
 }
 
-#[test]
-fn uniform_structs_match_their_rust_mirrors() {
-    let (_, module) = shaders()
+fn module(name: &str) -> naga::Module {
+    shaders()
         .into_iter()
-        .find(|(p, _)| p.ends_with("studio_mesh.wgsl"))
-        .expect("mesh shader");
+        .find(|(p, _)| p.ends_with(name))
+        .map(|(_, m)| m)
+        .unwrap_or_else(|| panic!("{name}"))
+}
+
+/// Size of the WGSL struct `name` as naga lays it out.
+fn wgsl_size(module: &naga::Module, name: &str) -> usize {
     let mut layouter = naga::proc::Layouter::default();
     layouter.update(module.to_ctx()).expect("layout");
     let (handle, _) = module
         .types
         .iter()
-        .find(|(_, t)| t.name.as_deref() == Some("Uniforms"))
-        .expect("Uniforms struct");
+        .find(|(_, t)| t.name.as_deref() == Some(name))
+        .unwrap_or_else(|| panic!("struct {name}"));
+    layouter[handle].size as usize
+}
+
+#[test]
+fn uniform_structs_match_their_rust_mirrors() {
+    let module = module("studio_mesh.wgsl");
     assert_eq!(
-        layouter[handle].size as usize,
+        wgsl_size(&module, "Uniforms"),
         std::mem::size_of::<fvv_app::studio::view3d::Uniforms>()
     );
     let (vh, _) = module
@@ -66,4 +79,23 @@ fn uniform_structs_match_their_rust_mirrors() {
         3,
         "position, uv, normal as in view3d::Vertex"
     );
+}
+
+#[test]
+fn relight_blocks_match_their_rust_mirrors() {
+    use fvv_player::relight::{
+        FrameBlock, LightBlock, LightingBlock, MaterialBlock, MaterialEntry,
+    };
+    let module = module("relight.wgsl");
+    for (name, size) in [
+        ("FrameBlock", std::mem::size_of::<FrameBlock>()),
+        ("LightBlock", std::mem::size_of::<LightBlock>()),
+        ("LightingBlock", std::mem::size_of::<LightingBlock>()),
+        ("Material", std::mem::size_of::<MaterialEntry>()),
+        ("MaterialBlock", std::mem::size_of::<MaterialBlock>()),
+    ] {
+        assert_eq!(wgsl_size(&module, name), size, "{name}");
+    }
+    // What phones allow: uniform blocks of at most 16 KiB.
+    assert!(std::mem::size_of::<MaterialBlock>() <= 16 << 10);
 }

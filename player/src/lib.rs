@@ -1,5 +1,17 @@
-//! Embedded player for exported free-viewpoint video packages.
+//! Embedded player for exported free-viewpoint video packages: the GPU
+//! passes it draws with, on wgpu, at sizes and limits a phone can hold
+//! (`wgpu::Limits::downlevel_webgl2_defaults()`).
 //!
-//! Rule: the player depends on the package format and the shaders, never on
-//! the editor (`fvv-app`) or on egui. Playback lands with the package
-//! export; until then this crate only fixes its place in the workspace.
+//! - [`relight`]: Eq. 2 in texture space (`shaders/relight.wgsl`), the GPU
+//!   twin of `fvv_core::relight::relight_texels`: a [`RelightPass`] keeps
+//!   the surface, labels, detail map, materials, lights and shadow maps on
+//!   the GPU and draws the relit UV texture a renderer samples.
+//!
+//! Rule: the player depends on `fvv-core` (its data types and CPU
+//! references), the package format and the shaders, never on the editor
+//! (`fvv-app`) or on egui. Playback lands with the package export.
+
+mod half;
+pub mod relight;
+
+pub use relight::{RelightPass, RelightPassError, RelitTarget};
