@@ -12,7 +12,9 @@
 // by zero, component by component, at the places where the CPU reference
 // applies `finite_or_zero` / `finite_f`, and stores the shadow maps'
 // "nothing here" (NEG_INFINITY) as -F32_MAX, which every finite depth
-// passes just as it passes NEG_INFINITY.
+// passes just as it passes NEG_INFINITY. Products of finite inputs that
+// overflow f32 (a ρ or k_D near 1e38) are left undefined here, where the
+// CPU would carry an infinity through to its clamp.
 //
 // Output: linear RGB with alpha 1 on surface texels, (0, 0, 0, 0) on empty
 // ones, written to an Rgba8UnormSrgb target, whose store does the clamp
