@@ -5,9 +5,10 @@
 use glam::Vec3;
 
 use fvv_core::color::encode_u8;
+use fvv_core::detail::DetailParams;
 use fvv_core::relight::{
-    CaptureLight, EstimateParams, RelightFrame, RelightInput, estimate_materials, frame_detail,
-    relight_texels,
+    CaptureLight, EstimateParams, RelightFrame, RelightInput, default_sigma, estimate_materials,
+    frame_detail, relight_texels,
 };
 use fvv_core::sequence::{Sequence, SequenceParams};
 use fvv_core::shading::ShadowParams;
@@ -73,6 +74,16 @@ fn setup() -> Setup {
     }
 }
 
+fn params() -> EstimateParams {
+    EstimateParams {
+        detail: DetailParams {
+            sigma: default_sigma(UV),
+            ..DetailParams::default()
+        },
+        ..EstimateParams::default()
+    }
+}
+
 fn median(mut v: Vec<f32>) -> f32 {
     let mid = v.len() / 2;
     *v.select_nth_unstable_by(mid, f32::total_cmp).1
@@ -82,7 +93,7 @@ fn median(mut v: Vec<f32>) -> f32 {
 fn estimated_materials_match_the_samples_truth() {
     let s = setup();
     let inputs: Vec<_> = s.frames.iter().map(|f| f.input(&s.centres)).collect();
-    let est = estimate_materials(&inputs, s.light, &EstimateParams::default()).expect("estimate");
+    let est = estimate_materials(&inputs, s.light, &params()).expect("estimate");
     let truth = surface_truth(UV);
     assert_eq!(est.stats.len(), 5, "all five materials are seen");
     for m in &est.stats {
@@ -112,7 +123,7 @@ fn estimated_materials_match_the_samples_truth() {
 fn relit_top_layer_under_the_capture_light_is_the_top_layer() {
     let s = setup();
     let inputs: Vec<_> = s.frames.iter().map(|f| f.input(&s.centres)).collect();
-    let params = EstimateParams::default();
+    let params = params();
     let est = estimate_materials(&inputs, s.light, &params).expect("estimate");
     let frame = &s.frames[0];
     let split = frame_detail(&inputs[0], &est, s.light.direction, &params).expect("detail");
@@ -153,7 +164,10 @@ fn relit_top_layer_under_the_capture_light_is_the_top_layer() {
         n / 3,
         s.seq.frames()
     );
+    // What remains is the material model itself: k_d + ρ·k_D gives back
+    // the albedo only where the material's low-pass equals its k_d (the
+    // two-tone shoes do not), plus 8-bit rounding of the layers.
     assert!(n > 100_000);
-    assert!(mean < 2.0, "mean difference {mean}/255");
-    assert!(psnr > 35.0, "PSNR {psnr}");
+    assert!(mean < 4.0, "mean difference {mean}/255");
+    assert!(psnr > 30.0, "PSNR {psnr}");
 }

@@ -37,9 +37,10 @@ pub struct RelightEvalArgs {
     /// Layers per frame (λ; 2 or more lets i_s be estimated).
     #[arg(long, default_value_t = 3)]
     pub layers: usize,
-    /// Detail filter cutoff: σ of the low-pass in texels.
-    #[arg(long, default_value_t = 8.0)]
-    pub sigma: f32,
+    /// Detail filter cutoff: σ of the low-pass in texels (default: a
+    /// sixteenth of the UV size, see `relight::DEFAULT_SIGMA_SHARE`).
+    #[arg(long)]
+    pub sigma: Option<f32>,
     /// Frames the materials are estimated from.
     #[arg(long, default_value_t = 4)]
     pub estimate_frames: usize,
@@ -81,7 +82,9 @@ pub(super) fn run(a: &RelightEvalArgs) -> Result<()> {
         strengths: a.ambient.map(|ia| (ia, 1.0 - ia)),
         ..Default::default()
     };
-    params.estimate.detail.sigma = a.sigma;
+    params.estimate.detail.sigma = a
+        .sigma
+        .unwrap_or(fvv_core::relight::default_sigma(a.uv_size));
     params.estimate.deshade = !a.no_deshade;
     params.estimate.layer_median = !a.top_layer_only;
     let source = a

@@ -28,7 +28,7 @@
 //! | `frames` | `[{ "frame", "keyframe", "labels": path relative to the project folder, "confidence" }]` sorted by frame; `confidence` (0..=1, how sure label propagation was of the frame) is optional and absent on frames never propagated |
 //! | `settings` | `{ "overlay_opacity", "brush_radius", "brush_hardness", "fill_tolerance", "snap_tolerance" }`; optional, and a missing field takes its default (0.5, 12, 0.8, 0.08, 0.1) |
 //! | `view` | `{ "frame", "zoom", "pan": [x, y], "orbit_yaw", "orbit_pitch", "orbit_distance" }`; optional, a missing field is 0 |
-//! | `relight` | `{ "sigma", "materials": { "<id>": { "kd": [r, g, b], "is", "rho" } }, "capture", "lighting" }`: detail filter σ in texels (default 8); per material id the albedo k_d (linear RGB), specular strength i_s and detail weight ρ of Eq. 2, absent until estimated; the capture light's strengths `{ "ambient", "diffuse", "lights" }` once estimated; the preview's lights `{ "ambient", "diffuse", "lights": [{ "direction": [x, y, z], "strength" }] }`. Optional (version 2) |
+//! | `relight` | `{ "sigma", "materials": { "<id>": { "kd": [r, g, b], "is", "rho" } }, "capture", "lighting" }`: detail filter σ in texels (default 64, a sixteenth of 1024); per material id the albedo k_d (linear RGB), specular strength i_s and detail weight ρ of Eq. 2, absent until estimated; the capture light's strengths `{ "ambient", "diffuse", "lights" }` once estimated; the preview's lights `{ "ambient", "diffuse", "lights": [{ "direction": [x, y, z], "strength" }] }`. Optional (version 2) |
 //! | `saved_at_unix_ms` | when it was written (milliseconds since 1970); later saves always have larger values |
 //!
 //! Every label id in a map is 0 (none) or one of `materials`' ids, and every
@@ -44,7 +44,7 @@
 //!                 "fill_tolerance": 0.08, "snap_tolerance": 0.1 },
 //!   "view": { "frame": 0, "zoom": 1.0, "pan": [0.0, 0.0], "orbit_yaw": 0.0,
 //!             "orbit_pitch": 0.0, "orbit_distance": 3.0 },
-//!   "relight": { "sigma": 8.0, "materials": { "1": { "kd": [0.55, 0.32, 0.21], "is": 0.08, "rho": 1.0 } },
+//!   "relight": { "sigma": 64.0, "materials": { "1": { "kd": [0.55, 0.32, 0.21], "is": 0.08, "rho": 1.0 } },
 //!                "lighting": { "ambient": 0.25, "diffuse": 0.75,
 //!                              "lights": [{ "direction": [0.0, 0.707, 0.707], "strength": 1.0 }] } },
 //!   "saved_at_unix_ms": 1767225600000
@@ -191,7 +191,7 @@ pub struct RelightSettings {
 impl Default for RelightSettings {
     fn default() -> Self {
         Self {
-            sigma: crate::detail::DetailParams::default().sigma,
+            sigma: crate::relight::default_sigma(1024),
             materials: BTreeMap::new(),
             capture: None,
             lighting: Lighting::default(),

@@ -40,6 +40,22 @@ use crate::mesh::{Topology, vertex_normals};
 use crate::raster::NO_TRI;
 use crate::shading::ShadowMap;
 
+/// Default detail cutoff σ as a share of the texture size: 1/16, 64
+/// texels at 1024². With the capture shading divided out by the proxy's
+/// normals and shadows, what is left at the scale of a body part is mostly
+/// albedo; the high-pass only has to remove the residue the proxy's
+/// shading model gets wrong, which varies over the larger regions of
+/// light and shadow. (On the built-in sample, whose shading model is
+/// exact, PSNR keeps rising with σ; on a path-traced capture it falls
+/// slowly: see the closing numbers of `fvv relight-eval --sigma`.)
+pub const DEFAULT_SIGMA_SHARE: f32 = 1.0 / 16.0;
+
+/// The default σ in texels for a `size`² map.
+#[must_use]
+pub fn default_sigma(size: u32) -> f32 {
+    (size as f32 * DEFAULT_SIGMA_SHARE).max(1.0)
+}
+
 /// The specular exponent γ of Eq. 2 (the method fixes it to 2).
 pub const EXPONENT: f32 = 2.0;
 /// Most lights a [`Lighting`] may hold (the WGSL has room for this many).
