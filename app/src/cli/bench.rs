@@ -6,7 +6,7 @@ use anyhow::Result;
 use clap::{Args, ValueEnum};
 use serde::Serialize;
 
-use crate::report::{flow, propagation, speed};
+use crate::report::{filters, flow, propagation, speed};
 
 /// What `fvv bench` measures.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -19,6 +19,38 @@ pub enum BenchWhat {
     Propagate,
     /// DIS flow per preset on a sample texture under a known warp: time and endpoint error.
     Flow,
+    /// Detail-map filters (direct, fast, FFT, with and without the seam
+    /// fill) per cutoff σ on the sample's exact albedo: time and error.
+    Filters,
+}
+
+/// A detail filter of `fvv bench filters`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum FilterMethod {
+    /// Direct 3σ convolution per material (the reference).
+    Direct,
+    /// The default recursive filter per material.
+    Fast,
+    /// The paper's whole-image FFT high-pass.
+    Fft,
+    /// `fast` after the seam-aware gutter fill.
+    #[value(name = "fast+seam")]
+    FastSeam,
+    /// `fft` after the seam-aware gutter fill.
+    #[value(name = "fft+seam")]
+    FftSeam,
+}
+
+impl From<FilterMethod> for filters::Method {
+    fn from(m: FilterMethod) -> Self {
+        match m {
+            FilterMethod::Direct => filters::Method::Direct,
+            FilterMethod::Fast => filters::Method::Fast,
+            FilterMethod::Fft => filters::Method::Fft,
+            FilterMethod::FastSeam => filters::Method::FastSeam,
+            FilterMethod::FftSeam => filters::Method::FftSeam,
+        }
+    }
 }
 
 /// `fvv bench`.
@@ -44,13 +76,27 @@ pub struct BenchArgs {
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
-    /// Where `bench propagate` and `bench flow` write their files
-    /// (default out/bench-propagate, out/bench-flow).
+    /// Where `bench propagate`, `bench flow` and `bench filters` write
+    /// their files (default out/bench-propagate, out/bench-flow,
+    /// out/bench-filters).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Timed runs per preset of `bench flow` (the median is reported).
+    /// Timed runs per preset of `bench flow` and per combination of
+    /// `bench filters` (the median is reported).
     #[arg(long, default_value_t = 5)]
     pub runs: usize,
+    /// Atlas sizes of `bench filters`.
+    #[arg(long, value_delimiter = ',', default_values_t = [1024, 2048])]
+    pub sizes: Vec<u32>,
+    /// Cutoffs σ (texels) of `bench filters`.
+    #[arg(long, value_delimiter = ',', default_values_t = [2.0, 4.0, 8.0, 16.0, 32.0])]
+    pub sigmas: Vec<f32>,
+    /// Methods of `bench filters` (default: all).
+    #[arg(long, value_delimiter = ',')]
+    pub methods: Vec<FilterMethod>,
+    /// `bench filters` skips a combination predicted to take longer (s).
+    #[arg(long, default_value_t = 10.0)]
+    pub budget_s: f64,
 }
 
 fn print_json(v: &impl Serialize) -> Result<()> {
@@ -105,6 +151,32 @@ pub(super) fn run(a: &BenchArgs) -> Result<()> {
                 print_json(&r)
             } else {
                 flow::print(&r, &out);
+                Ok(())
+            }
+        }
+        BenchWhat::Filters => {
+            let out = a
+                .out
+                .clone()
+                .unwrap_or_else(|| super::default_out("bench-filters"));
+            let methods = if a.methods.is_empty() {
+                filters::Method::ALL.to_vec()
+            } else {
+                a.methods.iter().map(|&m| m.into()).collect()
+            };
+            let p = filters::FiltersParams {
+                sizes: a.sizes.clone(),
+                sigmas: a.sigmas.clone(),
+                methods,
+                runs: a.runs,
+                budget_s: a.budget_s,
+            };
+            let r = filters::run(&p, &out)?;
+            if a.json {
+                print_json(&r)
+            } else {
+                print!("{}", filters::table(&r));
+                println!("\nwrote {}", out.display());
                 Ok(())
             }
         }
