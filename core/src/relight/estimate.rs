@@ -25,12 +25,10 @@
 //! 3. **Albedo.** `A = (c − i_s·g(V_top)) / (i_a + i_d·s)` per texel: the
 //!    capture shading divided out. Without normals or a capture light
 //!    (`deshade = false`), `A = c`, the method's own detail source.
-//! 4. **k_d** is the per-channel median of A over the material's texels
-//!    (pooled over the frames given), and ρ starts at 1: then `k_d + ρ·k_D`
-//!    gives back A wherever the material's low-pass is flat. The median
-//!    does not depend on the cutoff and takes the majority colour of a
-//!    two-tone material, where the mean (or the median of the low-pass)
-//!    would land between the tones.
+//! 4. **k_d** is the per-channel median of the detail filter's low-pass
+//!    base of A over the material's texels (pooled over the frames given),
+//!    and ρ starts at 1: `k_d + ρ·k_D` then gives back A up to `k_d − base`,
+//!    which this choice keeps smallest for most texels.
 
 use glam::Vec3;
 use rayon::prelude::*;
@@ -550,17 +548,17 @@ pub fn estimate_materials(
         strengths_estimated: estimated,
     };
 
-    // 3–4. k_d: the per-channel median of the albedo.
+    // 3–4. k_d from the low-pass base of the albedo.
     let mut samples: Vec<[Vec<f32>; 3]> = (0..256).map(|_| Default::default()).collect();
     for f in frames {
-        let albedo = albedo_map(f, &est, l, params)?;
+        let split = frame_detail(f, &est, l, params)?;
         for i in (0..f.surface.len()).step_by(step) {
             let id = f.labels[i] as usize;
             if id == 0 || texel_rgb(f.stack, 0, i).is_none() {
                 continue;
             }
             for (k, s) in samples[id].iter_mut().enumerate() {
-                s.push(albedo[i][k]);
+                s.push(split.base[i][k]);
             }
         }
     }

@@ -279,9 +279,17 @@ pub fn shade(
     lit: &[f32],
 ) -> Vec3 {
     let albedo = (finite_or_zero(m.kd) + finite_f(m.rho) * finite_or_zero(detail)).max(Vec3::ZERO);
+    let (diffuse, specular) = light_terms(n, p, eye, lighting, lit);
+    albedo * diffuse + Vec3::splat(finite_f(m.is).max(0.0) * specular)
+}
+
+/// The material-free factors of Eq. 2 at one point: `i_a + Σ_j s_j·i_d·
+/// max(L_j·N, 0)·sh_j`, which multiplies the albedo, and `Σ_j s_j·
+/// max(R_j·V, 0)^γ·sh_j`, which multiplies i_s.
+#[must_use]
+pub fn light_terms(n: Vec3, p: Vec3, eye: Vec3, lighting: &Lighting, lit: &[f32]) -> (f32, f32) {
     let n = finite_or_zero(n).normalize_or_zero();
     let v = finite_or_zero(eye - p).normalize_or_zero();
-    let i_s = finite_f(m.is).max(0.0);
     let mut diffuse = finite_f(lighting.ambient).max(0.0);
     let mut specular = 0.0;
     for (j, l) in lighting.lights.iter().take(MAX_LIGHTS).enumerate() {
@@ -295,9 +303,9 @@ pub fn shade(
         diffuse += s * finite_f(lighting.diffuse).max(0.0) * ndl * sh;
         let r = 2.0 * ndl * n - dir;
         let rdv = r.dot(v).clamp(0.0, 1.0);
-        specular += s * i_s * rdv * rdv * sh;
+        specular += s * rdv * rdv * sh;
     }
-    albedo * diffuse + Vec3::splat(specular)
+    (diffuse, specular)
 }
 
 /// The normal to shade a texel of `kind` with, seen from `eye`: open sheets
@@ -397,6 +405,70 @@ pub fn relight_texels(input: &RelightInput<'_>) -> Result<Vec<Option<Vec3>>, Rel
             ))
         })
         .collect())
+}
+
+/// The material-free factors of Eq. 2 ([`light_terms`]) for every texel
+/// under fixed lights and a fixed viewer. A change of k_d, i_s or ρ then
+/// re-shades with two multiply-adds per texel ([`ShadingTerms::shade`]),
+/// without shadow lookups: what the studio's sliders need.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ShadingTerms {
+    /// Factor of the albedo per texel (`None`: empty texel).
+    pub diffuse: Vec<Option<f32>>,
+    /// Factor of i_s per texel.
+    pub specular: Vec<f32>,
+}
+
+impl ShadingTerms {
+    /// The factors of `input`'s surface, lights, shadows and viewer; its
+    /// labels, detail and materials are only checked for size.
+    pub fn new(input: &RelightInput<'_>) -> Result<Self, RelightError> {
+        check_input(input)?;
+        let s = input.surface;
+        let (diffuse, specular) = (0..s.len())
+            .into_par_iter()
+            .map(|i| {
+                if s.kind[i] == KIND_EMPTY {
+                    return (None, 0.0);
+                }
+                let p = s.position[i];
+                let n = facing_normal(s.kind[i], s.normal[i], p, input.eye);
+                let mut lit = [1.0f32; MAX_LIGHTS];
+                for (l, sm) in lit.iter_mut().zip(input.shadows) {
+                    *l = sm.lit(p, n);
+                }
+                let (d, sp) = light_terms(n, p, input.eye, input.lighting, &lit);
+                (Some(d), sp)
+            })
+            .unzip();
+        Ok(Self { diffuse, specular })
+    }
+
+    /// Eq. 2 per texel with these factors: equal to [`relight_texels`] on
+    /// the same input.
+    pub fn shade(
+        &self,
+        labels: &[u8],
+        detail: &[Vec3],
+        materials: &[MaterialParams],
+    ) -> Result<Vec<Option<Vec3>>, RelightError> {
+        let want = self.diffuse.len();
+        for (what, got) in [("label map", labels.len()), ("detail map", detail.len())] {
+            if got != want {
+                return Err(RelightError::Size { what, got, want });
+            }
+        }
+        Ok((0..want)
+            .into_par_iter()
+            .map(|i| {
+                let d = self.diffuse[i]?;
+                let m = material_of(materials, labels[i]);
+                let albedo = (finite_or_zero(m.kd) + finite_f(m.rho) * finite_or_zero(detail[i]))
+                    .max(Vec3::ZERO);
+                Some(albedo * d + Vec3::splat(finite_f(m.is).max(0.0) * self.specular[i]))
+            })
+            .collect())
+    }
 }
 
 #[cfg(test)]

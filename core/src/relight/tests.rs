@@ -133,3 +133,91 @@ proptest! {
         prop_assert!(c.min_element() >= 0.0);
     }
 }
+
+#[test]
+fn cached_shading_terms_give_the_same_texels() {
+    // A small closed box lit by two lights, one texel kind each way.
+    let mut rng = crate::rng::Rng::new(11);
+    let n = 400;
+    let surface = SurfaceTexels {
+        size: 20,
+        position: (0..n)
+            .map(|_| Vec3::new(rng.gauss(), rng.gauss(), rng.gauss()) * 0.3)
+            .collect(),
+        normal: (0..n)
+            .map(|_| Vec3::new(rng.gauss(), rng.gauss(), rng.gauss()).normalize_or_zero())
+            .collect(),
+        kind: (0..n).map(|i| (i % 3) as u8).collect(),
+    };
+    let tris = [[0u32, 1, 2], [3, 4, 5]];
+    let lighting = Lighting {
+        ambient: 0.2,
+        diffuse: 0.8,
+        lights: vec![
+            Light {
+                direction: Vec3::new(0.3, 0.8, 0.5).normalize(),
+                strength: 1.0,
+            },
+            Light {
+                direction: Vec3::new(-0.6, 0.2, -0.7).normalize(),
+                strength: 0.5,
+            },
+        ],
+    };
+    let shadows: Vec<ShadowMap> = lighting
+        .lights
+        .iter()
+        .map(|l| ShadowMap::new(&surface.position, &tris, l.direction, Default::default()))
+        .collect();
+    let labels: Vec<u8> = (0..n).map(|i| (i % 4) as u8).collect();
+    let detail: Vec<Vec3> = (0..n)
+        .map(|_| Vec3::new(rng.gauss(), rng.gauss(), rng.gauss()) * 0.1)
+        .collect();
+    let materials: Vec<MaterialParams> = (0..4)
+        .map(|k| MaterialParams {
+            kd: Vec3::splat(0.2 * k as f32),
+            is: 0.1 * k as f32,
+            rho: 0.5 * k as f32,
+        })
+        .collect();
+    let input = RelightInput {
+        surface: &surface,
+        labels: &labels,
+        detail: &detail,
+        materials: &materials,
+        lighting: &lighting,
+        shadows: &shadows,
+        eye: Vec3::new(0.0, 1.0, 3.0),
+    };
+    let want = relight_texels(&input).expect("shade");
+    let terms = ShadingTerms::new(&input).expect("terms");
+    let got = terms.shade(&labels, &detail, &materials).expect("shade");
+    assert_eq!(got.iter().filter(|t| t.is_none()).count(), n / 3 + 1);
+    for (a, b) in want.iter().zip(&got) {
+        match (a, b) {
+            (Some(a), Some(b)) => assert!((*a - *b).abs().max_element() < 1e-6, "{a} vs {b}"),
+            (None, None) => {}
+            _ => panic!("coverage differs"),
+        }
+    }
+    // Other materials: still the same as shading from scratch.
+    let other: Vec<MaterialParams> = materials
+        .iter()
+        .map(|m| MaterialParams {
+            kd: m.kd + 0.1,
+            ..*m
+        })
+        .collect();
+    let want = relight_texels(&RelightInput {
+        materials: &other,
+        ..input
+    })
+    .expect("shade");
+    let got = terms.shade(&labels, &detail, &other).expect("shade");
+    assert_eq!(want.len(), got.len());
+    for (a, b) in want.iter().zip(&got) {
+        if let (Some(a), Some(b)) = (a, b) {
+            assert!((*a - *b).abs().max_element() < 1e-6);
+        }
+    }
+}
