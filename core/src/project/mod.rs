@@ -639,7 +639,48 @@ fn check_header(path: &Path, f: &ProjectFile) -> Result<(), ProjectError> {
     if let Some((name, x)) = numbers.iter().find(|(_, x)| !x.is_finite()) {
         return Err(invalid(path, format!("{name} is {x}, not a finite number")));
     }
+    if let Some((name, x)) = relight_numbers(&f.relight)
+        .into_iter()
+        .find(|(_, x)| !x.is_finite())
+    {
+        return Err(invalid(path, format!("{name} is {x}, not a finite number")));
+    }
     Ok(())
+}
+
+/// Every number of the relighting settings, named as in the JSON.
+fn relight_numbers(r: &RelightSettings) -> Vec<(String, f32)> {
+    let mut out = vec![("relight.sigma".to_string(), r.sigma)];
+    for (id, m) in &r.materials {
+        let name = |f: &str| format!("relight.materials.{id}.{f}");
+        out.extend([
+            (name("kd[0]"), m.kd.x),
+            (name("kd[1]"), m.kd.y),
+            (name("kd[2]"), m.kd.z),
+            (name("is"), m.is),
+            (name("rho"), m.rho),
+        ]);
+    }
+    let lightings = [
+        ("capture", r.capture.as_ref()),
+        ("lighting", Some(&r.lighting)),
+    ];
+    for (what, l) in lightings {
+        let Some(l) = l else { continue };
+        out.push((format!("relight.{what}.ambient"), l.ambient));
+        out.push((format!("relight.{what}.diffuse"), l.diffuse));
+        for (j, light) in l.lights.iter().enumerate() {
+            let d = light.direction;
+            for (k, x) in [d.x, d.y, d.z].into_iter().enumerate() {
+                out.push((format!("relight.{what}.lights[{j}].direction[{k}]"), x));
+            }
+            out.push((
+                format!("relight.{what}.lights[{j}].strength"),
+                light.strength,
+            ));
+        }
+    }
+    out
 }
 
 /// A confidence must be a finite number in 0..=1.

@@ -489,6 +489,34 @@ fn relight_settings_round_trip_and_version_1_files_still_load() {
 }
 
 #[test]
+fn a_non_finite_relight_number_is_refused_before_anything_is_written() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let dir = tmp.path();
+    let mut d = data(1);
+    d.relight.materials.insert(
+        2,
+        MaterialParams {
+            is: f32::NAN,
+            ..MaterialParams::default()
+        },
+    );
+    let Err(ProjectError::Invalid { message, .. }) = save(dir, &d, Slot::Main) else {
+        panic!("a NaN i_s was saved");
+    };
+    assert!(message.contains("relight.materials.2.is"), "{message}");
+    assert!(!dir.join("project.json").exists());
+    d.relight.materials.clear();
+    d.relight.lighting.lights[0].direction.y = f32::INFINITY;
+    let Err(ProjectError::Invalid { message, .. }) = save(dir, &d, Slot::Main) else {
+        panic!("an infinite light direction was saved");
+    };
+    assert!(
+        message.contains("relight.lighting.lights[0].direction[1]"),
+        "{message}"
+    );
+}
+
+#[test]
 fn confidence_is_optional_per_frame_and_checked() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let dir = tmp.path();
