@@ -5,7 +5,7 @@ use std::sync::Arc;
 
 use fvv_core::labels::LabelMap;
 use fvv_core::paint::{LabelEdit, Rect};
-use fvv_core::project::MaterialEntry;
+use fvv_core::project::{MaterialEntry, RelightSettings};
 
 use super::{Changes, Command, Document};
 
@@ -27,6 +27,12 @@ pub(super) enum Edit {
         after: Vec<MaterialEntry>,
         /// Texels cleared by a delete, per frame.
         cleared: Vec<(usize, LabelEdit)>,
+    },
+    /// Relighting settings: materials' k_d, i_s and ρ, σ, the preview's
+    /// lights, an estimate. They are small, so a step holds both states.
+    Relight {
+        before: Box<RelightSettings>,
+        after: Box<RelightSettings>,
     },
 }
 
@@ -65,7 +71,7 @@ impl Document {
                 if self.stroke.is_some() {
                     return Ok(ch);
                 }
-                self.merging_recolour = None;
+                self.merging = None;
                 if let Some(mut e) = self.undo.pop() {
                     ch = self.revert(&mut e, true);
                     self.redo.push(e);
@@ -184,6 +190,15 @@ impl Document {
                     self.selected = self.data.materials.first().map(|m| m.id);
                 }
                 ch.all = true;
+            }
+            Edit::Relight { before, after } => {
+                // The views derive what they show from these settings, so
+                // nothing needs redrawing here.
+                self.data.relight = if back {
+                    (**before).clone()
+                } else {
+                    (**after).clone()
+                };
             }
         }
         ch

@@ -6,7 +6,7 @@ use fvv_core::labels::palette_colour;
 use fvv_core::project::MaterialEntry;
 
 use super::history::{Edit, edit_between};
-use super::{Changes, Command, Document};
+use super::{Changes, Command, Document, Merge};
 
 impl Document {
     /// A material command.
@@ -42,7 +42,7 @@ impl Document {
             }
             Command::Recolour(id, colour) => {
                 // A colour picker drag sends many changes: they are one step.
-                if self.merging_recolour == Some(id)
+                if self.merging == Some(Merge::Recolour(id))
                     && let Some(Edit::Materials { after, .. }) = self.undo.last_mut()
                 {
                     for m in self.data.materials.iter_mut().chain(after.iter_mut()) {
@@ -57,7 +57,7 @@ impl Document {
                             m.colour = colour;
                         }
                     });
-                    self.merging_recolour = Some(id);
+                    self.merging = Some(Merge::Recolour(id));
                 }
                 ch.all = true;
             }

@@ -17,13 +17,16 @@ use image::RgbaImage;
 use fvv_core::labels::LabelMap;
 use fvv_core::paint::{LabelEdit, Locks, Rect, Stroke};
 use fvv_core::project::{MaterialEntry, ProjectData, Settings};
+use fvv_core::relight::{Lighting, MaterialParams};
 
 mod frames;
 mod history;
 mod materials;
 mod painting;
+mod relight;
 
 use history::Edit;
+pub use relight::EstimateResult;
 
 /// Painting tools.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -84,6 +87,17 @@ pub enum Command {
     SetKeyframe(usize, bool),
     /// Land the results of a propagation run (one undo step).
     ApplyPropagation(Propagation),
+    /// Set a material's k_d, i_s and ρ (consecutive changes of one
+    /// material merge into one undo step until [`Command::EndGesture`]).
+    SetMaterialParams(u8, MaterialParams),
+    /// Set the detail filter's cutoff σ in texels (consecutive changes merge).
+    SetSigma(f32),
+    /// Set the preview's lights (consecutive changes merge).
+    SetLighting(Lighting),
+    /// A slider or gizmo drag ended: the next change is a new undo step.
+    EndGesture,
+    /// Land an automatic estimate of the materials (one undo step).
+    ApplyEstimate(EstimateResult),
 }
 
 /// What a propagation run produced, ready to land in the document.
@@ -125,6 +139,19 @@ pub struct Changes {
     pub notice: Option<String>,
 }
 
+/// What a run of changes that merge into one undo step edits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Merge {
+    /// A material's overlay colour.
+    Recolour(u8),
+    /// A material's relighting parameters.
+    Material(u8),
+    /// The detail cutoff.
+    Sigma,
+    /// The preview's lights.
+    Lighting,
+}
+
 /// The open document.
 pub struct Document {
     /// The project folder (saved there).
@@ -144,8 +171,8 @@ pub struct Document {
     undo: Vec<Edit>,
     redo: Vec<Edit>,
     stroke: Option<(usize, Stroke, bool)>,
-    /// The material whose recolouring the top undo step still absorbs.
-    merging_recolour: Option<u8>,
+    /// The gesture whose changes the top undo step still absorbs.
+    merging: Option<Merge>,
     /// Edits since the last save.
     revision: u64,
     saved_revision: u64,
@@ -166,7 +193,7 @@ impl Document {
             undo: Vec::new(),
             redo: Vec::new(),
             stroke: None,
-            merging_recolour: None,
+            merging: None,
             revision: 0,
             saved_revision: 0,
             autosaved_revision: 0,
@@ -272,7 +299,7 @@ impl Document {
         self.undo.push(e);
         self.redo.clear();
         self.revision += 1;
-        self.merging_recolour = None;
+        self.merging = None;
     }
 
     /// The current frame's map, created (as a keyframe) if missing:
@@ -332,6 +359,11 @@ impl Document {
             | Command::Settings(_)
             | Command::SetKeyframe(..)
             | Command::ApplyPropagation(_) => self.frame_command(cmd),
+            Command::SetMaterialParams(..)
+            | Command::SetSigma(_)
+            | Command::SetLighting(_)
+            | Command::EndGesture
+            | Command::ApplyEstimate(_) => self.relight_command(cmd),
         }
     }
 

@@ -257,3 +257,96 @@ fn locked_material_refuses_painting() {
     );
     assert!(d.apply(Command::Delete(1), None).is_err());
 }
+
+fn params(is: f32) -> MaterialParams {
+    MaterialParams {
+        kd: glam::Vec3::new(0.4, 0.3, 0.2),
+        is,
+        rho: 1.0,
+    }
+}
+
+#[test]
+fn a_material_slider_drag_is_one_undo_step_and_the_next_drag_another() {
+    let mut d = doc();
+    d.apply(Command::AddMaterial, None).expect("add");
+    for k in 1..=5 {
+        d.apply(Command::SetMaterialParams(1, params(k as f32 * 0.1)), None)
+            .expect("set");
+    }
+    d.apply(Command::EndGesture, None).expect("end");
+    d.apply(Command::SetMaterialParams(1, params(0.9)), None)
+        .expect("set");
+    assert_eq!(d.data.relight.materials[&1].is, 0.9);
+    d.apply(Command::Undo, None).expect("undo");
+    assert_eq!(d.data.relight.materials[&1].is, 0.5, "the second drag");
+    d.apply(Command::Undo, None).expect("undo");
+    assert!(d.data.relight.materials.is_empty(), "the first drag");
+    d.apply(Command::Redo, None).expect("redo");
+    assert_eq!(d.data.relight.materials[&1].is, 0.5);
+    // A change of another kind starts its own step even mid-gesture.
+    d.apply(Command::SetSigma(3.0), None).expect("sigma");
+    d.apply(Command::SetSigma(4.0), None).expect("sigma");
+    d.apply(Command::SetMaterialParams(1, params(0.7)), None)
+        .expect("set");
+    d.apply(Command::Undo, None).expect("undo");
+    assert_eq!(
+        (d.data.relight.sigma, d.data.relight.materials[&1].is),
+        (4.0, 0.5)
+    );
+    d.apply(Command::Undo, None).expect("undo");
+    assert_eq!(d.data.relight.sigma, 8.0, "both σ changes were one step");
+}
+
+#[test]
+fn relight_values_are_checked_and_lights_normalised() {
+    let mut d = doc();
+    d.apply(Command::AddMaterial, None).expect("add");
+    let revision = d.revision();
+    assert!(
+        d.apply(Command::SetMaterialParams(2, params(0.1)), None)
+            .is_err(),
+        "no material 2"
+    );
+    assert!(
+        d.apply(Command::SetMaterialParams(1, params(f32::NAN)), None)
+            .is_err()
+    );
+    assert!(d.apply(Command::SetSigma(f32::INFINITY), None).is_err());
+    let mut l = fvv_core::relight::Lighting::default();
+    l.lights[0].direction = glam::Vec3::ZERO;
+    assert!(d.apply(Command::SetLighting(l.clone()), None).is_err());
+    assert_eq!(d.revision(), revision, "refusals change nothing");
+    assert_eq!(d.data.relight, Default::default());
+    l.lights[0].direction = glam::Vec3::new(3.0, 0.0, 4.0);
+    l.lights[0].strength = -1.0;
+    d.apply(Command::SetLighting(l), None).expect("light");
+    let got = d.data.relight.lighting.lights[0];
+    assert!((got.direction - glam::Vec3::new(0.6, 0.0, 0.8)).length() < 1e-6);
+    assert_eq!(got.strength, 0.0);
+    d.apply(Command::SetSigma(0.01), None).expect("sigma");
+    assert_eq!(d.data.relight.sigma, relight::SIGMA_RANGE.0);
+}
+
+#[test]
+fn an_estimate_lands_as_one_step_for_the_materials_that_exist() {
+    let mut d = doc();
+    d.apply(Command::AddMaterial, None).expect("add");
+    d.apply(Command::SetMaterialParams(1, params(0.3)), None)
+        .expect("set");
+    let capture = fvv_core::relight::Lighting::default();
+    let e = EstimateResult {
+        materials: [(1, params(0.05)), (7, params(0.2))].into_iter().collect(),
+        capture: capture.clone(),
+    };
+    d.apply(Command::ApplyEstimate(e), None).expect("estimate");
+    assert_eq!(d.data.relight.materials[&1].is, 0.05);
+    assert!(
+        !d.data.relight.materials.contains_key(&7),
+        "material 7 does not exist"
+    );
+    assert_eq!(d.data.relight.capture, Some(capture));
+    d.apply(Command::Undo, None).expect("undo");
+    assert_eq!(d.data.relight.materials[&1].is, 0.3);
+    assert_eq!(d.data.relight.capture, None);
+}
