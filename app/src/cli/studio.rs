@@ -20,6 +20,11 @@ pub struct StudioArgs {
     /// project records it when saved.
     #[arg(long, requires = "path")]
     pub scene: Option<PathBuf>,
+    /// Where the relit preview is computed: the WGSL pass on a hardware
+    /// GPU and the CPU reference on a software rasteriser (auto), or
+    /// always one of them.
+    #[arg(long, value_enum, default_value_t = crate::studio::RelightOn::Auto)]
+    pub relight: crate::studio::RelightOn,
 }
 
 pub(super) fn run(a: &StudioArgs) -> Result<()> {
@@ -33,5 +38,5 @@ pub(super) fn run(a: &StudioArgs) -> Result<()> {
             a.sample_dir.clone()
         }
     };
-    crate::studio::run(Some(path), a.scene.clone())
+    crate::studio::run(Some(path), a.scene.clone(), a.relight)
 }

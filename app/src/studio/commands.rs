@@ -38,6 +38,11 @@ pub enum AppCommand {
     SaveAsDialog,
     /// Make this folder the project's and save there (the old one stays).
     SaveAs(std::path::PathBuf),
+    /// Estimate the materials from the shown frame's layers (a job; the
+    /// result lands as one undo step).
+    Estimate,
+    /// Stop the estimate; the document stays as it is.
+    CancelEstimate,
 }
 
 impl From<Command> for AppCommand {
@@ -79,6 +84,8 @@ impl StudioApp {
             AppCommand::OpenDialog => self.start_dialog(jobs::Pick::Open),
             AppCommand::SaveAsDialog => self.start_dialog(jobs::Pick::SaveAs),
             AppCommand::Open(path) => self.open_other(&path),
+            AppCommand::Estimate => self.start_estimate(false),
+            AppCommand::CancelEstimate => self.cancel_estimate(),
             AppCommand::SaveAs(dir) => self.save_as(dir),
             AppCommand::Relocate(scene) => {
                 if let Some((project, _)) = self.relocate.clone() {

@@ -11,8 +11,9 @@
 //! wgpu when eframe provides it; without it the app still runs, with the
 //! UV canvas only.
 //!
-//! Rule: the studio depends on `fvv-core` and egui/eframe/wgpu only; it
-//! never imports from the command line or the reports.
+//! Rule: the studio depends on `fvv-core`, `fvv-player`'s GPU relighting
+//! pass and egui/eframe/wgpu (clap only to name [`RelightOn`]'s values);
+//! it never imports from the command line or the reports.
 
 mod commands;
 pub mod document;
@@ -21,6 +22,7 @@ mod open;
 mod overlay;
 mod panels;
 mod propagation;
+mod relight;
 pub mod view3d;
 
 use std::path::{Path, PathBuf};
@@ -42,6 +44,7 @@ pub use open::default_project_dir;
 pub use panels::canvas::CanvasView;
 use panels::canvas::Surface;
 use propagation::PropagationRun;
+pub use relight::{CpuRelit, EYE_EVERY, GpuRelit, InputIds, RelightStats, RelitSource, ViewMode};
 use view3d::{MeshResources, Orbit, SharedPending};
 
 /// How often unsaved changes are copied to the recovery file.
@@ -71,6 +74,8 @@ struct Open {
     truth_note: Option<String>,
     /// The frame the last propagation run finished last, and its preview.
     preview: Option<(usize, egui::TextureHandle)>,
+    /// View modes of the 3D view and the relighting jobs behind them.
+    relight: relight::Relight,
 }
 
 /// The studio application.
@@ -112,20 +117,51 @@ pub struct StudioApp {
     queue: Vec<AppCommand>,
     /// Propagation speed against accuracy.
     preset: Preset,
+    /// The wgpu device eframe draws with, for the relit preview.
+    gpu: Option<GpuDevice>,
+    /// Where the relit preview is computed.
+    relight_on: RelightOn,
+}
+
+/// Where the relit preview is computed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum RelightOn {
+    /// The WGSL pass on a hardware GPU, the CPU reference on a software
+    /// rasteriser (there the CPU's cached factors are faster).
+    #[default]
+    Auto,
+    /// The CPU reference.
+    Cpu,
+    /// The WGSL pass on the window's device, whatever it is.
+    Gpu,
+}
+
+/// The window's wgpu device and what its adapter is.
+#[derive(Clone)]
+struct GpuDevice {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    name: String,
+    software: bool,
 }
 
 impl StudioApp {
     /// Creates the app and opens `path` (a project folder or a scene) if given.
     pub fn new(cc: &eframe::CreationContext<'_>, path: Option<&Path>) -> Self {
-        let wgpu = if let Some(rs) = &cc.wgpu_render_state {
+        let gpu = cc.wgpu_render_state.as_ref().map(|rs| {
             let res = MeshResources::new(&rs.device, rs.target_format);
             rs.renderer.write().callback_resources.insert(res);
-            true
-        } else {
-            false
-        };
+            let info = rs.adapter.get_info();
+            GpuDevice {
+                device: rs.device.clone(),
+                queue: rs.queue.clone(),
+                name: info.name,
+                software: info.device_type == wgpu::DeviceType::Cpu,
+            }
+        });
         let ctx = cc.egui_ctx.clone();
-        let mut app = Self::blank(Some(ctx), wgpu);
+        let mut app = Self::blank(Some(ctx), gpu.is_some());
+        app.gpu = gpu;
         if let Some(p) = path {
             app.open_path(p);
         }
@@ -188,6 +224,8 @@ impl StudioApp {
             dialog: None,
             queue: Vec::new(),
             preset: Preset::Medium,
+            gpu: None,
+            relight_on: RelightOn::Auto,
         }
     }
 
@@ -256,6 +294,33 @@ impl StudioApp {
         self.poll_jobs();
         self.apply_queue();
         self.poll_propagation(u64::MAX);
+        self.refresh_relight();
+    }
+
+    /// Where the relit preview of projects opened from now on is computed.
+    pub fn set_relight_on(&mut self, on: RelightOn) {
+        self.relight_on = on;
+    }
+
+    /// Where relit textures come from: the WGSL pass of `fvv-player` on
+    /// the window's device, or the CPU reference (see [`RelightOn`]).
+    fn relit_source(&self) -> Box<dyn RelitSource> {
+        match (&self.gpu, self.relight_on) {
+            (Some(g), RelightOn::Gpu)
+            | (
+                Some(
+                    g @ GpuDevice {
+                        software: false, ..
+                    },
+                ),
+                RelightOn::Auto,
+            ) => Box::new(GpuRelit::new(
+                g.device.clone(),
+                g.queue.clone(),
+                g.name.clone(),
+            )),
+            _ => Box::new(CpuRelit::default()),
+        }
     }
 }
 
@@ -276,6 +341,11 @@ impl eframe::App for StudioApp {
         self.apply_queue();
         self.poll_propagation(ctx.cumulative_frame_nr());
         self.refresh_overlay(&ctx);
+        // A view change waiting for its turn to be shaded, or an estimate
+        // that has just finished and is queued to land: come back.
+        if self.refresh_relight() || !self.queue.is_empty() {
+            ctx.request_repaint();
+        }
         self.dialogs(&ctx);
         let title = window_title(
             self.open
@@ -316,7 +386,11 @@ fn window_title(project: Option<(&Path, bool)>) -> String {
 
 /// Runs the studio in a window on `path`; `scene` is a project's scene at
 /// a new place.
-pub fn run(path: Option<PathBuf>, scene: Option<PathBuf>) -> anyhow::Result<()> {
+pub fn run(
+    path: Option<PathBuf>,
+    scene: Option<PathBuf>,
+    relight_on: RelightOn,
+) -> anyhow::Result<()> {
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_inner_size([1400.0, 860.0])
@@ -328,6 +402,7 @@ pub fn run(path: Option<PathBuf>, scene: Option<PathBuf>) -> anyhow::Result<()> 
         options,
         Box::new(move |cc| {
             let mut app = StudioApp::new(cc, None);
+            app.set_relight_on(relight_on);
             match (&path, &scene) {
                 (Some(p), Some(s)) => app.open_with_scene(p, s),
                 (Some(p), None) => app.open_path(p),

@@ -10,7 +10,9 @@ use image::RgbaImage;
 use fvv_core::labels::LabelMap;
 use fvv_core::mesh::uv_charts;
 use fvv_core::paint::Rect;
-use fvv_core::project::{self, DamagedFrame, ProjectData, Settings, Slot, ViewState};
+use fvv_core::project::{
+    self, DamagedFrame, ProjectData, RelightSettings, Settings, Slot, ViewState,
+};
 use fvv_core::scene::Scene;
 use fvv_core::sequence::{Sequence, SequenceParams};
 
@@ -84,7 +86,7 @@ fn open_project(path: &Path, scene: Option<&Path>) -> Result<Opened, OpenError> 
         return open_project(&dir, None);
     }
     let data = ProjectData {
-        relight: Default::default(),
+        relight: RelightSettings::for_uv_size(DEFAULT_UV_SIZE),
         scene: project::relative_scene_path(&dir, &scene.root),
         uv_size: DEFAULT_UV_SIZE,
         materials: Vec::new(),
@@ -205,6 +207,7 @@ impl StudioApp {
             propagation: None,
             truth_note: None,
             preview: None,
+            relight: super::relight::Relight::new(self.relit_source()),
         });
         if let Ok(mut p) = self.pending3d.lock() {
             *p = Pending::default();

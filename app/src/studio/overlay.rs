@@ -23,6 +23,7 @@ impl StudioApp {
         let labels = o.doc.current_labels().unwrap_or(&o.empty_labels);
         let (colours, visible) = o.doc.palette();
         let opacity = o.doc.data.settings.overlay_opacity;
+        let to_view = o.relight.mode == super::relight::ViewMode::Captured;
         let size = o.overlay.width();
         let full = Rect::full(size, size);
         let whole = o.overlay_frame != Some(frame) || o.texture.is_none();
@@ -57,7 +58,8 @@ impl StudioApp {
                             Some(ctx.load_texture("uv-overlay", img, egui::TextureOptions::NEAREST))
                     }
                 }
-                if let Ok(mut p) = self.pending3d.lock() {
+                // In the other view modes the 3D view shows their texture.
+                if to_view && let Ok(mut p) = self.pending3d.lock() {
                     p.overlay = Some(Arc::new(o.overlay.clone()));
                 }
                 o.overlay_frame = Some(frame);
@@ -79,7 +81,7 @@ impl StudioApp {
                         egui::TextureOptions::NEAREST,
                     );
                 }
-                if let Ok(mut p) = self.pending3d.lock() {
+                if to_view && let Ok(mut p) = self.pending3d.lock() {
                     p.patches.push((r, bytes));
                 }
             }

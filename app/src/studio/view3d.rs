@@ -54,20 +54,31 @@ pub struct Orbit {
 }
 
 impl Orbit {
-    /// The camera for a view of `width`×`height` pixels.
+    /// Unit direction from the target towards the camera.
     #[must_use]
-    pub fn camera(&self, width: u32, height: u32) -> Option<Camera> {
-        let dir = Vec3::new(
+    pub fn back(&self) -> Vec3 {
+        Vec3::new(
             self.yaw.sin() * self.pitch.cos(),
             self.pitch.sin(),
             self.yaw.cos() * self.pitch.cos(),
-        );
+        )
+    }
+
+    /// Where the camera is.
+    #[must_use]
+    pub fn eye(&self) -> Vec3 {
+        self.target + self.back() * self.distance
+    }
+
+    /// The camera for a view of `width`×`height` pixels.
+    #[must_use]
+    pub fn camera(&self, width: u32, height: u32) -> Option<Camera> {
         Camera::look_at(
             "orbit",
             width.max(1),
             height.max(1),
             40f32.to_radians(),
-            self.target + dir * self.distance,
+            self.eye(),
             self.target,
         )
         .ok()

@@ -28,7 +28,7 @@
 //! | `frames` | `[{ "frame", "keyframe", "labels": path relative to the project folder, "confidence" }]` sorted by frame; `confidence` (0..=1, how sure label propagation was of the frame) is optional and absent on frames never propagated |
 //! | `settings` | `{ "overlay_opacity", "brush_radius", "brush_hardness", "fill_tolerance", "snap_tolerance" }`; optional, and a missing field takes its default (0.5, 12, 0.8, 0.08, 0.1) |
 //! | `view` | `{ "frame", "zoom", "pan": [x, y], "orbit_yaw", "orbit_pitch", "orbit_distance" }`; optional, a missing field is 0 |
-//! | `relight` | `{ "sigma", "materials": { "<id>": { "kd": [r, g, b], "is", "rho" } }, "capture", "lighting" }`: detail filter σ in texels (default 64, a sixteenth of 1024); per material id the albedo k_d (linear RGB), specular strength i_s and detail weight ρ of Eq. 2, absent until estimated; the capture light's strengths `{ "ambient", "diffuse", "lights" }` once estimated; the preview's lights `{ "ambient", "diffuse", "lights": [{ "direction": [x, y, z], "strength" }] }`. Optional (version 2) |
+//! | `relight` | `{ "sigma", "materials": { "<id>": { "kd": [r, g, b], "is", "rho" } }, "capture", "lighting" }`: detail filter σ in texels (default a sixteenth of `uv_size`); per material id the albedo k_d (linear RGB), specular strength i_s and detail weight ρ of Eq. 2, absent until estimated; the capture light's strengths `{ "ambient", "diffuse", "lights" }` once estimated; the preview's lights `{ "ambient", "diffuse", "lights": [{ "direction": [x, y, z], "strength" }] }`. Optional (version 2) |
 //! | `saved_at_unix_ms` | when it was written (milliseconds since 1970); later saves always have larger values |
 //!
 //! Every label id in a map is 0 (none) or one of `materials`' ids, and every
@@ -88,7 +88,8 @@ use save::save_steps;
 /// The format name in `project.json`.
 pub const FORMAT: &str = "fvv-project";
 /// The newest format version this build writes and reads. Version 2 added
-/// [`RelightSettings`]; version-1 files load with its defaults.
+/// [`RelightSettings`]; version-1 files load with those of their grid
+/// ([`RelightSettings::for_uv_size`]).
 pub const VERSION: u32 = 2;
 
 /// One material of the project.
@@ -188,14 +189,24 @@ pub struct RelightSettings {
     pub lighting: Lighting,
 }
 
-impl Default for RelightSettings {
-    fn default() -> Self {
+impl RelightSettings {
+    /// Nothing estimated yet, the default lights, and the default cutoff
+    /// of a `size`² label grid ([`crate::relight::default_sigma`]).
+    #[must_use]
+    pub fn for_uv_size(size: u32) -> Self {
         Self {
-            sigma: crate::relight::default_sigma(1024),
+            sigma: crate::relight::default_sigma(size),
             materials: BTreeMap::new(),
             capture: None,
             lighting: Lighting::default(),
         }
+    }
+}
+
+impl Default for RelightSettings {
+    /// [`RelightSettings::for_uv_size`] of 1024.
+    fn default() -> Self {
+        Self::for_uv_size(1024)
     }
 }
 
@@ -467,7 +478,12 @@ pub fn load_salvaging(
             confidence,
             settings: file.settings,
             view: file.view,
-            relight: file.relight,
+            // A version-1 file has no relighting: the defaults of its grid.
+            relight: if file.version < 2 {
+                RelightSettings::for_uv_size(file.uv_size)
+            } else {
+                file.relight
+            },
         },
         damaged,
     ))

@@ -484,7 +484,12 @@ fn relight_settings_round_trip_and_version_1_files_still_load() {
     v.as_object_mut().expect("object").remove("relight");
     std::fs::write(dir.join("project.json"), v.to_string()).expect("write");
     let old = load(dir, Slot::Main).expect("version 1 loads");
-    assert_eq!(old.relight, RelightSettings::default());
+    assert_eq!(old.relight, RelightSettings::for_uv_size(d.uv_size));
+    assert_eq!(
+        old.relight.sigma,
+        d.uv_size as f32 / 16.0,
+        "a sixteenth of the grid"
+    );
     assert_eq!((old.labels, old.materials), (d.labels, d.materials));
 }
 

@@ -6,6 +6,7 @@
 pub mod canvas;
 mod dialogs;
 mod materials;
+mod relight;
 mod status;
 mod timeline;
 mod toolbar;
@@ -24,6 +25,9 @@ impl StudioApp {
         egui::Panel::left("materials")
             .exact_size(240.0)
             .show(ui, |ui| self.materials_panel(ui));
+        egui::Panel::right("relight")
+            .exact_size(250.0)
+            .show(ui, |ui| self.relight_panel(ui));
         egui::CentralPanel::default().show(ui, |ui| {
             let full = ui.available_rect_before_wrap();
             let (left, right) = if self.wgpu {

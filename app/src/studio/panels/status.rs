@@ -53,6 +53,21 @@ impl StudioApp {
                         "Frames whose saved labels could not be read; paint one to replace it",
                     );
                 }
+                if let Some(job) = o.relight.estimate_job() {
+                    let p = job.progress();
+                    ui.label("Estimating materials");
+                    ui.add(
+                        egui::ProgressBar::new(p.fraction())
+                            .desired_width(120.0)
+                            .text(format!("{}/{}", p.done(), p.total())),
+                    );
+                    if ui.button("Cancel").clicked() {
+                        cmds.push(AppCommand::CancelEstimate);
+                    }
+                }
+                if let Some(note) = self.relight_note() {
+                    ui.label(note);
+                }
                 if self.save.is_some() {
                     ui.spinner();
                     ui.label("Saving");

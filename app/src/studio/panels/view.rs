@@ -1,16 +1,22 @@
 //! The 3D view: the frame's mesh with the label overlay, orbit and dolly, and painting on the surface.
 
-use egui::{Color32, PointerButton, Sense};
+use egui::{Color32, PointerButton, Pos2, Sense};
 use glam::Vec2;
 
 use crate::studio::panels::canvas::Surface;
 use fvv_core::raster::pick;
 
 use crate::studio::view3d::{self, MeshCallback};
-use crate::studio::{Command, StudioApp, Tool};
+use crate::studio::{Command, StudioApp, Tool, ViewMode};
 
 impl StudioApp {
     pub(in crate::studio) fn view_3d(&mut self, ui: &mut egui::Ui, rect: egui::Rect) {
+        // The mode selector above the view.
+        let strip = egui::Rect::from_min_max(rect.min, Pos2::new(rect.max.x, rect.min.y + 24.0));
+        ui.scope_builder(egui::UiBuilder::new().max_rect(strip), |ui| {
+            ui.horizontal(|ui| self.view_modes(ui));
+        });
+        let rect = egui::Rect::from_min_max(Pos2::new(rect.min.x, strip.max.y), rect.max);
         let resp = ui.interact(rect, egui::Id::unique("view-3d"), Sense::click_and_drag());
         let painter = ui.painter_at(rect);
         if !self.wgpu {
@@ -25,7 +31,16 @@ impl StudioApp {
             return;
         }
         let paint_here = self.paint_in_3d && !matches!(self.tool, Tool::Polygon);
-        if resp.dragged_by(PointerButton::Secondary)
+        let mode = self.view_mode();
+        let split_x = self
+            .open
+            .as_ref()
+            .map_or(0.5, |o| o.relight.split)
+            .mul_add(rect.width(), rect.left());
+        let splitting = mode == ViewMode::Wipe && self.wipe_drag(&resp, rect, split_x);
+        if splitting {
+            // The wipe's line follows the pointer, nothing else does.
+        } else if resp.dragged_by(PointerButton::Secondary)
             || resp.dragged_by(PointerButton::Middle)
             || (!paint_here && resp.dragged_by(PointerButton::Primary))
         {
@@ -45,7 +60,13 @@ impl StudioApp {
         let Some(cam) = self.orbit.camera(size[0], size[1]) else {
             return;
         };
-        if paint_here && let Some(o) = &self.open {
+        if let Some(o) = &mut self.open {
+            o.relight.view_size = size;
+        }
+        if paint_here
+            && !splitting
+            && let Some(o) = &self.open
+        {
             let (pressed, down, released, pos) = ui.input(|i| {
                 (
                     i.pointer.primary_pressed(),
@@ -69,12 +90,50 @@ impl StudioApp {
             });
             self.surface_input(resp.hovered(), pressed, down, released, hit);
         }
+        let mut uniforms = view3d::uniforms_for(&cam, self.orbit.target);
+        if !matches!(mode, ViewMode::Captured | ViewMode::Materials) {
+            // These textures are shaded already (or are data): no head light.
+            uniforms.eye_dir[3] = 0.0;
+        }
         let cb = MeshCallback {
-            uniforms: view3d::uniforms_for(&cam, self.orbit.target),
+            uniforms,
             size,
             pending: self.pending3d.clone(),
         };
         painter.add(egui_wgpu::Callback::new_paint_callback(rect, cb));
+        if mode == ViewMode::Wipe {
+            painter.line_segment(
+                [
+                    Pos2::new(split_x, rect.top()),
+                    Pos2::new(split_x, rect.bottom()),
+                ],
+                egui::Stroke::new(2.0, Color32::from_rgb(255, 210, 90)),
+            );
+        }
+    }
+
+    /// Dragging the wipe's split line, which a press near it starts.
+    /// True while it is being dragged.
+    fn wipe_drag(&mut self, resp: &egui::Response, rect: egui::Rect, split_x: f32) -> bool {
+        let Some(o) = &mut self.open else {
+            return false;
+        };
+        let r = &mut o.relight;
+        if resp.drag_started_by(PointerButton::Primary) {
+            r.dragging_split = resp
+                .interact_pointer_pos()
+                .is_some_and(|p| (p.x - split_x).abs() < 10.0);
+        }
+        if !r.dragging_split {
+            return false;
+        }
+        if let Some(p) = resp.interact_pointer_pos() {
+            r.split = ((p.x - rect.left()) / rect.width().max(1.0)).clamp(0.0, 1.0);
+        }
+        if resp.drag_stopped() || !resp.dragged() {
+            r.dragging_split = false;
+        }
+        true
     }
 
     /// Pointer input on the surface for the active tool. `hit` is the
