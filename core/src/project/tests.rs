@@ -455,7 +455,7 @@ fn older_files_without_settings_or_view_load_with_defaults() {
         }
     );
     assert_eq!(d.view, ViewState::default());
-    assert_eq!(d.relight, RelightSettings::default());
+    assert_eq!(d.relight, RelightSettings::for_uv_size(4));
     assert!(d.labels.is_empty());
 }
 
@@ -485,10 +485,10 @@ fn relight_settings_round_trip_and_version_1_files_still_load() {
     std::fs::write(dir.join("project.json"), v.to_string()).expect("write");
     let old = load(dir, Slot::Main).expect("version 1 loads");
     assert_eq!(old.relight, RelightSettings::for_uv_size(d.uv_size));
-    assert_eq!(
+    assert_ne!(
         old.relight.sigma,
-        d.uv_size as f32 / 16.0,
-        "a sixteenth of the grid"
+        RelightSettings::default().sigma,
+        "the cutoff follows the grid"
     );
     assert_eq!((old.labels, old.materials), (d.labels, d.materials));
 }

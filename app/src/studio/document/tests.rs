@@ -295,7 +295,11 @@ fn a_material_slider_drag_is_one_undo_step_and_the_next_drag_another() {
         (4.0, 0.5)
     );
     d.apply(Command::Undo, None).expect("undo");
-    assert_eq!(d.data.relight.sigma, 8.0, "both σ changes were one step");
+    assert_eq!(
+        d.data.relight.sigma,
+        fvv_core::project::RelightSettings::default().sigma,
+        "both σ changes were one step"
+    );
 }
 
 #[test]
