@@ -108,7 +108,8 @@ impl StudioApp {
         let back = self.orbit.back();
         let mut cmds: Vec<AppCommand> = Vec::new();
         egui::ScrollArea::vertical().show(ui, |ui| {
-            ui.spacing_mut().slider_width = 110.0;
+            // Label, slider and value on one line within the panel.
+            ui.spacing_mut().slider_width = (ui.available_width() - 130.0).max(60.0);
             ui.label("Light (drag on the sphere)");
             let mut lighting = relight.lighting.clone();
             // The gizmo moves the first light; a project without one gets it.
@@ -137,7 +138,7 @@ impl StudioApp {
             }
             let mut strength = light.strength;
             let (changed, ended) =
-                labelled_slider(ui, "Light strength", &mut strength, 0.0..=2.0, false);
+                labelled_slider(ui, "Strength", &mut strength, 0.0..=2.0, false);
             if changed {
                 let light = lighting.lights.first().copied().unwrap_or(light);
                 cmds.push(set(&mut lighting, Light { strength, ..light }));
@@ -148,7 +149,7 @@ impl StudioApp {
             ui.separator();
             let mut sigma = relight.sigma;
             let (changed, ended) =
-                labelled_slider(ui, "Detail cutoff σ", &mut sigma, 1.0..=max_sigma, true);
+                labelled_slider(ui, "Cutoff σ", &mut sigma, 1.0..=max_sigma, true);
             if changed {
                 cmds.push(Command::SetSigma(sigma).into());
             }
