@@ -455,7 +455,7 @@ fn older_files_without_settings_or_view_load_with_defaults() {
         }
     );
     assert_eq!(d.view, ViewState::default());
-    assert_eq!(d.relight, RelightSettings::default());
+    assert_eq!(d.relight, RelightSettings::for_uv_size(4));
     assert!(d.labels.is_empty());
 }
 
@@ -484,8 +484,41 @@ fn relight_settings_round_trip_and_version_1_files_still_load() {
     v.as_object_mut().expect("object").remove("relight");
     std::fs::write(dir.join("project.json"), v.to_string()).expect("write");
     let old = load(dir, Slot::Main).expect("version 1 loads");
-    assert_eq!(old.relight, RelightSettings::default());
+    assert_eq!(old.relight, RelightSettings::for_uv_size(d.uv_size));
+    assert_ne!(
+        old.relight.sigma,
+        RelightSettings::default().sigma,
+        "the cutoff follows the grid"
+    );
     assert_eq!((old.labels, old.materials), (d.labels, d.materials));
+}
+
+#[test]
+fn a_non_finite_relight_number_is_refused_before_anything_is_written() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let dir = tmp.path();
+    let mut d = data(1);
+    d.relight.materials.insert(
+        2,
+        MaterialParams {
+            is: f32::NAN,
+            ..MaterialParams::default()
+        },
+    );
+    let Err(ProjectError::Invalid { message, .. }) = save(dir, &d, Slot::Main) else {
+        panic!("a NaN i_s was saved");
+    };
+    assert!(message.contains("relight.materials.2.is"), "{message}");
+    assert!(!dir.join("project.json").exists());
+    d.relight.materials.clear();
+    d.relight.lighting.lights[0].direction.y = f32::INFINITY;
+    let Err(ProjectError::Invalid { message, .. }) = save(dir, &d, Slot::Main) else {
+        panic!("an infinite light direction was saved");
+    };
+    assert!(
+        message.contains("relight.lighting.lights[0].direction[1]"),
+        "{message}"
+    );
 }
 
 #[test]
