@@ -19,6 +19,7 @@ use rayon::prelude::*;
 use thiserror::Error;
 
 use crate::camera::Camera;
+use crate::detail::SeamFill;
 use crate::layer_files::{self, LayerFileError, LayerFolder, LayersManifest};
 use crate::layers::{LayerError, LayerParams, LayerStack, UvAtlas, build_layers, seam_pairs};
 use crate::raster::{NO_TRI, rasterize_uv};
@@ -140,6 +141,7 @@ pub struct Sequence {
     cameras: Vec<Camera>,
     params: SequenceParams,
     atlases: Mutex<HashMap<u32, Arc<UvAtlas>>>,
+    seam_fills: Mutex<HashMap<u32, Arc<SeamFill>>>,
     /// Cache folders opened so far, by (size, λ).
     folders: Mutex<HashMap<(u32, usize), Arc<LayerFolder>>>,
 }
@@ -165,6 +167,7 @@ impl Sequence {
             cameras,
             params,
             atlases: Mutex::new(HashMap::new()),
+            seam_fills: Mutex::new(HashMap::new()),
             folders: Mutex::new(HashMap::new()),
         })
     }
@@ -223,6 +226,27 @@ impl Sequence {
         )?);
         map.insert(size, a.clone());
         Ok(a)
+    }
+
+    /// The seam-aware gutter fill of the `size`² atlas
+    /// ([`crate::detail::SeamFill`], default width), built once per size.
+    pub fn seam_fill(&self, size: u32) -> Result<Arc<SeamFill>, SequenceError> {
+        if size == 0 {
+            return Err(SequenceError::EmptyGrid {
+                width: size,
+                height: size,
+            });
+        }
+        let mut map = self
+            .seam_fills
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner);
+        if let Some(s) = map.get(&size) {
+            return Ok(s.clone());
+        }
+        let s = Arc::new(SeamFill::new(&self.scene.topology, size, size));
+        map.insert(size, s.clone());
+        Ok(s)
     }
 
     /// The label grid of `width` × `height` texels over the UV square.

@@ -52,6 +52,11 @@ pub struct RelightEvalArgs {
     /// the median over the layers.
     #[arg(long)]
     pub top_layer_only: bool,
+    /// Leave the chart gutters as the layers filled them (nearest chart
+    /// texel) instead of continuing each material across UV seams before
+    /// the detail filter.
+    #[arg(long)]
+    pub no_seam_fill: bool,
     /// Ambient share of the capture light (i_a, with i_d = 1 − i_a) instead
     /// of the scene's strengths or the estimate.
     #[arg(long)]
@@ -87,6 +92,7 @@ pub(super) fn run(a: &RelightEvalArgs) -> Result<()> {
         .unwrap_or(fvv_core::relight::default_sigma(a.uv_size));
     params.estimate.deshade = !a.no_deshade;
     params.estimate.layer_median = !a.top_layer_only;
+    params.estimate.seam_fill = !a.no_seam_fill;
     let source = a
         .labels
         .clone()

@@ -37,7 +37,7 @@ use thiserror::Error;
 
 use super::{EXPONENT, KIND_EMPTY, Light, Lighting, MaterialParams, SurfaceTexels, facing_normal};
 use crate::color;
-use crate::detail::{DetailError, DetailParams, DetailSplit, split_detail};
+use crate::detail::{DetailError, DetailParams, DetailSplit, SeamFill, split_detail};
 use crate::layers::LayerStack;
 use crate::shading::ShadowMap;
 
@@ -62,6 +62,9 @@ pub struct EstimateParams {
     pub layer_median: bool,
     /// 8-bit value at or above which a colour channel counts as saturated.
     pub saturated: u8,
+    /// Apply the frame's seam fill ([`FrameInput::seams`]) before the
+    /// detail filter.
+    pub seam_fill: bool,
 }
 
 impl Default for EstimateParams {
@@ -79,6 +82,7 @@ impl Default for EstimateParams {
             rho: 1.0,
             layer_median: true,
             saturated: 250,
+            seam_fill: true,
         }
     }
 }
@@ -126,6 +130,11 @@ pub struct FrameInput<'a> {
     pub cameras: &'a [Vec3],
     /// Shadow map of the frame's mesh under the capture light.
     pub shadow: &'a ShadowMap,
+    /// The atlas's seam-aware gutter fill, applied to the albedo and the
+    /// labels before the detail filter so a material continues across UV
+    /// seams instead of stopping at its chart's edge (None: the gutter as
+    /// the layers filled it, nearest chart texel).
+    pub seams: Option<&'a SeamFill>,
 }
 
 /// What was estimated for one material.
@@ -402,7 +411,8 @@ fn median_rgb(v: &mut [Vec3]) -> Vec3 {
 }
 
 /// The detail split of one frame's albedo map (see [`albedo_map`]):
-/// `k_D = A − base`.
+/// `k_D = A − base`, after the frame's seam fill when it has one and
+/// [`EstimateParams::seam_fill`] asks for it.
 pub fn frame_detail(
     frame: &FrameInput<'_>,
     est: &MaterialEstimate,
@@ -411,13 +421,32 @@ pub fn frame_detail(
 ) -> Result<DetailSplit, EstimateError> {
     let albedo = albedo_map(frame, est, light, params)?;
     let size = frame.stack.size;
-    Ok(split_detail(
-        &albedo,
-        frame.labels,
-        size,
-        size,
-        &params.detail,
-    )?)
+    let Some(seams) = frame.seams.filter(|_| params.seam_fill) else {
+        return Ok(split_detail(
+            &albedo,
+            frame.labels,
+            size,
+            size,
+            &params.detail,
+        )?);
+    };
+    // The filter sees each material continue across the seams; the gutter
+    // keeps the colour the layers gave it (what a render's bilinear taps
+    // at a chart edge read), less the seam-aware base.
+    let (mut filled, mut labels) = (albedo.clone(), frame.labels.to_vec());
+    seams.apply(&mut filled, &mut labels)?;
+    let mut split = split_detail(&filled, &labels, size, size, &params.detail)?;
+    for (i, &l) in frame.labels.iter().enumerate() {
+        split.detail[i] = if l == 0 {
+            Vec3::ZERO
+        } else {
+            albedo[i] - split.base[i]
+        };
+        if l == 0 {
+            split.base[i] = Vec3::ZERO;
+        }
+    }
+    Ok(split)
 }
 
 /// Estimates materials and capture strengths from one or more frames.

@@ -14,6 +14,7 @@
 //! the capture's view dependence the material model explains.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Instant;
 
 use glam::{Vec2, Vec3};
@@ -26,6 +27,7 @@ use super::estimate::{
     estimate_materials, frame_detail,
 };
 use super::{Lighting, MaterialParams, RelightError, RelightInput, SurfaceTexels, relight_texels};
+use crate::detail::SeamFill;
 use crate::eval::frame_list;
 use crate::labels::{LabelError, LabelMap, read_label_png};
 use crate::layers::{LayerStack, UvAtlas};
@@ -323,6 +325,8 @@ pub struct RelightFrame {
     pub positions: Vec<Vec3>,
     /// Shadow map under the capture light.
     pub shadow_capture: ShadowMap,
+    /// The atlas's seam-aware gutter fill (shared by every frame).
+    pub seams: Arc<SeamFill>,
 }
 
 impl RelightFrame {
@@ -351,6 +355,7 @@ impl RelightFrame {
             labels,
             positions,
             shadow_capture,
+            seams: seq.seam_fill(uv_size)?,
         })
     }
 
@@ -364,6 +369,7 @@ impl RelightFrame {
             labels: &self.labels,
             cameras,
             shadow: &self.shadow_capture,
+            seams: Some(&self.seams),
         }
     }
 }

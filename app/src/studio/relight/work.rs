@@ -10,6 +10,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use glam::Vec3;
 use image::RgbaImage;
 
+use fvv_core::detail::SeamFill;
 use fvv_core::labels::LabelMap;
 use fvv_core::layers::{LayerStack, UvAtlas};
 use fvv_core::progress::Progress;
@@ -56,6 +57,8 @@ pub struct FrameGeometry {
     pub shadow_capture: ShadowMap,
     /// Some texel lies on an open sheet, whose shading follows the viewer.
     pub has_open: bool,
+    /// The atlas's seam-aware gutter fill.
+    pub seams: Arc<SeamFill>,
 }
 
 impl FrameGeometry {
@@ -66,6 +69,7 @@ impl FrameGeometry {
             labels,
             cameras,
             shadow: &self.shadow_capture,
+            seams: Some(&self.seams),
         }
     }
 }
@@ -118,6 +122,7 @@ pub fn load_geometry(seq: &Sequence, f: usize, size: u32) -> Result<FrameGeometr
         tris: scene.topology.tris.clone(),
         shadow_capture,
         has_open,
+        seams: seq.seam_fill(size).map_err(|e| e.to_string())?,
     })
 }
 
