@@ -1,0 +1,39 @@
+//! Geometry codecs: pure functions between glam values and chunk bytes.
+//!
+//! Every chunk is little-endian and carries no header of its own: its
+//! counts come from the manifest ([`crate::manifest::Geometry`]), and each
+//! decoder checks the byte length against them before reading.
+//!
+//! - [`mesh`]: topology and UVs, shared by every frame.
+//! - [`positions`]: per-frame positions, u16 per axis in the sequence's box;
+//!   at most half a step of error per axis.
+//! - [`normals`]: per-frame normals, octahedral in 2 × i16; at most
+//!   [`normals::MAX_ANGLE_ERROR_DEG`] of error.
+
+pub mod mesh;
+pub mod normals;
+pub mod positions;
+
+use crate::PackageError;
+
+/// Checks `bytes.len()` against `expected` for the named codec.
+fn check_len(what: &'static str, bytes: &[u8], expected: u64) -> Result<(), PackageError> {
+    if bytes.len() as u64 == expected {
+        Ok(())
+    } else {
+        Err(PackageError::CodecLength {
+            what,
+            len: bytes.len(),
+            expected,
+        })
+    }
+}
+
+/// Converts a slice length to the format's u32 counts.
+fn count_u32(what: &'static str, n: usize) -> Result<u32, PackageError> {
+    u32::try_from(n).map_err(|_| PackageError::TooMany {
+        what,
+        count: n as u64,
+        max: u64::from(u32::MAX),
+    })
+}
