@@ -279,27 +279,28 @@ impl PackageFile {
 
     /// Writes manifest and footer, syncs the file, renames it into place
     /// and syncs the folder (where the platform allows), returning the path.
+    /// On any error the partial file is removed.
     pub fn finish(mut self, manifest: Manifest) -> Result<PathBuf, PackageError> {
         let writer = self
             .writer
             .take()
             .ok_or_else(|| std::io::Error::other("finished twice"))?;
-        let file = writer
-            .finish(manifest)?
-            .into_inner()
-            .map_err(|e| PackageError::Io(e.into_error()))?;
-        file.sync_all()?;
-        drop(file);
-        std::fs::rename(&self.partial, &self.path)?;
+        let complete = writer
+            .finish(manifest)
+            .and_then(|w| w.into_inner().map_err(|e| PackageError::Io(e.into_error())))
+            .and_then(|file| Ok(file.sync_all()?))
+            .and_then(|()| Ok(std::fs::rename(&self.partial, &self.path)?));
+        if let Err(e) = complete {
+            let _ = std::fs::remove_file(&self.partial);
+            return Err(e);
+        }
         // Persist the rename itself; opening a folder fails on some
         // platforms, where the rename is durable anyway.
-        if let Some(dir) = self.path.parent()
-            && let Ok(d) = File::open(if dir.as_os_str().is_empty() {
-                Path::new(".")
-            } else {
-                dir
-            })
-        {
+        let dir = match self.path.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d,
+            _ => Path::new("."),
+        };
+        if let Ok(d) = File::open(dir) {
             let _ = d.sync_all();
         }
         Ok(self.path.clone())

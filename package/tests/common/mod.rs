@@ -1,0 +1,233 @@
+//! A small but complete package for the tests: two frames, a quad of two
+//! triangles, two layers, both modes, every chunk kind.
+
+#![allow(dead_code, reason = "each test file uses part of the helpers")]
+
+use fvv_package::codec::mesh::encode_mesh;
+use fvv_package::codec::normals::encode_normals;
+use fvv_package::codec::positions::{QuantBounds, encode_positions};
+use fvv_package::container::FOOTER_MAGIC;
+use fvv_package::ktx2::write_ktx2;
+use fvv_package::manifest::{
+    BlendParams, DefaultLights, Geometry, Manifest, Material, Modes, RuntimeCamera, Skipped,
+};
+use fvv_package::{ChunkKind, PackageWriter, TextureFormat, crc32};
+use glam::{Vec2, Vec3};
+
+pub const FRAMES: u32 = 2;
+pub const LAYERS: u32 = 2;
+
+pub fn indices() -> Vec<u32> {
+    vec![0, 1, 2, 0, 2, 3]
+}
+
+pub fn uvs() -> Vec<Vec2> {
+    vec![
+        Vec2::new(0.0, 0.0),
+        Vec2::new(1.0, 0.0),
+        Vec2::new(1.0, 1.0),
+        Vec2::new(0.0, 1.0),
+    ]
+}
+
+pub fn positions(frame: u32) -> Vec<Vec3> {
+    let dz = 0.1 * frame as f32;
+    vec![
+        Vec3::new(-0.5, 0.0, dz),
+        Vec3::new(0.5, 0.0, dz),
+        Vec3::new(0.5, 1.7, 0.25 * dz),
+        Vec3::new(-0.5, 1.7, 0.0),
+    ]
+}
+
+pub fn normals(frame: u32) -> Vec<Vec3> {
+    let t = 0.2 * frame as f32;
+    vec![
+        Vec3::new(0.0, t, 1.0).normalize(),
+        Vec3::Z,
+        Vec3::new(0.3, 0.1, 0.9).normalize(),
+        Vec3::new(-0.1, -0.2, -1.0).normalize(),
+    ]
+}
+
+pub fn bounds() -> QuantBounds {
+    let frames: Vec<Vec<Vec3>> = (0..FRAMES).map(positions).collect();
+    QuantBounds::around(frames.iter().map(Vec::as_slice)).expect("finite")
+}
+
+/// Deterministic level payloads for a texture.
+pub fn levels(format: TextureFormat, w: u32, h: u32, mips: u32, seed: u8) -> Vec<Vec<u8>> {
+    (0..mips)
+        .map(|l| {
+            let n = format.level_bytes(w, h, l) as usize;
+            (0..n)
+                .map(|i| {
+                    (i as u8)
+                        .wrapping_mul(13)
+                        .wrapping_add(seed)
+                        .wrapping_add(l as u8)
+                })
+                .collect()
+        })
+        .collect()
+}
+
+pub fn ktx2(format: TextureFormat, w: u32, h: u32, mips: u32, seed: u8) -> Vec<u8> {
+    let lv = levels(format, w, h, mips, seed);
+    let refs: Vec<&[u8]> = lv.iter().map(Vec::as_slice).collect();
+    write_ktx2(format, w, h, &refs).expect("valid texture")
+}
+
+fn camera(name: &str, x: f32) -> RuntimeCamera {
+    RuntimeCamera {
+        name: name.into(),
+        position: Vec3::new(x, 1.0, 3.0),
+        forward: Vec3::new(-x, 0.0, -3.0).normalize(),
+        up: Vec3::Y,
+        width: 640,
+        height: 480,
+        fx: 500.0,
+        fy: 500.0,
+        cx: 320.0,
+        cy: 240.0,
+    }
+}
+
+/// The manifest's fields before the writer adds version and chunks.
+pub fn manifest() -> Manifest {
+    let mut cams = vec![camera("cam0", 0.0), camera("cam1", 1.0)];
+    // Keep `up` orthogonal to `forward` for the tilted camera.
+    let f = cams[1].forward;
+    cams[1].up = (Vec3::Y - f * f.dot(Vec3::Y)).normalize();
+    Manifest {
+        format_version: 0,
+        frame_rate: 30.0,
+        frame_count: FRAMES,
+        cameras: cams,
+        blend: BlendParams { k: 2, gamma: 0.7 },
+        layers: LAYERS,
+        modes: Modes {
+            layered: true,
+            relit: true,
+        },
+        materials: vec![
+            Material {
+                id: 0,
+                name: "skin".into(),
+                kd: Vec3::new(0.8, 0.6, 0.5),
+                i_s: 0.1,
+                rho: 1.0,
+            },
+            Material {
+                id: 1,
+                name: "cloth".into(),
+                kd: Vec3::new(0.2, 0.3, 0.7),
+                i_s: 0.0,
+                rho: 0.5,
+            },
+        ],
+        lights: DefaultLights::default(),
+        geometry: Geometry {
+            vertex_count: 4,
+            triangle_count: 2,
+            bounds: bounds(),
+        },
+        texture_size: 8,
+        chunks: Vec::new(),
+        skipped: vec![Skipped {
+            kind: "layer 2".into(),
+            reason: "λ capped at 2 for the sample".into(),
+            bytes: 1234,
+        }],
+    }
+}
+
+/// A complete package in memory, written through the public writer.
+pub fn sample_package() -> Vec<u8> {
+    let mut w = PackageWriter::new(Vec::new()).expect("header");
+    w.add_chunk(
+        ChunkKind::Mesh,
+        None,
+        &encode_mesh(&indices(), &uvs()).expect("mesh"),
+    )
+    .expect("mesh chunk");
+    w.add_texture(
+        ChunkKind::MaterialMap,
+        None,
+        None,
+        &ktx2(TextureFormat::R8Uint, 8, 8, 1, 1),
+    )
+    .expect("material map");
+    w.add_texture(
+        ChunkKind::DetailMap,
+        None,
+        None,
+        &ktx2(TextureFormat::Rgba16Float, 4, 4, 3, 2),
+    )
+    .expect("detail map");
+    for f in 0..FRAMES {
+        w.add_chunk(
+            ChunkKind::Positions,
+            Some(f),
+            &encode_positions(&positions(f), &bounds()).expect("positions"),
+        )
+        .expect("positions chunk");
+        w.add_chunk(
+            ChunkKind::Normals,
+            Some(f),
+            &encode_normals(&normals(f)).expect("normals"),
+        )
+        .expect("normals chunk");
+        for l in 0..LAYERS {
+            w.add_texture(
+                ChunkKind::LayerTexture,
+                Some(f),
+                Some(l),
+                &ktx2(TextureFormat::Rgba8Srgb, 8, 8, 4, (10 * f + l) as u8),
+            )
+            .expect("layer");
+            w.add_texture(
+                ChunkKind::CameraMap,
+                Some(f),
+                Some(l),
+                &ktx2(TextureFormat::R8Uint, 8, 8, 1, (20 * f + l) as u8),
+            )
+            .expect("camera map");
+        }
+    }
+    w.finish(manifest()).expect("complete")
+}
+
+/// Where the manifest lies, read from the footer.
+pub fn manifest_range(file: &[u8]) -> (usize, usize) {
+    let f = &file[file.len() - 32..];
+    let off = u64::from_le_bytes(f[0..8].try_into().expect("8 bytes")) as usize;
+    let len = u64::from_le_bytes(f[8..16].try_into().expect("8 bytes")) as usize;
+    (off, len)
+}
+
+/// The manifest as a JSON value.
+pub fn manifest_json(file: &[u8]) -> serde_json::Value {
+    let (off, len) = manifest_range(file);
+    serde_json::from_slice(&file[off..off + len]).expect("json")
+}
+
+/// The file with its manifest bytes replaced and a matching footer.
+pub fn with_manifest_bytes(file: &[u8], json: &[u8]) -> Vec<u8> {
+    let (off, _) = manifest_range(file);
+    let mut out = file[..off].to_vec();
+    out.extend_from_slice(json);
+    out.extend_from_slice(&(off as u64).to_le_bytes());
+    out.extend_from_slice(&(json.len() as u64).to_le_bytes());
+    out.extend_from_slice(&crc32(json).to_le_bytes());
+    out.extend_from_slice(&[0; 4]);
+    out.extend_from_slice(&FOOTER_MAGIC);
+    out
+}
+
+/// The file with its manifest edited as JSON (CRC and footer kept valid).
+pub fn edit_manifest(file: &[u8], edit: impl FnOnce(&mut serde_json::Value)) -> Vec<u8> {
+    let mut v = manifest_json(file);
+    edit(&mut v);
+    with_manifest_bytes(file, &serde_json::to_vec(&v).expect("serialise"))
+}
