@@ -662,3 +662,51 @@ impl<R: Read + Seek> Package<R> {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn crc32_matches_known_vectors() {
+        assert_eq!(crc32(b""), 0);
+        assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
+        assert_eq!(
+            crc32(b"The quick brown fox jumps over the lazy dog"),
+            0x414F_A339
+        );
+    }
+
+    #[test]
+    fn header_and_footer_bytes() {
+        let h = header_bytes(1);
+        assert_eq!(h, *b"\x89FVVPKG\n\x01\0\0\0\0\0\0\0");
+        let f = Footer {
+            manifest_offset: 0x0102,
+            manifest_len: 0x30,
+            manifest_crc: 0xAABB_CCDD,
+        };
+        let b = f.to_bytes();
+        assert_eq!(&b[0..8], &[0x02, 0x01, 0, 0, 0, 0, 0, 0]);
+        assert_eq!(&b[8..16], &[0x30, 0, 0, 0, 0, 0, 0, 0]);
+        assert_eq!(&b[16..20], &[0xDD, 0xCC, 0xBB, 0xAA]);
+        assert_eq!(&b[20..24], &[0; 4]);
+        assert_eq!(&b[24..], b"FVVPKEND");
+        assert_eq!(Footer::parse(&b), Some(f));
+        let mut bad = b;
+        bad[21] = 1;
+        assert_eq!(Footer::parse(&bad), None);
+        bad = b;
+        bad[31] = b'X';
+        assert_eq!(Footer::parse(&bad), None);
+    }
+
+    #[test]
+    fn partial_path_appends_a_suffix() {
+        assert_eq!(
+            partial_path(Path::new("out/a.fvvpkg")),
+            Path::new("out/a.fvvpkg.partial")
+        );
+        assert_eq!(partial_path(Path::new("a")), Path::new("a.partial"));
+    }
+}

@@ -348,7 +348,7 @@ fn check_dfd(dfd: &[u8], format: TextureFormat) -> Result<(), PackageError> {
         )));
     }
     if block_size < BASIC_BLOCK_BYTES
-        || (block_size - BASIC_BLOCK_BYTES) % SAMPLE_BYTES != 0
+        || !(block_size - BASIC_BLOCK_BYTES).is_multiple_of(SAMPLE_BYTES)
         || 4 + block_size > dfd.len()
     {
         return Err(bad(format!(

@@ -615,7 +615,8 @@ fn entry_errors() {
 #[test]
 fn field_errors_name_the_field() {
     let file = sample_package();
-    let cases: Vec<(&str, Box<dyn Fn(&mut serde_json::Value)>)> = vec![
+    type Edit = Box<dyn Fn(&mut serde_json::Value)>;
+    let cases: Vec<(&str, Edit)> = vec![
         ("frame_rate", Box::new(|m| m["frame_rate"] = json!(0.0))),
         ("frame_count", Box::new(|m| m["frame_count"] = json!(0))),
         ("blend.k", Box::new(|m| m["blend"]["k"] = json!(3))),

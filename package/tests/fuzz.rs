@@ -155,7 +155,7 @@ fn mutate_chunk_sealed(rng: &mut Rng, file: &[u8], json: &Value) -> Vec<u8> {
     let size = v["chunks"][i]["size"].as_u64().unwrap_or(0) as usize;
     let mut out = file.to_vec();
     // KTX2 headers and level indices live in the first ~200 bytes.
-    let span = size.min(200).max(1);
+    let span = size.clamp(1, 200);
     for _ in 0..1 + rng.below(4) {
         let at = off + rng.below(span);
         if let Some(b) = out.get_mut(at) {
@@ -217,7 +217,7 @@ fn mutate(rng: &mut Rng, strategy: usize, file: &[u8], json: &Value) -> Vec<u8> 
             }
         }
         // Re-sealed manifest edits.
-        6 | 7 | 8 => f = mutate_manifest(rng, file, json),
+        6..=8 => f = mutate_manifest(rng, file, json),
         // Re-sealed chunk damage.
         _ => f = mutate_chunk_sealed(rng, file, json),
     }
@@ -266,6 +266,12 @@ fn mutated_packages_never_panic() {
     let file = sample_package();
     let json = manifest_json(&file);
     check(file.clone()).expect("the unmutated package is valid");
+    // Seed for the cargo-fuzz corpus (see package/fuzz/).
+    if let Some(dir) = std::env::var_os("FVV_FUZZ_SEED_DIR") {
+        let dir = std::path::PathBuf::from(dir);
+        std::fs::create_dir_all(&dir).expect("seed folder");
+        std::fs::write(dir.join("sample.fvvpkg"), &file).expect("seed written");
+    }
     let mut rng = Rng(0x5EED_F00D_CAFE_0001);
     let mut outcomes: BTreeMap<(&str, String), usize> = BTreeMap::new();
     let mut accepted = [0usize; STRATEGIES.len()];

@@ -61,7 +61,7 @@ fn check_uvs(uvs: &[Vec2]) -> Result<(), PackageError> {
 /// of three, an index is not below `uvs.len()`, or a UV is not finite.
 pub fn encode_mesh(indices: &[u32], uvs: &[Vec2]) -> Result<Vec<u8>, PackageError> {
     let vertex_count = count_u32("vertex count", uvs.len())?;
-    if indices.len() % 3 != 0 {
+    if !indices.len().is_multiple_of(3) {
         return Err(PackageError::CodecLength {
             what: "mesh index",
             len: indices.len(),
