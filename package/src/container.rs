@@ -24,7 +24,7 @@ use crate::codec::mesh::{MeshTopology, decode_mesh};
 use crate::codec::normals::decode_normals;
 use crate::codec::positions::decode_positions;
 use crate::format::TextureFormat;
-use crate::ktx2::parse_ktx2;
+use crate::ktx2::{parse_ktx2, parse_layout};
 use crate::manifest::{ChunkArea, ChunkEntry, ChunkKind, Manifest, TextureInfo};
 use crate::{FORMAT_VERSION, PackageError};
 
@@ -593,12 +593,12 @@ impl<R: Read + Seek> Package<R> {
             });
         };
         let bytes = self.read_chunk(index)?;
-        let view = parse_ktx2(&bytes)?;
+        let layout = parse_layout(&bytes)?;
         let found = TextureInfo {
-            format: view.format,
-            width: view.width,
-            height: view.height,
-            mip_count: view.levels.len() as u32,
+            format: layout.format,
+            width: layout.width,
+            height: layout.height,
+            mip_count: layout.levels.len() as u32,
         };
         if found != info {
             return Err(PackageError::TextureMismatch {
@@ -607,21 +607,12 @@ impl<R: Read + Seek> Package<R> {
                 expected: format!("{info:?}"),
             });
         }
-        let base = bytes.as_ptr() as usize;
-        let levels = view
-            .levels
-            .iter()
-            .map(|l| {
-                let start = l.as_ptr() as usize - base;
-                start..start + l.len()
-            })
-            .collect();
         Ok(Texture {
             format: found.format,
             width: found.width,
             height: found.height,
             bytes,
-            levels,
+            levels: layout.levels,
         })
     }
 

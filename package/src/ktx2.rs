@@ -397,6 +397,27 @@ fn check_dfd(dfd: &[u8], format: TextureFormat) -> Result<(), PackageError> {
 /// and any level that is out of the file, misaligned, of the wrong size,
 /// overlapping another or not stored smallest first.
 pub fn parse_ktx2(bytes: &[u8]) -> Result<Ktx2View<'_>, PackageError> {
+    let layout = parse_layout(bytes)?;
+    Ok(Ktx2View {
+        format: layout.format,
+        width: layout.width,
+        height: layout.height,
+        levels: layout.levels.into_iter().map(|r| &bytes[r]).collect(),
+    })
+}
+
+/// What [`parse_ktx2`] finds, with level byte ranges instead of slices.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) struct Ktx2Layout {
+    pub format: TextureFormat,
+    pub width: u32,
+    pub height: u32,
+    /// Byte range of each level in the file, base level first.
+    pub levels: Vec<std::ops::Range<usize>>,
+}
+
+/// [`parse_ktx2`]'s checks, returning where the levels are.
+pub(crate) fn parse_layout(bytes: &[u8]) -> Result<Ktx2Layout, PackageError> {
     if bytes.len() < FIXED_BYTES {
         return Err(bad(format!(
             "file is {} bytes, shorter than the {FIXED_BYTES}-byte header",
@@ -518,9 +539,9 @@ pub fn parse_ktx2(bytes: &[u8]) -> Result<Ktx2View<'_>, PackageError> {
             )));
         }
         prev_start = Some(start);
-        levels.push(&bytes[start..end]);
+        levels.push(start..end);
     }
-    Ok(Ktx2View {
+    Ok(Ktx2Layout {
         format,
         width,
         height,
