@@ -4,6 +4,7 @@
 //! the method. The caller passes the combined albedo `k_d + ρ·k_D`.
 
 use glam::{Vec2, Vec3};
+use rayon::prelude::*;
 
 use crate::raster::for_each_pixel;
 
@@ -153,26 +154,54 @@ impl ShadowMap {
         let extent = (max - min).max_element().max(1e-6) * 1.02;
         let origin = (min + max) * 0.5 - Vec2::splat(extent * 0.5);
         let scale = res as f32 / extent;
+        // Vertices in map coordinates and their height along the light.
+        let proj: Vec<(Vec2, f32)> = positions
+            .par_iter()
+            .map(|p| {
+                (
+                    (Vec2::new(p.dot(right), p.dot(up)) - origin) * scale,
+                    p.dot(dir),
+                )
+            })
+            .collect();
+        let tri_verts: Vec<[(Vec2, f32); 3]> = tris
+            .iter()
+            .filter_map(|t| {
+                let v = |k: usize| proj.get(t[k] as usize).copied();
+                Some([v(0)?, v(1)?, v(2)?])
+            })
+            .collect();
+        // Bands of rows rasterised in parallel, each from the triangles
+        // whose rows reach it (shifted to the band's first row).
+        let band = res.div_ceil(4 * rayon::current_num_threads() as u32).max(1);
         let mut height = vec![f32::NEG_INFINITY; (res * res) as usize];
-        for t in tris {
-            let Some(v) = t
-                .iter()
-                .map(|&i| positions.get(i as usize).copied())
-                .collect::<Option<Vec<_>>>()
-            else {
-                continue;
-            };
-            let screen =
-                [v[0], v[1], v[2]].map(|p| (Vec2::new(p.dot(right), p.dot(up)) - origin) * scale);
-            let h = [v[0], v[1], v[2]].map(|p| p.dot(dir));
-            for_each_pixel(screen, res, res, |x, y, b| {
-                let d = b[0] * h[0] + b[1] * h[1] + b[2] * h[2];
-                let i = (y * res + x) as usize;
-                if d > height[i] {
-                    height[i] = d;
+        height
+            .par_chunks_mut((band * res) as usize)
+            .enumerate()
+            .for_each(|(b, rows)| {
+                let y0 = b as u32 * band;
+                let n = (rows.len() / res as usize) as u32;
+                let (lo, hi) = (y0 as f32 - 1.0, (y0 + n) as f32 + 1.0);
+                for v in &tri_verts {
+                    let (ymin, ymax) = (
+                        v[0].0.y.min(v[1].0.y).min(v[2].0.y),
+                        v[0].0.y.max(v[1].0.y).max(v[2].0.y),
+                    );
+                    if ymax < lo || ymin > hi {
+                        continue;
+                    }
+                    let shift = Vec2::new(0.0, y0 as f32);
+                    let screen = [v[0].0 - shift, v[1].0 - shift, v[2].0 - shift];
+                    let h = [v[0].1, v[1].1, v[2].1];
+                    for_each_pixel(screen, res, n, |x, y, w| {
+                        let d = w[0] * h[0] + w[1] * h[1] + w[2] * h[2];
+                        let i = (y * res + x) as usize;
+                        if d > rows[i] {
+                            rows[i] = d;
+                        }
+                    });
                 }
             });
-        }
         Self {
             dir,
             right,
@@ -234,6 +263,55 @@ mod tests {
         assert!((c - Vec3::splat(0.5 * p.ambient)).abs().max_element() < 1e-6);
         // Degenerate normal: finite.
         assert!(phong(Vec3::ONE, 1.0, Vec3::ZERO, Vec3::Y, Vec3::Y, 1.0, &p).is_finite());
+    }
+
+    #[test]
+    fn the_banded_map_equals_a_serial_rasterisation() {
+        let mut rng = crate::rng::Rng::new(5);
+        let pos: Vec<Vec3> = (0..600)
+            .map(|_| Vec3::new(rng.gauss(), rng.gauss(), rng.gauss()))
+            .collect();
+        let tris: Vec<[u32; 3]> = (0..200)
+            .map(|k| [3 * k, 3 * k + 1, 3 * k + 2])
+            .chain([[0, 1, 9_999]]) // an index past the end is skipped
+            .collect();
+        let params = ShadowParams {
+            resolution: 256,
+            ..ShadowParams::default()
+        };
+        let dir = Vec3::new(0.3, 0.9, 0.2);
+        let map = ShadowMap::new(&pos, &tris, dir, params);
+        // The same map, one triangle after another over the whole grid.
+        let res = map.res;
+        let mut want = vec![f32::NEG_INFINITY; (res * res) as usize];
+        for t in &tris[..200] {
+            let v = t.map(|i| pos[i as usize]);
+            let screen =
+                v.map(|p| (Vec2::new(p.dot(map.right), p.dot(map.up)) - map.origin) * map.scale);
+            let h = v.map(|p| p.dot(map.dir));
+            for_each_pixel(screen, res, res, |x, y, b| {
+                let d = b[0] * h[0] + b[1] * h[1] + b[2] * h[2];
+                let i = (y * res + x) as usize;
+                want[i] = want[i].max(d);
+            });
+        }
+        let covered = want.iter().filter(|h| h.is_finite()).count();
+        assert!(covered > 10_000, "{covered} texels covered");
+        let (mut differ, mut worst) = (0usize, 0.0f32);
+        for (a, b) in map.heights().iter().zip(&want) {
+            if a.is_finite() != b.is_finite() {
+                differ += 1;
+            } else if a.is_finite() {
+                worst = worst.max((a - b).abs());
+            }
+        }
+        // Shifting a band's rows by a whole number can move a texel exactly
+        // on an edge to the other triangle; nothing else differs.
+        assert!(
+            differ * 2000 < covered,
+            "{differ} texels differ in coverage"
+        );
+        assert!(worst < 1e-4, "heights differ by {worst}");
     }
 
     #[test]

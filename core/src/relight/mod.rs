@@ -35,6 +35,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::color::encode_u8;
 use crate::layers::UvAtlas;
 use crate::mesh::{Topology, vertex_normals};
 use crate::raster::NO_TRI;
@@ -407,16 +408,45 @@ pub fn relight_texels(input: &RelightInput<'_>) -> Result<Vec<Option<Vec3>>, Rel
         .collect())
 }
 
-/// The material-free factors of Eq. 2 ([`light_terms`]) for every texel
-/// under fixed lights and a fixed viewer. A change of k_d, i_s or ρ then
-/// re-shades with two multiply-adds per texel ([`ShadingTerms::shade`]),
-/// without shadow lookups: what the studio's sliders need.
+/// The material-free factors of Eq. 2 for every texel, per light, under
+/// fixed light directions, shadow maps and viewer: for light j,
+/// `max(L_j·N, 0)·sh_j` and `max(R_j·V, 0)^γ·sh_j` (both 0 where
+/// `L_j·N ≤ 0`, as in [`light_terms`]). The strengths (ambient, diffuse,
+/// each light's) enter only at [`ShadingTerms::shade`], so a change of
+/// k_d, i_s, ρ or of any strength re-shades with a few multiply-adds per
+/// texel and no shadow lookups, and a light that turns recomputes only its
+/// own factors ([`ShadingTerms::update_light`]): what the studio's sliders
+/// and light gizmo need.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ShadingTerms {
-    /// Factor of the albedo per texel (`None`: empty texel).
-    pub diffuse: Vec<Option<f32>>,
-    /// Factor of i_s per texel.
-    pub specular: Vec<f32>,
+    /// The texel is on the surface (false: empty, never shaded).
+    pub surface: Vec<bool>,
+    /// Per light (in the lights' order), per texel: the diffuse and the
+    /// specular factor.
+    pub lights: Vec<Vec<[f32; 2]>>,
+}
+
+/// Light `j`'s factors at one surface texel of `input`.
+fn light_factors(input: &RelightInput<'_>, i: usize, j: usize) -> [f32; 2] {
+    let s = input.surface;
+    let p = s.position[i];
+    // The shadow lookup takes the normal as `relight_texels` gives it.
+    let facing = facing_normal(s.kind[i], s.normal[i], p, input.eye);
+    let n = finite_or_zero(facing).normalize_or_zero();
+    let l = &input.lighting.lights[j];
+    let dir = finite_or_zero(l.direction).normalize_or_zero();
+    let ndl = n.dot(dir);
+    if ndl <= 0.0 {
+        return [0.0, 0.0];
+    }
+    let sh = input
+        .shadows
+        .get(j)
+        .map_or(1.0, |sm| finite_f(sm.lit(p, facing)).clamp(0.0, 1.0));
+    let v = finite_or_zero(input.eye - p).normalize_or_zero();
+    let r = 2.0 * ndl * n - dir;
+    let rdv = r.dot(v).clamp(0.0, 1.0);
+    [ndl * sh, rdv * rdv * sh]
 }
 
 impl ShadingTerms {
@@ -425,49 +455,117 @@ impl ShadingTerms {
     pub fn new(input: &RelightInput<'_>) -> Result<Self, RelightError> {
         check_input(input)?;
         let s = input.surface;
-        let (diffuse, specular) = (0..s.len())
-            .into_par_iter()
-            .map(|i| {
-                if s.kind[i] == KIND_EMPTY {
-                    return (None, 0.0);
-                }
-                let p = s.position[i];
-                let n = facing_normal(s.kind[i], s.normal[i], p, input.eye);
-                let mut lit = [1.0f32; MAX_LIGHTS];
-                for (l, sm) in lit.iter_mut().zip(input.shadows) {
-                    *l = sm.lit(p, n);
-                }
-                let (d, sp) = light_terms(n, p, input.eye, input.lighting, &lit);
-                (Some(d), sp)
-            })
-            .unzip();
-        Ok(Self { diffuse, specular })
+        let surface: Vec<bool> = s.kind.par_iter().map(|&k| k != KIND_EMPTY).collect();
+        let lights = (0..input.lighting.lights.len())
+            .map(|j| Self::factors(input, &surface, j))
+            .collect();
+        Ok(Self { surface, lights })
     }
 
-    /// Eq. 2 per texel with these factors: equal to [`relight_texels`] on
-    /// the same input.
+    fn factors(input: &RelightInput<'_>, surface: &[bool], j: usize) -> Vec<[f32; 2]> {
+        (0..surface.len())
+            .into_par_iter()
+            .map(|i| {
+                if surface[i] {
+                    light_factors(input, i, j)
+                } else {
+                    [0.0, 0.0]
+                }
+            })
+            .collect()
+    }
+
+    /// Recomputes light `j`'s factors after its direction or shadow map
+    /// changed; `input` is otherwise what these terms were made from (same
+    /// surface, viewer and number of lights).
+    pub fn update_light(&mut self, input: &RelightInput<'_>, j: usize) -> Result<(), RelightError> {
+        check_input(input)?;
+        let lights = input.lighting.lights.len();
+        if lights != self.lights.len() || self.surface.len() != input.surface.len() || j >= lights {
+            return Err(RelightError::Shadows {
+                lights,
+                shadows: self.lights.len(),
+            });
+        }
+        self.lights[j] = Self::factors(input, &self.surface, j);
+        Ok(())
+    }
+
+    /// Eq. 2 per texel with these factors and `lighting`'s strengths (its
+    /// directions are those the factors were made for): equal to
+    /// [`relight_texels`] on the same input up to rounding.
     pub fn shade(
         &self,
         labels: &[u8],
         detail: &[Vec3],
         materials: &[MaterialParams],
+        lighting: &Lighting,
     ) -> Result<Vec<Option<Vec3>>, RelightError> {
-        let want = self.diffuse.len();
+        let texel = self.texel_fn(labels, detail, materials, lighting)?;
+        Ok((0..self.surface.len()).into_par_iter().map(texel).collect())
+    }
+
+    /// [`ShadingTerms::shade`] encoded to 8-bit sRGB RGBA in the same pass
+    /// (alpha 255 on the surface, all zero off it): what a preview texture
+    /// needs, without the linear intermediate.
+    pub fn shade_rgba8(
+        &self,
+        labels: &[u8],
+        detail: &[Vec3],
+        materials: &[MaterialParams],
+        lighting: &Lighting,
+    ) -> Result<Vec<u8>, RelightError> {
+        let texel = self.texel_fn(labels, detail, materials, lighting)?;
+        let mut out = vec![0u8; self.surface.len() * 4];
+        out.par_chunks_mut(4).enumerate().for_each(|(i, px)| {
+            if let Some(c) = texel(i) {
+                px.copy_from_slice(&[encode_u8(c.x), encode_u8(c.y), encode_u8(c.z), 255]);
+            }
+        });
+        Ok(out)
+    }
+
+    /// Checks the inputs of a shading and returns the per-texel shader.
+    fn texel_fn<'a>(
+        &'a self,
+        labels: &'a [u8],
+        detail: &'a [Vec3],
+        materials: &'a [MaterialParams],
+        lighting: &Lighting,
+    ) -> Result<impl Fn(usize) -> Option<Vec3> + Sync + 'a, RelightError> {
+        let want = self.surface.len();
         for (what, got) in [("label map", labels.len()), ("detail map", detail.len())] {
             if got != want {
                 return Err(RelightError::Size { what, got, want });
             }
         }
-        Ok((0..want)
-            .into_par_iter()
-            .map(|i| {
-                let d = self.diffuse[i]?;
-                let m = material_of(materials, labels[i]);
-                let albedo = (finite_or_zero(m.kd) + finite_f(m.rho) * finite_or_zero(detail[i]))
-                    .max(Vec3::ZERO);
-                Some(albedo * d + Vec3::splat(finite_f(m.is).max(0.0) * self.specular[i]))
-            })
-            .collect())
+        if lighting.lights.len() != self.lights.len() {
+            return Err(RelightError::Shadows {
+                lights: lighting.lights.len(),
+                shadows: self.lights.len(),
+            });
+        }
+        let ambient = finite_f(lighting.ambient).max(0.0);
+        let id = finite_f(lighting.diffuse).max(0.0);
+        let mut strengths = [0.0f32; MAX_LIGHTS];
+        for (s, l) in strengths.iter_mut().zip(&lighting.lights) {
+            *s = finite_f(l.strength).max(0.0);
+        }
+        Ok(move |i: usize| {
+            if !self.surface[i] {
+                return None;
+            }
+            let (mut d, mut sp) = (ambient, 0.0);
+            for (f, &s) in self.lights.iter().zip(&strengths) {
+                let [fd, fs] = f[i];
+                d += s * id * fd;
+                sp += s * fs;
+            }
+            let m = material_of(materials, labels[i]);
+            let albedo = (finite_or_zero(m.kd) + finite_f(m.rho) * finite_or_zero(detail[i]))
+                .max(Vec3::ZERO);
+            Some(albedo * d + Vec3::splat(finite_f(m.is).max(0.0) * sp))
+        })
     }
 }
 

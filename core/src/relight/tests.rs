@@ -191,7 +191,9 @@ fn cached_shading_terms_give_the_same_texels() {
     };
     let want = relight_texels(&input).expect("shade");
     let terms = ShadingTerms::new(&input).expect("terms");
-    let got = terms.shade(&labels, &detail, &materials).expect("shade");
+    let got = terms
+        .shade(&labels, &detail, &materials, &lighting)
+        .expect("shade");
     assert_eq!(got.iter().filter(|t| t.is_none()).count(), n / 3 + 1);
     for (a, b) in want.iter().zip(&got) {
         match (a, b) {
@@ -213,11 +215,84 @@ fn cached_shading_terms_give_the_same_texels() {
         ..input
     })
     .expect("shade");
-    let got = terms.shade(&labels, &detail, &other).expect("shade");
-    assert_eq!(want.len(), got.len());
-    for (a, b) in want.iter().zip(&got) {
-        if let (Some(a), Some(b)) = (a, b) {
-            assert!((*a - *b).abs().max_element() < 1e-6);
+    let got = terms
+        .shade(&labels, &detail, &other, &lighting)
+        .expect("shade");
+    let close = |want: &[Option<Vec3>], got: &[Option<Vec3>], what: &str| {
+        assert_eq!(want.len(), got.len());
+        for (a, b) in want.iter().zip(got) {
+            match (a, b) {
+                (Some(a), Some(b)) => {
+                    assert!((*a - *b).abs().max_element() < 1e-5, "{what}: {a} vs {b}");
+                }
+                (None, None) => {}
+                _ => panic!("{what}: coverage differs"),
+            }
         }
+    };
+    close(&want, &got, "other materials");
+    // Other strengths (ambient, diffuse, each light): the same factors.
+    let mut brighter = lighting.clone();
+    brighter.ambient = 0.05;
+    brighter.diffuse = 1.3;
+    for (j, l) in brighter.lights.iter_mut().enumerate() {
+        l.strength = 0.3 + 0.4 * j as f32;
     }
+    let input2 = RelightInput {
+        lighting: &brighter,
+        ..input
+    };
+    let want = relight_texels(&input2).expect("shade");
+    let got = terms
+        .shade(&labels, &detail, &materials, &brighter)
+        .expect("shade");
+    close(&want, &got, "other strengths");
+    // The 8-bit path is the linear one, encoded.
+    let bytes = terms
+        .shade_rgba8(&labels, &detail, &materials, &brighter)
+        .expect("shade");
+    let encoded: Vec<u8> = got
+        .iter()
+        .flat_map(|t| match t {
+            Some(c) => [
+                crate::color::encode_u8(c.x),
+                crate::color::encode_u8(c.y),
+                crate::color::encode_u8(c.z),
+                255,
+            ],
+            None => [0; 4],
+        })
+        .collect();
+    assert_eq!(bytes, encoded);
+    // One light turned: only its factors are recomputed.
+    let mut turned = lighting.clone();
+    turned.lights[0].direction = Vec3::new(-0.3, 0.2, 0.9).normalize();
+    let mut turned_shadows = shadows.clone();
+    turned_shadows[0] = ShadowMap::new(
+        &surface.position,
+        &tris,
+        turned.lights[0].direction,
+        Default::default(),
+    );
+    let input3 = RelightInput {
+        lighting: &turned,
+        shadows: &turned_shadows,
+        ..input
+    };
+    let mut updated = terms.clone();
+    updated.update_light(&input3, 0).expect("update");
+    assert_ne!(updated, terms, "the light turned");
+    assert_eq!(updated, ShadingTerms::new(&input3).expect("terms"));
+    assert_eq!(updated.lights[1..], terms.lights[1..], "other lights kept");
+    close(
+        &relight_texels(&input3).expect("shade"),
+        &updated
+            .shade(&labels, &detail, &materials, &turned)
+            .expect("shade"),
+        "turned light",
+    );
+    // A lighting with another number of lights is refused.
+    let mut fewer = lighting.clone();
+    fewer.lights.truncate(1);
+    assert!(terms.shade(&labels, &detail, &materials, &fewer).is_err());
 }

@@ -14,7 +14,6 @@ use image::{Rgba, RgbaImage};
 use rayon::prelude::*;
 
 use fvv_core::camera::Camera;
-use fvv_core::color::encode_u8;
 use fvv_core::labels::LabelMap;
 use fvv_core::relight::{
     KIND_EMPTY, Lighting, MaterialParams, RelightInput, ShadingTerms, SurfaceTexels, check_input,
@@ -49,13 +48,15 @@ pub trait RelitSource: Send {
 struct TermsKey {
     surface: u64,
     shadows: u64,
-    lighting: Lighting,
+    directions: Vec<Vec3>,
     eye: Vec3,
 }
 
-/// The CPU reference of Eq. 2 in texture space. It keeps the material-free
-/// factors ([`ShadingTerms`]) of the last lights and viewer, so a change
-/// of k_d, i_s or ρ alone costs two multiply-adds per texel.
+/// The CPU reference of Eq. 2 in texture space. It keeps the per-light,
+/// strength-free factors ([`ShadingTerms`]) of the last light directions
+/// and viewer: a change of k_d, i_s, ρ or of a strength re-shades with a
+/// few multiply-adds per texel, and a light that turns recomputes only its
+/// own factors.
 #[derive(Default)]
 pub struct CpuRelit {
     terms: Option<(TermsKey, ShadingTerms)>,
@@ -67,27 +68,37 @@ impl RelitSource for CpuRelit {
         let key = TermsKey {
             surface: ids.surface,
             shadows: ids.shadows,
-            lighting: input.lighting.clone(),
+            directions: input.lighting.lights.iter().map(|l| l.direction).collect(),
             eye: input.eye,
         };
-        if self.terms.as_ref().is_none_or(|(k, _)| *k != key) {
-            self.terms = None;
-            let terms = ShadingTerms::new(input).map_err(|e| e.to_string())?;
-            self.terms = Some((key, terms));
+        let reusable = self.terms.as_mut().filter(|(k, _)| {
+            k.surface == key.surface
+                && k.eye == key.eye
+                && k.directions.len() == key.directions.len()
+                // New shadow maps with the same directions: another mesh.
+                && (k.shadows == key.shadows || k.directions != key.directions)
+        });
+        match reusable {
+            Some((k, terms)) => {
+                for j in 0..key.directions.len() {
+                    if k.directions[j] != key.directions[j] {
+                        terms.update_light(input, j).map_err(|e| e.to_string())?;
+                    }
+                }
+                *k = key;
+            }
+            None => {
+                self.terms = None;
+                let terms = ShadingTerms::new(input).map_err(|e| e.to_string())?;
+                self.terms = Some((key, terms));
+            }
         }
         let Some((_, terms)) = &self.terms else {
             return Err("no shading factors".into());
         };
-        let texels = terms
-            .shade(input.labels, input.detail, input.materials)
+        let raw = terms
+            .shade_rgba8(input.labels, input.detail, input.materials, input.lighting)
             .map_err(|e| e.to_string())?;
-        let raw: Vec<u8> = texels
-            .par_iter()
-            .flat_map_iter(|t| match t {
-                Some(c) => [encode_u8(c.x), encode_u8(c.y), encode_u8(c.z), 255],
-                None => [0; 4],
-            })
-            .collect();
         RgbaImage::from_raw(size, size, raw).ok_or_else(|| "relit texture of the wrong size".into())
     }
 

@@ -447,12 +447,18 @@ fn run_shade(input: ShadeInput) -> Shaded {
         mut source,
     } = input;
     let dirs: Vec<Vec3> = key.lighting.lights.iter().map(|l| l.direction).collect();
+    // Only the maps of lights that turned (or of another frame) are built.
     let (shadows, built_shadows) = match shadows {
         Some(s) if s.frame == g.frame && s.dirs == dirs => (s, false),
-        _ => {
+        old => {
+            let old = old.filter(|s| s.frame == g.frame);
             let maps = dirs
                 .iter()
-                .map(|&d| ShadowMap::new(&g.positions, &g.tris, d, ShadowParams::default()))
+                .enumerate()
+                .map(|(j, &d)| match &old {
+                    Some(s) if s.dirs.get(j) == Some(&d) => s.maps[j].clone(),
+                    _ => ShadowMap::new(&g.positions, &g.tris, d, ShadowParams::default()),
+                })
                 .collect();
             (
                 Arc::new(Shadows {
