@@ -32,9 +32,14 @@ fn all_shaders_validate() {
         .filter_map(|(p, _)| p.file_name().map(|n| n.to_string_lossy().into_owned()))
         .collect();
     assert!(
-        ["studio_mesh.wgsl", "blit.wgsl", "relight.wgsl"]
-            .iter()
-            .all(|n| names.iter().any(|m| m == n)),
+        [
+            "studio_mesh.wgsl",
+            "blit.wgsl",
+            "relight.wgsl",
+            "layered.wgsl"
+        ]
+        .iter()
+        .all(|n| names.iter().any(|m| m == n)),
         "{names:?}"
     );
 }
@@ -98,4 +103,12 @@ fn relight_blocks_match_their_rust_mirrors() {
     }
     // What phones allow: uniform blocks of at most 16 KiB.
     assert!(std::mem::size_of::<MaterialBlock>() <= 16 << 10);
+}
+
+#[test]
+fn the_layered_view_block_matches_its_rust_mirror() {
+    let module = module("layered.wgsl");
+    let size = std::mem::size_of::<fvv_player::layered::ViewBlock>();
+    assert_eq!(wgsl_size(&module, "View"), size);
+    assert!(size <= 16 << 10);
 }

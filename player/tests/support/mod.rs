@@ -24,12 +24,52 @@ pub fn device() -> (wgpu::Device, wgpu::Queue) {
         wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
     let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions::default()))
         .expect("no graphics adapter: install Mesa's software drivers (Debian: mesa-vulkan-drivers libvulkan1)");
+    let info = adapter.get_info();
+    eprintln!("adapter: {} ({:?})", info.name, info.backend);
     pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
         required_limits:
             wgpu::Limits::downlevel_webgl2_defaults().using_resolution(adapter.limits()),
         ..Default::default()
     }))
     .expect("device")
+}
+
+/// A headless device per backend that has an adapter here, Vulkan and GL
+/// (Mesa's lavapipe and llvmpipe), under the same limits; the name says
+/// which. At least one, or the test cannot run.
+pub fn devices() -> Vec<(wgpu::Device, wgpu::Queue, String)> {
+    let mut out = Vec::new();
+    for backends in [wgpu::Backends::VULKAN, wgpu::Backends::GL] {
+        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
+        desc.backends = backends;
+        let instance = wgpu::Instance::new(desc);
+        let Ok(adapter) =
+            pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions::default()))
+        else {
+            eprintln!("no {backends:?} adapter here");
+            continue;
+        };
+        let info = adapter.get_info();
+        let Ok((device, queue)) =
+            pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+                required_limits:
+                    wgpu::Limits::downlevel_webgl2_defaults().using_resolution(adapter.limits()),
+                ..Default::default()
+            }))
+        else {
+            eprintln!(
+                "{} ({:?}) gives no device under the WebGL2 limits",
+                info.name, info.backend
+            );
+            continue;
+        };
+        out.push((device, queue, format!("{} ({:?})", info.name, info.backend)));
+    }
+    assert!(
+        !out.is_empty(),
+        "no graphics adapter: install Mesa's software drivers (Debian: mesa-vulkan-drivers libvulkan1, libegl1 libgl1-mesa-dri)"
+    );
+    out
 }
 
 /// Everything one relighting needs, owned.

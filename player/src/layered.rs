@@ -1,0 +1,479 @@
+//! Layered free-viewpoint rendering (Eq. 1) on the GPU: the proxy mesh
+//! drawn into the viewer with `shaders/layered.wgsl`, which blends the k
+//! capture cameras nearest the viewer from the λ texture layers, the camera
+//! map read from each layer's alpha (one lookup per layer and tap). The
+//! GPU twin of `fvv_core::render::render_view`; the nearest cameras and
+//! their angular weights are chosen on the CPU with the same
+//! `fvv_core::render::nearest_cameras`, once per view.
+
+use std::num::NonZeroU64;
+
+use bytemuck::{Pod, Zeroable};
+use glam::Vec3;
+use thiserror::Error;
+
+use fvv_core::camera::Camera;
+use fvv_core::layers::LayerStack;
+use fvv_core::mesh::{Topology, centroid, vertex_normals};
+use fvv_core::render::{BlendMode, MAX_K, RenderParams, nearest_cameras};
+
+/// The colour target's format: linear output, encoded to sRGB on store.
+pub const LAYERED_TARGET_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8UnormSrgb;
+const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
+/// Layers the shader searches at most (the texture array's depth).
+pub const MAX_LAYERS: u32 = 8;
+
+/// Why a [`LayeredPass`] call was refused.
+#[derive(Debug, Error, PartialEq)]
+pub enum LayeredPassError {
+    /// The atlas size is zero or beyond the device's 2D texture limit.
+    #[error("texture size {size} is outside 1..={max} on this device")]
+    TextureSize {
+        /// Requested width and height.
+        size: u32,
+        /// The device's `max_texture_dimension_2d`.
+        max: u32,
+    },
+    /// No layers, or more than the pass holds.
+    #[error("{0} layers, the pass holds 1..={MAX_LAYERS}")]
+    Layers(usize),
+    /// The stack's size differs from the pass's.
+    #[error("layer stack of {got}² texels, the pass {want}²")]
+    StackSize {
+        /// The stack's size.
+        got: u32,
+        /// The pass's.
+        want: u32,
+    },
+    /// The camera list does not match the stack's camera maps.
+    #[error("layer stack names {stack} cameras but {given} were given")]
+    CameraCount {
+        /// Cameras in the stack.
+        stack: usize,
+        /// Cameras given.
+        given: usize,
+    },
+    /// Positions do not match the topology.
+    #[error("{got} vertex positions for a topology of {want}")]
+    VertexCount {
+        /// Positions given.
+        got: usize,
+        /// Positions expected.
+        want: usize,
+    },
+    /// k must be at least 1 and γ positive and finite.
+    #[error("k must be at least 1 and gamma positive (k {k}, gamma {gamma})")]
+    BadParams {
+        /// k given.
+        k: usize,
+        /// γ given.
+        gamma: f32,
+    },
+    /// No mesh was sent yet.
+    #[error("no mesh: call set_mesh first")]
+    NoMesh,
+    /// The target is not a [`LAYERED_TARGET_FORMAT`] texture.
+    #[error("target format {0:?}, the pass draws {LAYERED_TARGET_FORMAT:?}")]
+    Target(wgpu::TextureFormat),
+}
+
+/// Mirrors `View` in `shaders/layered.wgsl`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
+pub struct ViewBlock {
+    clip_from_world: [[f32; 4]; 4],
+    eye: [f32; 4],
+    counts: [u32; 4],
+    near: [[f32; 4]; MAX_K],
+    near_ids: [[u32; 4]; MAX_K / 4],
+}
+
+/// One vertex of the expanded (non-indexed) triangle list.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
+struct Vertex {
+    position: [f32; 3],
+    normal: [f32; 3],
+    uv: [f32; 2],
+}
+
+/// Eq. 1 on the GPU with the layers, mesh and view resident.
+#[derive(Debug)]
+pub struct LayeredPass {
+    device: wgpu::Device,
+    size: u32,
+    layer_count: u32,
+    /// Cameras the sent stack's camera maps name.
+    stack_cameras: usize,
+    pipeline: wgpu::RenderPipeline,
+    uniform: wgpu::Buffer,
+    layers: wgpu::Texture,
+    group: wgpu::BindGroup,
+    vertices: Option<(wgpu::Buffer, u32)>,
+    /// Centroid of the mesh (where view angles are measured) and the
+    /// depth range that holds it from any viewer.
+    target: Vec3,
+    radius: f32,
+    depth: Option<(wgpu::Texture, wgpu::TextureView)>,
+}
+
+impl LayeredPass {
+    /// A pass for `size`² layers, up to [`MAX_LAYERS`] of them.
+    pub fn new(device: &wgpu::Device, size: u32) -> Result<Self, LayeredPassError> {
+        let max = device.limits().max_texture_dimension_2d;
+        if size == 0 || size > max {
+            return Err(LayeredPassError::TextureSize { size, max });
+        }
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("layered"),
+            source: wgpu::ShaderSource::Wgsl(include_str!("../../shaders/layered.wgsl").into()),
+        });
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("layered"),
+            entries: &[
+                wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: NonZeroU64::new(std::mem::size_of::<ViewBlock>() as u64),
+                    },
+                    count: None,
+                },
+                wgpu::BindGroupLayoutEntry {
+                    binding: 1,
+                    visibility: wgpu::ShaderStages::FRAGMENT,
+                    ty: wgpu::BindingType::Texture {
+                        multisampled: false,
+                        sample_type: wgpu::TextureSampleType::Float { filterable: false },
+                        view_dimension: wgpu::TextureViewDimension::D2Array,
+                    },
+                    count: None,
+                },
+            ],
+        });
+        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("layered"),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+        let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("layered"),
+            layout: Some(&pipeline_layout),
+            vertex: wgpu::VertexState {
+                module: &module,
+                entry_point: Some("vs_main"),
+                compilation_options: wgpu::PipelineCompilationOptions::default(),
+                buffers: &[Some(wgpu::VertexBufferLayout {
+                    array_stride: std::mem::size_of::<Vertex>() as u64,
+                    step_mode: wgpu::VertexStepMode::Vertex,
+                    attributes: &wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3, 2 => Float32x2],
+                })],
+            },
+            // Open sheets are seen from both sides: no culling.
+            primitive: wgpu::PrimitiveState::default(),
+            depth_stencil: Some(wgpu::DepthStencilState {
+                format: DEPTH_FORMAT,
+                depth_write_enabled: Some(true),
+                depth_compare: Some(wgpu::CompareFunction::Less),
+                stencil: wgpu::StencilState::default(),
+                bias: wgpu::DepthBiasState::default(),
+            }),
+            multisample: wgpu::MultisampleState::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: &module,
+                entry_point: Some("fs_main"),
+                compilation_options: wgpu::PipelineCompilationOptions::default(),
+                targets: &[Some(wgpu::ColorTargetState {
+                    format: LAYERED_TARGET_FORMAT,
+                    blend: None,
+                    write_mask: wgpu::ColorWrites::ALL,
+                })],
+            }),
+            multiview_mask: None,
+            cache: None,
+        });
+        let uniform = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("layered_view"),
+            size: std::mem::size_of::<ViewBlock>() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let layers = device.create_texture(&wgpu::TextureDescriptor {
+            label: Some("layered_layers"),
+            size: wgpu::Extent3d {
+                width: size,
+                height: size,
+                depth_or_array_layers: MAX_LAYERS,
+            },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            // The camera map rides in alpha: read as stored, decoded in the
+            // shader (an sRGB view would decode alpha's neighbours only).
+            format: wgpu::TextureFormat::Rgba8Unorm,
+            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+            view_formats: &[],
+        });
+        let view = layers.create_view(&wgpu::TextureViewDescriptor {
+            dimension: Some(wgpu::TextureViewDimension::D2Array),
+            ..Default::default()
+        });
+        let group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("layered"),
+            layout: &layout,
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: uniform.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: wgpu::BindingResource::TextureView(&view),
+                },
+            ],
+        });
+        Ok(Self {
+            device: device.clone(),
+            size,
+            layer_count: 0,
+            stack_cameras: 0,
+            pipeline,
+            uniform,
+            layers,
+            group,
+            vertices: None,
+            target: Vec3::ZERO,
+            radius: 1.0,
+            depth: None,
+        })
+    }
+
+    /// Sends a frame's λ layers (RGBA8: sRGB colour, camera map in alpha).
+    pub fn set_layers(
+        &mut self,
+        queue: &wgpu::Queue,
+        stack: &LayerStack,
+    ) -> Result<(), LayeredPassError> {
+        let n = stack.layers.len();
+        if n == 0 || n > MAX_LAYERS as usize {
+            return Err(LayeredPassError::Layers(n));
+        }
+        if stack.size != self.size
+            || stack
+                .layers
+                .iter()
+                .any(|l| l.dimensions() != (self.size, self.size))
+        {
+            return Err(LayeredPassError::StackSize {
+                got: stack.size,
+                want: self.size,
+            });
+        }
+        for (l, img) in stack.layers.iter().enumerate() {
+            queue.write_texture(
+                wgpu::TexelCopyTextureInfo {
+                    texture: &self.layers,
+                    mip_level: 0,
+                    origin: wgpu::Origin3d {
+                        x: 0,
+                        y: 0,
+                        z: l as u32,
+                    },
+                    aspect: wgpu::TextureAspect::All,
+                },
+                img.as_raw(),
+                wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(self.size * 4),
+                    rows_per_image: Some(self.size),
+                },
+                wgpu::Extent3d {
+                    width: self.size,
+                    height: self.size,
+                    depth_or_array_layers: 1,
+                },
+            );
+        }
+        self.layer_count = n as u32;
+        self.stack_cameras = stack.cameras;
+        Ok(())
+    }
+
+    /// Sends a frame's mesh: positions on `topo` (same topology every frame),
+    /// with smooth vertex normals as the CPU reference computes them.
+    pub fn set_mesh(
+        &mut self,
+        queue: &wgpu::Queue,
+        topo: &Topology,
+        positions: &[Vec3],
+    ) -> Result<(), LayeredPassError> {
+        if positions.len() != topo.vertex_count {
+            return Err(LayeredPassError::VertexCount {
+                got: positions.len(),
+                want: topo.vertex_count,
+            });
+        }
+        let normals = vertex_normals(positions, &topo.tris);
+        let mut verts = Vec::with_capacity(topo.tris.len() * 3);
+        for (t, tu) in topo.tris.iter().zip(&topo.tri_uvs) {
+            for k in 0..3 {
+                let (v, u) = (t[k] as usize, tu[k] as usize);
+                verts.push(Vertex {
+                    position: positions[v].to_array(),
+                    normal: normals[v].to_array(),
+                    uv: topo.uvs.get(u).map_or([0.0; 2], |uv| uv.to_array()),
+                });
+            }
+        }
+        let bytes: &[u8] = bytemuck::cast_slice(&verts);
+        let fits = self
+            .vertices
+            .as_ref()
+            .is_some_and(|(b, _)| b.size() == bytes.len() as u64);
+        if !fits {
+            self.vertices = Some((
+                self.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("layered_vertices"),
+                    size: bytes.len().max(4) as u64,
+                    usage: wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                }),
+                verts.len() as u32,
+            ));
+        }
+        if let Some((b, n)) = &mut self.vertices {
+            *n = verts.len() as u32;
+            queue.write_buffer(b, 0, bytes);
+        }
+        self.target = centroid(positions);
+        self.radius = positions
+            .iter()
+            .filter(|p| p.is_finite())
+            .map(|p| p.distance(self.target))
+            .fold(0.0f32, f32::max)
+            .max(1e-3);
+        Ok(())
+    }
+
+    /// What the shader reads for a view from `viewer`.
+    pub fn view_block(
+        &self,
+        viewer: &Camera,
+        cameras: &[Camera],
+        params: &RenderParams,
+    ) -> Result<ViewBlock, LayeredPassError> {
+        if params.k == 0 || !(params.gamma.is_finite() && params.gamma > 0.0) {
+            return Err(LayeredPassError::BadParams {
+                k: params.k,
+                gamma: params.gamma,
+            });
+        }
+        let eye = viewer.centre();
+        // Near and far planes that hold the whole mesh.
+        let dist = eye.distance(self.target);
+        let near = (dist - self.radius * 1.5).max(dist * 1e-3).max(1e-3);
+        let far = dist + self.radius * 1.5 + 1e-3;
+        let mut block = ViewBlock::zeroed();
+        block.clip_from_world = viewer.clip_from_world(near, far).to_cols_array_2d();
+        block.eye = eye.extend(1.0).to_array();
+        let chosen = nearest_cameras(eye, self.target, cameras, params.k.min(MAX_K), params.gamma);
+        for (j, &(c, w)) in chosen.iter().enumerate() {
+            block.near[j] = cameras[c].centre().extend(w).to_array();
+            block.near_ids[j / 4][j % 4] = c as u32 + 1;
+        }
+        let layers = params.layers.clamp(1, self.layer_count.max(1) as usize) as u32;
+        block.counts = [
+            chosen.len() as u32,
+            layers,
+            self.size,
+            u32::from(params.mode == BlendMode::BestCamera),
+        ];
+        Ok(block)
+    }
+
+    /// Records the view from `viewer` into `target` (cleared to transparent
+    /// black): `cameras` are the capture cameras in camera-map order (as
+    /// many as the sent stack names). The view is written through `queue`
+    /// and takes effect at the next submit.
+    pub fn encode(
+        &mut self,
+        queue: &wgpu::Queue,
+        encoder: &mut wgpu::CommandEncoder,
+        viewer: &Camera,
+        cameras: &[Camera],
+        params: &RenderParams,
+        target: &wgpu::TextureView,
+    ) -> Result<(), LayeredPassError> {
+        if self.stack_cameras != cameras.len() {
+            return Err(LayeredPassError::CameraCount {
+                stack: self.stack_cameras,
+                given: cameras.len(),
+            });
+        }
+        let t = target.texture();
+        if t.format() != LAYERED_TARGET_FORMAT {
+            return Err(LayeredPassError::Target(t.format()));
+        }
+        let Some((vertices, count)) = &self.vertices else {
+            return Err(LayeredPassError::NoMesh);
+        };
+        let block = self.view_block(viewer, cameras, params)?;
+        queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&block));
+        let (w, h) = (t.width(), t.height());
+        let depth_fits = self
+            .depth
+            .as_ref()
+            .is_some_and(|(d, _)| d.width() == w && d.height() == h);
+        if !depth_fits {
+            let d = self.device.create_texture(&wgpu::TextureDescriptor {
+                label: Some("layered_depth"),
+                size: wgpu::Extent3d {
+                    width: w,
+                    height: h,
+                    depth_or_array_layers: 1,
+                },
+                mip_level_count: 1,
+                sample_count: 1,
+                dimension: wgpu::TextureDimension::D2,
+                format: DEPTH_FORMAT,
+                usage: wgpu::TextureUsages::RENDER_ATTACHMENT,
+                view_formats: &[],
+            });
+            let v = d.create_view(&wgpu::TextureViewDescriptor::default());
+            self.depth = Some((d, v));
+        }
+        let Some((_, depth)) = &self.depth else {
+            return Err(LayeredPassError::NoMesh);
+        };
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("layered"),
+            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                view: target,
+                resolve_target: None,
+                ops: wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
+                    store: wgpu::StoreOp::Store,
+                },
+                depth_slice: None,
+            })],
+            depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                view: depth,
+                depth_ops: Some(wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(1.0),
+                    store: wgpu::StoreOp::Discard,
+                }),
+                stencil_ops: None,
+            }),
+            occlusion_query_set: None,
+            timestamp_writes: None,
+            multiview_mask: None,
+        });
+        pass.set_pipeline(&self.pipeline);
+        pass.set_bind_group(0, &self.group, &[]);
+        pass.set_vertex_buffer(0, vertices.slice(..));
+        pass.draw(0..*count, 0..1);
+        Ok(())
+    }
+}

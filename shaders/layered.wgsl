@@ -1,0 +1,191 @@
+// Layered free-viewpoint rendering (Eq. 1) per fragment, the GPU twin of
+// fvv_core::render::render_view: the proxy mesh rasterised into the
+// viewer, each fragment blending the k capture cameras nearest the viewer
+// from the λ texture layers, whose alpha is the camera map (1-based camera
+// index, 0 = no data).
+//
+// R(x) = Σ_c I_c(x)·(N·D_c)·exp(−angle(c)²/γ²) / α, with I_c found by
+// searching the camera maps at each bilinear tap (one lookup per layer),
+// a camera counted only where it covers half the tap footprint, and the
+// top layer as the fallback where none of the k cameras has data, and
+// transparent black where no layer has any.
+// Everything is linear light; the target (Rgba8UnormSrgb) encodes.
+// WebGL2-class: textureLoad only, no storage buffers, no compute.
+
+const MAX_K: u32 = 16u;
+
+struct View {
+    clip_from_world: mat4x4<f32>,
+    // xyz: the viewer's centre of projection.
+    eye: vec4<f32>,
+    // x: k cameras in `near`, y: layers searched (λ), z: atlas size,
+    // w: 1 = best camera only (the top layer), 0 = Eq. 1.
+    counts: vec4<u32>,
+    // Per nearest camera j: xyz its centre, w its angular weight.
+    near: array<vec4<f32>, 16>,
+    // Camera j's 1-based index in the camera maps: near_ids[j / 4][j % 4].
+    near_ids: array<vec4<u32>, 4>,
+};
+
+@group(0) @binding(0) var<uniform> view: View;
+@group(0) @binding(1) var layers: texture_2d_array<f32>;
+
+struct VertexIn {
+    @location(0) position: vec3<f32>,
+    @location(1) normal: vec3<f32>,
+    @location(2) uv: vec2<f32>,
+};
+
+struct VertexOut {
+    @builtin(position) clip: vec4<f32>,
+    @location(0) uv: vec2<f32>,
+    @location(1) normal: vec3<f32>,
+    @location(2) world: vec3<f32>,
+};
+
+@vertex
+fn vs_main(v: VertexIn) -> VertexOut {
+    var o: VertexOut;
+    o.clip = view.clip_from_world * vec4<f32>(v.position, 1.0);
+    o.uv = v.uv;
+    o.normal = v.normal;
+    o.world = v.position;
+    return o;
+}
+
+fn srgb_to_linear(c: vec3<f32>) -> vec3<f32> {
+    let lo = c / 12.92;
+    let hi = pow((c + 0.055) / 1.055, vec3<f32>(2.4));
+    return select(hi, lo, c <= vec3<f32>(0.04045));
+}
+
+fn normalize_or_zero(v: vec3<f32>) -> vec3<f32> {
+    let l = length(v);
+    if (l > 0.0 && l < 3.0e38) {
+        return v / l;
+    }
+    return vec3<f32>(0.0);
+}
+
+struct Taps {
+    ok: bool,
+    xy: array<vec2<i32>, 4>,
+    w: vec4<f32>,
+};
+
+// The bilinear taps of fvv_core::texture::taps: texel centres at +0.5,
+// clamped at the border, none beyond half a texel outside.
+fn taps(p: vec2<f32>, size: u32) -> Taps {
+    var t: Taps;
+    let s = f32(size);
+    t.ok = p.x >= -0.5 && p.y >= -0.5 && p.x <= s + 0.5 && p.y <= s + 0.5;
+    let f = p - vec2<f32>(0.5);
+    let f0 = floor(f);
+    let d = f - f0;
+    let m = i32(size) - 1;
+    let x0 = clamp(i32(f0.x), 0, m);
+    let x1 = clamp(i32(f0.x) + 1, 0, m);
+    let y0 = clamp(i32(f0.y), 0, m);
+    let y1 = clamp(i32(f0.y) + 1, 0, m);
+    t.xy = array<vec2<i32>, 4>(
+        vec2<i32>(x0, y0), vec2<i32>(x1, y0), vec2<i32>(x0, y1), vec2<i32>(x1, y1)
+    );
+    t.w = vec4<f32>((1.0 - d.x) * (1.0 - d.y), d.x * (1.0 - d.y), (1.0 - d.x) * d.y, d.x * d.y);
+    return t;
+}
+
+fn camera_id(px: vec4<f32>) -> u32 {
+    return u32(round(px.a * 255.0));
+}
+
+struct Sample {
+    ok: bool,
+    rgb: vec3<f32>,
+};
+
+// Camera `cam`'s view at `t`: at each tap, the first of the λ layers whose
+// camera map names it.
+fn camera_view(t: Taps, cam: u32) -> Sample {
+    var acc = vec3<f32>(0.0);
+    var w = 0.0;
+    for (var i = 0u; i < 4u; i++) {
+        for (var l = 0u; l < view.counts.y; l++) {
+            let px = textureLoad(layers, t.xy[i], i32(l), 0);
+            if (camera_id(px) == cam) {
+                acc += srgb_to_linear(px.rgb) * t.w[i];
+                w += t.w[i];
+                break;
+            }
+        }
+    }
+    var s: Sample;
+    s.ok = w >= 0.5;
+    s.rgb = acc / max(w, 1.0e-20);
+    return s;
+}
+
+fn top_layer(t: Taps) -> Sample {
+    var acc = vec3<f32>(0.0);
+    var w = 0.0;
+    for (var i = 0u; i < 4u; i++) {
+        let px = textureLoad(layers, t.xy[i], 0, 0);
+        if (camera_id(px) != 0u) {
+            acc += srgb_to_linear(px.rgb) * t.w[i];
+            w += t.w[i];
+        }
+    }
+    var s: Sample;
+    s.ok = w > 0.0;
+    s.rgb = acc / max(w, 1.0e-20);
+    return s;
+}
+
+@fragment
+fn fs_main(f: VertexOut) -> @location(0) vec4<f32> {
+    let size = view.counts.z;
+    // fvv_core::raster::uv_to_texel: texture rows run down, v runs up.
+    let xy = vec2<f32>(f.uv.x * f32(size), (1.0 - f.uv.y) * f32(size));
+    let t = taps(xy, size);
+    // No data: transparent, and still nearest (what the CPU reference
+    // leaves there, not a farther surface).
+    if (!t.ok) {
+        return vec4<f32>(0.0);
+    }
+    var n = normalize_or_zero(f.normal);
+    let p = f.world;
+    // Open sheets are seen from both sides.
+    if (dot(n, view.eye.xyz - p) < 0.0) {
+        n = -n;
+    }
+    if (view.counts.w == 0u) {
+        var rgb = array<vec3<f32>, 16>();
+        var w = array<f32, 16>();
+        var alpha = 0.0;
+        let k = min(view.counts.x, MAX_K);
+        for (var j = 0u; j < k; j++) {
+            let c = view.near[j];
+            let cos = dot(n, normalize_or_zero(c.xyz - p));
+            if (cos > 0.0) {
+                let s = camera_view(t, view.near_ids[j / 4u][j % 4u]);
+                let wj = cos * c.w;
+                if (s.ok && wj > 0.0 && wj < 3.0e38) {
+                    rgb[j] = s.rgb;
+                    w[j] = wj;
+                    alpha += wj;
+                }
+            }
+        }
+        if (alpha > 0.0 && alpha < 3.0e38) {
+            var out = vec3<f32>(0.0);
+            for (var j = 0u; j < k; j++) {
+                out += rgb[j] * (w[j] / alpha);
+            }
+            return vec4<f32>(out, 1.0);
+        }
+    }
+    let s = top_layer(t);
+    if (!s.ok) {
+        return vec4<f32>(0.0);
+    }
+    return vec4<f32>(s.rgb, 1.0);
+}
