@@ -158,29 +158,27 @@ fn fs_main(f: VertexOut) -> @location(0) vec4<f32> {
         n = -n;
     }
     if (view.counts.w == 0u) {
-        var rgb = array<vec3<f32>, 16>();
-        var w = array<f32, 16>();
+        // Σ_j w_j·I_j and α = Σ_j w_j in one pass (no per-camera arrays,
+        // which software rasterisers keep in memory).
+        var sum = vec3<f32>(0.0);
         var alpha = 0.0;
         let k = min(view.counts.x, MAX_K);
         for (var j = 0u; j < k; j++) {
             let c = view.near[j];
             let cos = dot(n, normalize_or_zero(c.xyz - p));
             if (cos > 0.0) {
-                let s = camera_view(t, view.near_ids[j / 4u][j % 4u]);
                 let wj = cos * c.w;
-                if (s.ok && wj > 0.0 && wj < 3.0e38) {
-                    rgb[j] = s.rgb;
-                    w[j] = wj;
-                    alpha += wj;
+                if (wj > 0.0 && wj < 3.0e38) {
+                    let s = camera_view(t, view.near_ids[j / 4u][j % 4u]);
+                    if (s.ok) {
+                        sum += s.rgb * wj;
+                        alpha += wj;
+                    }
                 }
             }
         }
         if (alpha > 0.0 && alpha < 3.0e38) {
-            var out = vec3<f32>(0.0);
-            for (var j = 0u; j < k; j++) {
-                out += rgb[j] * (w[j] / alpha);
-            }
-            return vec4<f32>(out, 1.0);
+            return vec4<f32>(sum / alpha, 1.0);
         }
     }
     let s = top_layer(t);
