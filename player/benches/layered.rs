@@ -81,7 +81,7 @@ fn layered(c: &mut Criterion) {
             view_formats: &[],
         });
         let view = target.create_view(&wgpu::TextureViewDescriptor::default());
-        let mut frame = |pass: &mut LayeredPass| {
+        let frame = |pass: &mut LayeredPass| {
             let mut enc =
                 device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
             pass.encode(&queue, &mut enc, &viewer, &cameras, &rp, &view)
