@@ -4,8 +4,9 @@
 //! pass). Every case is one edit as the studio handles it:
 //! - `full`: a fresh source, Eq. 2 from nothing (the baseline);
 //! - `slider`: a k_d, i_s or ρ change, on the cached shading factors;
-//! - `light_strength`: a light's or the ambient's strength, factors anew;
-//! - `light_moved`: a light's direction: its shadow map and the factors;
+//! - `light_strength`: a light's strength, on the same cached factors
+//!   (strengths enter only when shading);
+//! - `light_moved`: a light's direction: its shadow map and its factors;
 //! - `cutoff`: σ, the detail job's filter (off the UI thread).
 
 #![allow(
