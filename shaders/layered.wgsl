@@ -103,24 +103,30 @@ struct Sample {
     rgb: vec3<f32>,
 };
 
-// Camera `cam`'s view at `t`: at each tap, the first of the λ layers whose
-// camera map names it.
-fn camera_view(t: Taps, cam: u32) -> Sample {
-    var acc = vec3<f32>(0.0);
-    var w = 0.0;
-    for (var i = 0u; i < 4u; i++) {
-        for (var l = 0u; l < view.counts.y; l++) {
-            let px = textureLoad(layers, t.xy[i], i32(l), 0);
-            if (camera_id(px) == cam) {
-                acc += srgb_to_linear(px.rgb) * t.w[i];
-                w += t.w[i];
-                break;
-            }
+// The first of the λ layers at texel `xy` whose camera map names `cam`:
+// its colour, alpha 1; or zero.
+fn tap_view(xy: vec2<i32>, cam: u32) -> vec4<f32> {
+    for (var l = 0u; l < view.counts.y; l++) {
+        let px = textureLoad(layers, xy, i32(l), 0);
+        if (camera_id(px) == cam) {
+            return vec4<f32>(srgb_to_linear(px.rgb), 1.0);
         }
     }
+    return vec4<f32>(0.0);
+}
+
+// Camera `cam`'s view at `t`: at each tap, the first of the λ layers whose
+// camera map names it (the four taps written out, so nothing is indexed
+// at run time).
+fn camera_view(t: Taps, cam: u32) -> Sample {
+    let a = tap_view(t.xy[0], cam) * t.w.x;
+    let b = tap_view(t.xy[1], cam) * t.w.y;
+    let c = tap_view(t.xy[2], cam) * t.w.z;
+    let d = tap_view(t.xy[3], cam) * t.w.w;
+    let sum = a + b + c + d;
     var s: Sample;
-    s.ok = w >= 0.5;
-    s.rgb = acc / max(w, 1.0e-20);
+    s.ok = sum.a >= 0.5;
+    s.rgb = sum.rgb / max(sum.a, 1.0e-20);
     return s;
 }
 
