@@ -67,11 +67,15 @@ fn assert_exercised(input: &Input) {
 
 #[test]
 fn gpu_relighting_matches_the_cpu_reference() {
-    let (device, queue) = device();
     let input = figure_input(512);
     assert_exercised(&input);
-    let gpu = render_gpu(&device, &queue, &input);
-    assert_close("figure 512²", compare(&gpu, &render_cpu(&input)));
+    let cpu = render_cpu(&input);
+    // Vulkan (lavapipe) and GL (llvmpipe, the backend phones use) where
+    // each exists.
+    for (device, queue, adapter) in support::devices() {
+        let gpu = render_gpu(&device, &queue, &input);
+        assert_close(&format!("figure 512² on {adapter}"), compare(&gpu, &cpu));
+    }
 }
 
 #[test]
