@@ -63,9 +63,16 @@ fn the_gpu_layered_render_matches_the_cpu_reference() {
         pass.set_layers(&queue, &stack).expect("layers");
         pass.set_mesh(&queue, &scene.topology, &positions)
             .expect("mesh");
-        for mode in [BlendMode::Blend, BlendMode::BestCamera] {
+        // k = 3 shares the loads of up to four cameras; k = 6 also takes
+        // the per-camera path for cameras 5 and 6.
+        for (mode, k) in [
+            (BlendMode::Blend, 3),
+            (BlendMode::BestCamera, 3),
+            (BlendMode::Blend, 6),
+        ] {
             let rp = RenderParams {
                 mode,
+                k,
                 ..RenderParams::default()
             };
             for &h in &scene.heldout {
@@ -92,7 +99,7 @@ fn the_gpu_layered_render_matches_the_cpu_reference() {
                 let mean = sum as f64 / (3 * both.max(1)) as f64;
                 let iou = both as f64 / either.max(1) as f64;
                 eprintln!(
-                    "{adapter} {mode:?} {}: GPU vs CPU over {both} px: mean {mean:.3}/255, max {max}/255, coverage IoU {iou:.4}",
+                    "{adapter} {mode:?} k {k} {}: GPU vs CPU over {both} px: mean {mean:.3}/255, max {max}/255, coverage IoU {iou:.4}",
                     cam.name
                 );
                 assert!(
