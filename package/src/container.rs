@@ -20,6 +20,7 @@ use std::path::{Path, PathBuf};
 
 use glam::Vec3;
 
+use crate::codec::camera_map::{IndexMap, decode_camera_map};
 use crate::codec::mesh::{MeshTopology, decode_mesh};
 use crate::codec::normals::decode_normals;
 use crate::codec::positions::decode_positions;
@@ -576,6 +577,28 @@ impl<R: Read + Seek> Package<R> {
         decode_normals(&bytes, self.manifest.geometry.vertex_count)
     }
 
+    /// Reads and decodes a deflated camera map chunk
+    /// ([`ChunkKind::CameraMapDeflate`]): values are checked against the
+    /// manifest's camera count, and its size against `texture_size`.
+    pub fn read_camera_map(&mut self, index: usize) -> Result<IndexMap, PackageError> {
+        let bytes = self.read_kind(index, ChunkKind::CameraMapDeflate)?;
+        self.decode_camera_map_chunk(&bytes)
+    }
+
+    fn decode_camera_map_chunk(&self, bytes: &[u8]) -> Result<IndexMap, PackageError> {
+        // The manifest caps the camera count at 255, so it fits a byte.
+        let cameras = u8::try_from(self.manifest.cameras.len()).unwrap_or(u8::MAX);
+        let map = decode_camera_map(bytes, cameras)?;
+        let size = self.manifest.texture_size;
+        if map.width != size || map.height != size {
+            return Err(PackageError::CameraMap(format!(
+                "map is {}x{}, the package's textures are {size}x{size}",
+                map.width, map.height
+            )));
+        }
+        Ok(map)
+    }
+
     /// Reads a texture chunk, parses its KTX2 file and checks that its
     /// header matches the manifest entry.
     pub fn read_texture(&mut self, index: usize) -> Result<Texture, PackageError> {
@@ -638,6 +661,10 @@ impl<R: Read + Seek> Package<R> {
                 ChunkKind::Normals => {
                     let b = self.read_chunk(index)?;
                     decode_normals(&b, g.vertex_count)?;
+                }
+                ChunkKind::CameraMapDeflate => {
+                    let b = self.read_chunk(index)?;
+                    self.decode_camera_map_chunk(&b)?;
                 }
                 ChunkKind::Unknown => {
                     self.read_chunk(index)?;

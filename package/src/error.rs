@@ -285,6 +285,9 @@ pub enum PackageError {
         /// Bytes expected.
         expected: u64,
     },
+    /// A camera map chunk is malformed (`codec::camera_map`).
+    #[error("camera map: {0}")]
+    CameraMap(String),
     /// A triangle refers to a vertex that does not exist.
     #[error("triangle index {value} at position {at} is not below the vertex count {vertex_count}")]
     IndexOutOfRange {

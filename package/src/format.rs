@@ -7,7 +7,8 @@ use crate::{MAX_TEXTURE_SIZE, PackageError};
 
 /// A texture format of a package texture chunk.
 ///
-/// Raw formats have 1x1 blocks; block-compressed ones 4x4. The names follow
+/// Raw formats have 1x1 blocks; BC7, ETC2 and ASTC 4x4 4x4 blocks, ASTC
+/// 6x6 and 8x8 blocks of their name (every ASTC block is 16 bytes). The names follow
 /// wgpu's (`Rgba8UnormSrgb` is `Rgba8Srgb` here), the numbers Vulkan's.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -39,6 +40,14 @@ pub enum TextureFormat {
     Astc4x4Srgb,
     /// ASTC 4x4 LDR, linear (`VK_FORMAT_ASTC_4x4_UNORM_BLOCK`, 157).
     Astc4x4Unorm,
+    /// ASTC 6x6 LDR, sRGB (`VK_FORMAT_ASTC_6x6_SRGB_BLOCK`, 166): 3.56 bits per texel.
+    Astc6x6Srgb,
+    /// ASTC 6x6 LDR, linear (`VK_FORMAT_ASTC_6x6_UNORM_BLOCK`, 165).
+    Astc6x6Unorm,
+    /// ASTC 8x8 LDR, sRGB (`VK_FORMAT_ASTC_8x8_SRGB_BLOCK`, 172): 2 bits per texel.
+    Astc8x8Srgb,
+    /// ASTC 8x8 LDR, linear (`VK_FORMAT_ASTC_8x8_UNORM_BLOCK`, 171).
+    Astc8x8Unorm,
 }
 
 /// The Khronos Data Format colour model of a format family (KDFS §5.6).
@@ -56,7 +65,7 @@ pub(crate) enum ColorModel {
 
 impl TextureFormat {
     /// Every format, for tables and tests.
-    pub const ALL: [TextureFormat; 13] = [
+    pub const ALL: [TextureFormat; 17] = [
         Self::Rgba8Srgb,
         Self::Rgba8Unorm,
         Self::R8Unorm,
@@ -70,6 +79,10 @@ impl TextureFormat {
         Self::Etc2Rgba8Unorm,
         Self::Astc4x4Srgb,
         Self::Astc4x4Unorm,
+        Self::Astc6x6Srgb,
+        Self::Astc6x6Unorm,
+        Self::Astc8x8Srgb,
+        Self::Astc8x8Unorm,
     ];
 
     /// The Vulkan `VkFormat` number KTX2 stores in `vkFormat`.
@@ -89,6 +102,10 @@ impl TextureFormat {
             Self::Etc2Rgba8Unorm => 151,
             Self::Astc4x4Srgb => 158,
             Self::Astc4x4Unorm => 157,
+            Self::Astc6x6Srgb => 166,
+            Self::Astc6x6Unorm => 165,
+            Self::Astc8x8Srgb => 172,
+            Self::Astc8x8Unorm => 171,
         }
     }
 
@@ -101,15 +118,16 @@ impl TextureFormat {
     /// Block width and height in pixels (1x1 for raw formats).
     #[must_use]
     pub const fn block_dims(self) -> (u32, u32) {
-        if self.is_block_compressed() {
-            (4, 4)
-        } else {
-            (1, 1)
+        match self {
+            Self::Astc6x6Srgb | Self::Astc6x6Unorm => (6, 6),
+            Self::Astc8x8Srgb | Self::Astc8x8Unorm => (8, 8),
+            _ if self.is_block_compressed() => (4, 4),
+            _ => (1, 1),
         }
     }
 
-    /// Bytes of one block (one pixel for raw formats): 16 for BC7, ASTC 4x4
-    /// and ETC2 RGBA, 8 for ETC2 RGB.
+    /// Bytes of one block (one pixel for raw formats): 16 for BC7, every
+    /// ASTC block size and ETC2 RGBA, 8 for ETC2 RGB.
     #[must_use]
     pub const fn block_bytes(self) -> u32 {
         match self {
@@ -121,7 +139,11 @@ impl TextureFormat {
             | Self::Etc2Rgba8Srgb
             | Self::Etc2Rgba8Unorm
             | Self::Astc4x4Srgb
-            | Self::Astc4x4Unorm => 16,
+            | Self::Astc4x4Unorm
+            | Self::Astc6x6Srgb
+            | Self::Astc6x6Unorm
+            | Self::Astc8x8Srgb
+            | Self::Astc8x8Unorm => 16,
         }
     }
 
@@ -133,6 +155,14 @@ impl TextureFormat {
             Self::Rgba16Float => 2,
             _ => 1,
         }
+    }
+
+    /// Bits per texel of a level that is a whole number of blocks:
+    /// `8 · block_bytes / (bw · bh)` (3.56 for ASTC 6x6, 2 for ASTC 8x8).
+    #[must_use]
+    pub fn bits_per_texel(self) -> f64 {
+        let (bw, bh) = self.block_dims();
+        8.0 * f64::from(self.block_bytes()) / f64::from(bw * bh)
     }
 
     /// Whether blocks are larger than one pixel.
@@ -154,6 +184,8 @@ impl TextureFormat {
                 | Self::Etc2Rgb8Srgb
                 | Self::Etc2Rgba8Srgb
                 | Self::Astc4x4Srgb
+                | Self::Astc6x6Srgb
+                | Self::Astc8x8Srgb
         )
     }
 
@@ -170,7 +202,12 @@ impl TextureFormat {
             | Self::Etc2Rgb8Unorm
             | Self::Etc2Rgba8Srgb
             | Self::Etc2Rgba8Unorm => ColorModel::Etc2,
-            Self::Astc4x4Srgb | Self::Astc4x4Unorm => ColorModel::Astc,
+            Self::Astc4x4Srgb
+            | Self::Astc4x4Unorm
+            | Self::Astc6x6Srgb
+            | Self::Astc6x6Unorm
+            | Self::Astc8x8Srgb
+            | Self::Astc8x8Unorm => ColorModel::Astc,
         }
     }
 
@@ -256,6 +293,33 @@ mod tests {
         assert_eq!(TextureFormat::Etc2Rgb8Srgb.vk_format(), 148);
         assert_eq!(TextureFormat::Astc4x4Srgb.vk_format(), 158);
         assert_eq!(TextureFormat::R8Uint.vk_format(), 13);
+        assert_eq!(TextureFormat::Astc6x6Srgb.vk_format(), 166);
+        assert_eq!(TextureFormat::Astc6x6Unorm.vk_format(), 165);
+        assert_eq!(TextureFormat::Astc8x8Srgb.vk_format(), 172);
+        assert_eq!(TextureFormat::Astc8x8Unorm.vk_format(), 171);
+    }
+
+    #[test]
+    fn block_arithmetic_of_large_astc_blocks() {
+        use TextureFormat::{Astc6x6Srgb, Astc6x6Unorm, Astc8x8Srgb, Astc8x8Unorm};
+        assert_eq!(Astc6x6Srgb.block_dims(), (6, 6));
+        assert_eq!(Astc8x8Unorm.block_dims(), (8, 8));
+        assert!(Astc6x6Unorm.is_block_compressed() && Astc8x8Srgb.is_srgb());
+        assert!(!Astc6x6Unorm.is_srgb());
+        // 1024 = 170·6 + 4: 171 blocks per side, the last one partly outside.
+        assert_eq!(Astc6x6Srgb.level_bytes(1024, 1024, 0), 171 * 171 * 16);
+        assert_eq!(Astc8x8Srgb.level_bytes(1024, 1024, 0), 128 * 128 * 16);
+        // Level 1 is 512²: 86 and 64 blocks per side.
+        assert_eq!(Astc6x6Unorm.level_bytes(1024, 1024, 1), 86 * 86 * 16);
+        assert_eq!(Astc8x8Unorm.level_bytes(1024, 1024, 1), 64 * 64 * 16);
+        // Levels smaller than a block take one block.
+        assert_eq!(Astc8x8Srgb.level_bytes(1024, 1024, 8), 16); // 4x4
+        assert_eq!(Astc6x6Srgb.level_bytes(10, 7, 0), 2 * 2 * 16);
+        assert_eq!(Astc6x6Srgb.level_alignment(), 16);
+        assert!((Astc6x6Srgb.bits_per_texel() - 128.0 / 36.0).abs() < 1e-9);
+        assert_eq!(Astc8x8Srgb.bits_per_texel(), 2.0);
+        assert_eq!(TextureFormat::Bc7Srgb.bits_per_texel(), 8.0);
+        assert_eq!(TextureFormat::Etc2Rgb8Srgb.bits_per_texel(), 4.0);
     }
 
     #[test]

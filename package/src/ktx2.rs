@@ -145,7 +145,12 @@ fn samples(format: TextureFormat) -> Vec<Sample> {
             block(64, CHANNEL_ALPHA | srgb_alpha, 0),
             block(64, CHANNEL_ETC2_COLOR, 64),
         ],
-        TextureFormat::Astc4x4Srgb | TextureFormat::Astc4x4Unorm => vec![block(128, 0, 0)],
+        TextureFormat::Astc4x4Srgb
+        | TextureFormat::Astc4x4Unorm
+        | TextureFormat::Astc6x6Srgb
+        | TextureFormat::Astc6x6Unorm
+        | TextureFormat::Astc8x8Srgb
+        | TextureFormat::Astc8x8Unorm => vec![block(128, 0, 0)],
     }
 }
 
@@ -665,6 +670,30 @@ mod tests {
             let dfd_off = u32_at(&file, 12 + 36).expect("dfd") as usize;
             assert_eq!(u32_at(&file, dfd_off + 16).expect("dims"), 3 | (3 << 8));
             assert_eq!(u32_at(&file, dfd_off + 20).expect("bytes"), block as u32);
+        }
+    }
+
+    #[test]
+    fn large_astc_blocks_round_trip_with_their_dimensions() {
+        for (format, side) in [
+            (TextureFormat::Astc6x6Srgb, 6u32),
+            (TextureFormat::Astc8x8Unorm, 8),
+        ] {
+            // 20x13: 4x3 blocks of 6x6 or 3x2 of 8x8; then 10x6, 5x3, 2x1, 1x1.
+            let levels = chain(format, 20, 13, 5);
+            assert_eq!(
+                levels[0].len() as u32,
+                20u32.div_ceil(side) * 13u32.div_ceil(side) * 16
+            );
+            assert_eq!(levels[4].len(), 16);
+            let file = write(format, 20, 13, &levels);
+            let view = parse_ktx2(&file).expect("parses");
+            assert_eq!(view.format, format);
+            assert_eq!(view.levels.len(), 5);
+            let dfd_off = u32_at(&file, 12 + 36).expect("dfd") as usize;
+            let dims = u32_at(&file, dfd_off + 16).expect("dims");
+            assert_eq!(dims, (side - 1) | ((side - 1) << 8));
+            assert_eq!(u32_at(&file, dfd_off + 12).expect("model") & 0xFF, 162);
         }
     }
 

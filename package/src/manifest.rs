@@ -198,6 +198,10 @@ pub enum ChunkKind {
     LayerTexture,
     /// Which camera each texel of a layer came from (KTX2, `r8_uint`).
     CameraMap,
+    /// Which camera each texel of a layer came from, deflated
+    /// ([`crate::codec::camera_map`]): lossless and a few percent of the
+    /// `r8_uint` texture's size. A frame's layer uses this when present.
+    CameraMapDeflate,
     /// The material label of each texel (KTX2, `r8_uint`).
     MaterialMap,
     /// The detail map `k_D` of Eq. 2 (KTX2).
@@ -551,7 +555,10 @@ impl Manifest {
             ChunkKind::LayerTexture if c.layer.is_none() => {
                 return Err(bad("a layer texture needs a layer".into()));
             }
-            ChunkKind::LayerTexture | ChunkKind::CameraMap | ChunkKind::Unknown => {}
+            ChunkKind::LayerTexture
+            | ChunkKind::CameraMap
+            | ChunkKind::CameraMapDeflate
+            | ChunkKind::Unknown => {}
             _ if c.layer.is_some() => {
                 return Err(bad(
                     "only layer textures and camera maps have a layer".into()

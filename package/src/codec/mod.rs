@@ -1,15 +1,18 @@
-//! Geometry codecs: pure functions between glam values and chunk bytes.
+//! Chunk codecs: pure functions between plain values and chunk bytes.
 //!
-//! Every chunk is little-endian and carries no header of its own: its
-//! counts come from the manifest ([`crate::manifest::Geometry`]), and each
-//! decoder checks the byte length against them before reading.
+//! Every chunk is little-endian. Geometry chunks carry no header of their
+//! own: their counts come from the manifest ([`crate::manifest::Geometry`]),
+//! and each decoder checks the byte length against them before reading.
+//! Camera maps carry their size in a 16-byte header.
 //!
 //! - [`mesh`]: topology and UVs, shared by every frame.
 //! - [`positions`]: per-frame positions, u16 per axis in the sequence's box;
 //!   at most half a step of error per axis.
 //! - [`normals`]: per-frame normals, octahedral in 2 × i16; at most
 //!   [`normals::MAX_ANGLE_ERROR_DEG`] of error.
+//! - [`camera_map`]: a layer's camera index per texel, deflated, lossless.
 
+pub mod camera_map;
 pub mod mesh;
 pub mod normals;
 pub mod positions;

@@ -1,0 +1,160 @@
+//! The camera map of a layer, two ways.
+//!
+//! A layer is RGBA8: sRGB colour, and in alpha the camera map: `0` = no
+//! camera at this texel, `i + 1` = capture camera `i`, so values run
+//! `0..=cameras`.
+//!
+//! - **Lossless map** (what export ships): the colour goes into an RGB
+//!   format (alpha opaque) and the map into a separate chunk,
+//!   [`fvv_package::codec::camera_map`], deflated. No texel can name the
+//!   wrong camera, and the colour format spends no bits on alpha.
+//! - **Spaced alpha** (measured beside it): index `i` is stored as the
+//!   alpha level `round(i · 255 / cameras)` and read back as the nearest
+//!   index, `round(a · cameras / 255)`, so the alpha may be off by up to
+//!   half a level spacing (`127 / cameras`) before an index changes.
+//!   Block compression still changes some: at region edges a block
+//!   interpolates between two indices' levels.
+//!   [`wrong_camera_rate`] counts the texels that come back wrong.
+
+use crate::error::ExportError;
+
+/// The alpha level that stores camera index `index` (`0..=cameras`):
+/// `round(index · 255 / cameras)`. With no cameras everything is 0.
+#[must_use]
+pub fn alpha_level(index: u8, cameras: u8) -> u8 {
+    if cameras == 0 {
+        return 0;
+    }
+    let i = u32::from(index.min(cameras));
+    let n = u32::from(cameras);
+    ((i * 255 + n / 2) / n) as u8
+}
+
+/// The camera index nearest to alpha level `alpha`:
+/// `round(alpha · cameras / 255)`.
+#[must_use]
+pub fn index_from_alpha(alpha: u8, cameras: u8) -> u8 {
+    let n = u32::from(cameras);
+    ((u32::from(alpha) * n + 127) / 255) as u8
+}
+
+/// A layer split for the lossless design: the colour with alpha 255, and
+/// the camera map (one byte per texel).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SplitLayer {
+    /// RGBA8, alpha 255.
+    pub color: Vec<u8>,
+    /// Camera index per texel, `0..=cameras`.
+    pub camera_map: Vec<u8>,
+}
+
+/// Splits an RGBA8 layer into opaque colour and its camera map, checking
+/// every index against `cameras`.
+pub fn split_layer(rgba: &[u8], cameras: u8) -> Result<SplitLayer, ExportError> {
+    let mut color = rgba.to_vec();
+    let mut camera_map = Vec::with_capacity(rgba.len() / 4);
+    for (texel, p) in color.chunks_exact_mut(4).enumerate() {
+        if p[3] > cameras {
+            return Err(ExportError::CameraIndex {
+                texel,
+                index: p[3],
+                cameras,
+            });
+        }
+        camera_map.push(p[3]);
+        p[3] = 255;
+    }
+    Ok(SplitLayer { color, camera_map })
+}
+
+/// The layer with its camera map rewritten as spaced alpha levels.
+pub fn spaced_alpha_layer(rgba: &[u8], cameras: u8) -> Result<Vec<u8>, ExportError> {
+    let mut out = rgba.to_vec();
+    for (texel, p) in out.chunks_exact_mut(4).enumerate() {
+        if p[3] > cameras {
+            return Err(ExportError::CameraIndex {
+                texel,
+                index: p[3],
+                cameras,
+            });
+        }
+        p[3] = alpha_level(p[3], cameras);
+    }
+    Ok(out)
+}
+
+/// Texels of `mask` (all when `None`) whose decoded alpha reads back as
+/// another camera than `camera_map` names, and the texels counted.
+#[must_use]
+pub fn wrong_camera_rate(
+    camera_map: &[u8],
+    decoded_rgba: &[u8],
+    cameras: u8,
+    mask: Option<&[bool]>,
+) -> (u64, u64) {
+    let mut wrong = 0;
+    let mut total = 0;
+    for (i, (&want, p)) in camera_map
+        .iter()
+        .zip(decoded_rgba.chunks_exact(4))
+        .enumerate()
+    {
+        if mask.is_some_and(|m| !m.get(i).copied().unwrap_or(false)) {
+            continue;
+        }
+        total += 1;
+        if index_from_alpha(p[3], cameras) != want {
+            wrong += 1;
+        }
+    }
+    (wrong, total)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn levels_round_trip_and_tolerate_half_a_spacing() {
+        for cameras in [1u8, 2, 7, 8, 16, 100, 255] {
+            for i in 0..=cameras {
+                let a = alpha_level(i, cameras);
+                assert_eq!(index_from_alpha(a, cameras), i, "{i} of {cameras}");
+            }
+        }
+        // 8 cameras: levels 32 apart; ±15 still reads back.
+        assert_eq!(alpha_level(3, 8), 96);
+        assert_eq!(index_from_alpha(96 + 15, 8), 3);
+        assert_eq!(index_from_alpha(96 - 15, 8), 3);
+        assert_eq!(index_from_alpha(96 + 17, 8), 4);
+        assert_eq!(alpha_level(8, 8), 255);
+        assert_eq!(alpha_level(0, 8), 0);
+    }
+
+    #[test]
+    fn split_and_spaced_layers() {
+        let layer = [10, 20, 30, 0, 40, 50, 60, 8, 1, 2, 3, 3];
+        let split = split_layer(&layer, 8).expect("split");
+        assert_eq!(split.camera_map, vec![0, 8, 3]);
+        assert_eq!(
+            split.color,
+            vec![10, 20, 30, 255, 40, 50, 60, 255, 1, 2, 3, 255]
+        );
+        let spaced = spaced_alpha_layer(&layer, 8).expect("spaced");
+        assert_eq!([spaced[3], spaced[7], spaced[11]], [0, 255, 96]);
+        assert!(split_layer(&layer, 7).is_err());
+        assert!(spaced_alpha_layer(&layer, 2).is_err());
+        let (wrong, total) = wrong_camera_rate(&split.camera_map, &spaced, 8, None);
+        assert_eq!((wrong, total), (0, 3));
+        let mut damaged = spaced.clone();
+        damaged[11] = 96 + 20;
+        assert_eq!(
+            wrong_camera_rate(&split.camera_map, &damaged, 8, None),
+            (1, 3)
+        );
+        assert_eq!(
+            wrong_camera_rate(&split.camera_map, &damaged, 8, Some(&[true, true, false])),
+            (0, 2)
+        );
+    }
+}
