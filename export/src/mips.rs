@@ -95,14 +95,11 @@ pub fn mip_chain(
         let mut dst_weight = vec![0f32; nw as usize * nh as usize];
         for y in 0..nh {
             for x in 0..nw {
-                let mut taps = [(0usize, 0f32); 4];
-                let mut count = 0;
-                for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                let taps = [(0, 0), (1, 0), (0, 1), (1, 1)].map(|(dx, dy)| {
                     let (sx, sy) = ((2 * x + dx).min(w - 1), (2 * y + dy).min(h - 1));
                     let i = sy as usize * w as usize + sx as usize;
-                    taps[count] = (i, weight[i].max(0.0));
-                    count += 1;
-                }
+                    (i, weight[i].max(0.0))
+                });
                 let total: f32 = taps.iter().map(|t| t.1).sum();
                 let uniform = total <= 0.0;
                 let norm = if uniform { 4.0 } else { total };

@@ -6,7 +6,7 @@ use anyhow::Result;
 use clap::{Args, ValueEnum};
 use serde::Serialize;
 
-use crate::report::{filters, flow, propagation, speed};
+use crate::report::{encoders, filters, flow, propagation, speed};
 
 /// What `fvv bench` measures.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -22,6 +22,39 @@ pub enum BenchWhat {
     /// Detail-map filters (direct, fast, FFT, with and without the seam
     /// fill) per cutoff σ on the sample's exact albedo: time and error.
     Filters,
+    /// Texture encoders for package export (BC7, ETC2, ASTC) on frame 0's
+    /// λ = 4 layers: time, bits per texel, PSNR, camera-map designs.
+    Encoders,
+}
+
+/// A texture format of `fvv bench encoders` (all sRGB).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum EncoderFormat {
+    /// BC7 (desktop).
+    Bc7,
+    /// ETC2 RGB.
+    Etc2Rgb,
+    /// ETC2 RGBA.
+    Etc2Rgba,
+    /// ASTC 4x4.
+    Astc4x4,
+    /// ASTC 6x6.
+    Astc6x6,
+    /// ASTC 8x8.
+    Astc8x8,
+}
+
+impl From<EncoderFormat> for encoders::Format {
+    fn from(f: EncoderFormat) -> Self {
+        match f {
+            EncoderFormat::Bc7 => encoders::Format::Bc7,
+            EncoderFormat::Etc2Rgb => encoders::Format::Etc2Rgb,
+            EncoderFormat::Etc2Rgba => encoders::Format::Etc2Rgba,
+            EncoderFormat::Astc4x4 => encoders::Format::Astc4x4,
+            EncoderFormat::Astc6x6 => encoders::Format::Astc6x6,
+            EncoderFormat::Astc8x8 => encoders::Format::Astc8x8,
+        }
+    }
 }
 
 /// A detail filter of `fvv bench filters`.
@@ -76,9 +109,8 @@ pub struct BenchArgs {
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
-    /// Where `bench propagate`, `bench flow` and `bench filters` write
-    /// their files (default out/bench-propagate, out/bench-flow,
-    /// out/bench-filters).
+    /// Where `bench propagate`, `bench flow`, `bench filters` and `bench
+    /// encoders` write their files (default out/bench-<what>).
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Timed runs per preset of `bench flow` and per combination of
@@ -97,6 +129,15 @@ pub struct BenchArgs {
     /// `bench filters` skips a combination predicted to take longer (s).
     #[arg(long, default_value_t = 10.0)]
     pub budget_s: f64,
+    /// Formats of `bench encoders` (default: all).
+    #[arg(long, value_delimiter = ',')]
+    pub formats: Vec<EncoderFormat>,
+    /// Scene folder `bench encoders` reads instead of the built-in sample.
+    #[arg(long)]
+    pub scene: Option<PathBuf>,
+    /// Threads `bench encoders` encodes on.
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
 }
 
 fn print_json(v: &impl Serialize) -> Result<()> {
@@ -176,6 +217,32 @@ pub(super) fn run(a: &BenchArgs) -> Result<()> {
                 print_json(&r)
             } else {
                 print!("{}", filters::table(&r));
+                println!("\nwrote {}", out.display());
+                Ok(())
+            }
+        }
+        BenchWhat::Encoders => {
+            let out = a
+                .out
+                .clone()
+                .unwrap_or_else(|| super::default_out("bench-encoders"));
+            let formats = if a.formats.is_empty() {
+                encoders::Format::ALL.to_vec()
+            } else {
+                a.formats.iter().map(|&f| f.into()).collect()
+            };
+            let p = encoders::EncodersParams {
+                uv_size: a.uv_size,
+                formats,
+                scene: a.scene.clone(),
+                threads: a.threads,
+                effort: fvv_export::Effort::default(),
+            };
+            let r = encoders::run(&p, &out)?;
+            if a.json {
+                print_json(&r)
+            } else {
+                print!("{}", encoders::table(&r));
                 println!("\nwrote {}", out.display());
                 Ok(())
             }

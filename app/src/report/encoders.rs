@@ -27,7 +27,7 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 
 use fvv_core::sequence::{Sequence, SequenceParams};
-use fvv_export::camera::{split_layer, spaced_alpha_layer, wrong_camera_rate};
+use fvv_export::camera::{spaced_alpha_layer, split_layer, wrong_camera_rate};
 use fvv_export::metrics::{psnr_from, rgb_squared_error};
 use fvv_export::{Effort, EncodeParams, decode_level, encode_level, encode_rgba};
 use fvv_package::TextureFormat;
@@ -218,7 +218,11 @@ pub fn run(p: &EncodersParams, out: &Path) -> Result<EncodersReport> {
             .zip(&split.camera_map)
             .map(|(&c, &m)| c && m != 0)
             .collect();
-        let weights = grid.covered.iter().map(|&c| f32::from(u8::from(c))).collect();
+        let weights = grid
+            .covered
+            .iter()
+            .map(|&c| f32::from(u8::from(c)))
+            .collect();
         let map_bytes = encode_camera_map(&split.camera_map, size, size, cameras)?.len();
         layers.push(Layer {
             rgba,
@@ -238,9 +242,11 @@ pub fn run(p: &EncodersParams, out: &Path) -> Result<EncodersReport> {
             if (alpha && !format.alpha_design()) || (!alpha && !format.rgb_design()) {
                 continue;
             }
-            rows.push(pool.install(|| {
-                measure(format, alpha, design, &layers, &grid.covered, cameras, p)
-            })?);
+            rows.push(
+                pool.install(|| {
+                    measure(format, alpha, design, &layers, &grid.covered, cameras, p)
+                })?,
+            );
         }
     }
     let n = layers.len().max(1) as f64;
@@ -368,7 +374,11 @@ pub fn table(r: &EncodersReport) -> String {
          |---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for row in &r.rows {
-        let layers: Vec<String> = row.psnr_layers_db.iter().map(|v| format!("{v:.1}")).collect();
+        let layers: Vec<String> = row
+            .psnr_layers_db
+            .iter()
+            .map(|v| format!("{v:.1}"))
+            .collect();
         t.push_str(&format!(
             "| {} | {} | {:.1} | {:.1} | {:.2} | {:.2} | {} | {:.0} | {:.0} | {:.4} % | {:.1} |\n",
             row.format,

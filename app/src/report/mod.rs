@@ -5,6 +5,7 @@
 //! Rule: this module calls `fvv-core` and [`crate::console`]; it never
 //! imports from [`crate::cli`] or [`crate::studio`].
 
+pub mod encoders;
 pub mod filters;
 pub mod flow;
 pub mod plot;
