@@ -164,6 +164,18 @@ impl<W: Write> PackageWriter<W> {
         self.push(kind, frame, None, None, bytes)
     }
 
+    /// Appends one layer's deflated camera map
+    /// ([`ChunkKind::CameraMapDeflate`], bytes from
+    /// [`crate::codec::camera_map::encode_camera_map`]) and returns its index.
+    pub fn add_camera_map(
+        &mut self,
+        frame: Option<u32>,
+        layer: u32,
+        bytes: &[u8],
+    ) -> Result<usize, PackageError> {
+        self.push(ChunkKind::CameraMapDeflate, frame, Some(layer), None, bytes)
+    }
+
     /// Appends a texture chunk: a KTX2 file (see [`crate::ktx2::write_ktx2`]),
     /// whose header gives the entry's texture info. Returns its index.
     pub fn add_texture(
@@ -265,6 +277,16 @@ impl PackageFile {
         bytes: &[u8],
     ) -> Result<usize, PackageError> {
         self.writer()?.add_chunk(kind, frame, bytes)
+    }
+
+    /// See [`PackageWriter::add_camera_map`].
+    pub fn add_camera_map(
+        &mut self,
+        frame: Option<u32>,
+        layer: u32,
+        bytes: &[u8],
+    ) -> Result<usize, PackageError> {
+        self.writer()?.add_camera_map(frame, layer, bytes)
     }
 
     /// See [`PackageWriter::add_texture`].

@@ -665,6 +665,12 @@ impl Manifest {
                     if !has(ChunkKind::LayerTexture, f, Some(l)) {
                         return Err(missing(ChunkKind::LayerTexture, Some(f), Some(l)));
                     }
+                    // A layer is useless without the map of its cameras.
+                    if !has(ChunkKind::CameraMapDeflate, f, Some(l))
+                        && !has(ChunkKind::CameraMap, f, Some(l))
+                    {
+                        return Err(missing(ChunkKind::CameraMapDeflate, Some(f), Some(l)));
+                    }
                 }
             }
             if self.modes.relit {

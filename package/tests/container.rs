@@ -731,3 +731,105 @@ fn forward_compatible_additions_are_ignored() {
     let report = pkg.verify().expect("unknown chunks are CRC-checked only");
     assert_eq!(report.chunks, pkg.manifest().chunks.len());
 }
+
+/// The sample package with each layer's camera map as a deflated chunk
+/// instead of an R8Uint texture (None: without camera maps).
+fn package_with_deflated_maps(maps: Option<&[Vec<u8>]>) -> Result<Vec<u8>, PackageError> {
+    use fvv_package::PackageWriter;
+    use fvv_package::codec::mesh::encode_mesh;
+    use fvv_package::codec::normals::encode_normals;
+    use fvv_package::codec::positions::encode_positions;
+    let mut w = PackageWriter::new(Vec::new()).expect("header");
+    w.add_chunk(
+        ChunkKind::Mesh,
+        None,
+        &encode_mesh(&indices(), &uvs()).expect("mesh"),
+    )
+    .expect("mesh chunk");
+    w.add_texture(
+        ChunkKind::MaterialMap,
+        None,
+        None,
+        &ktx2(TextureFormat::R8Uint, 8, 8, 1, 1),
+    )
+    .expect("material map");
+    w.add_texture(
+        ChunkKind::DetailMap,
+        None,
+        None,
+        &ktx2(TextureFormat::Rgba16Float, 4, 4, 3, 2),
+    )
+    .expect("detail map");
+    let cameras = manifest().cameras.len() as u8;
+    let mut k = 0;
+    for f in 0..FRAMES {
+        w.add_chunk(
+            ChunkKind::Positions,
+            Some(f),
+            &encode_positions(&positions(f), &bounds()).expect("positions"),
+        )
+        .expect("positions chunk");
+        w.add_chunk(
+            ChunkKind::Normals,
+            Some(f),
+            &encode_normals(&normals(f)).expect("normals"),
+        )
+        .expect("normals chunk");
+        for l in 0..LAYERS {
+            w.add_texture(
+                ChunkKind::LayerTexture,
+                Some(f),
+                Some(l),
+                &ktx2(TextureFormat::Rgba8Srgb, 8, 8, 4, (10 * f + l) as u8),
+            )
+            .expect("layer");
+            if let Some(maps) = maps {
+                let bytes =
+                    fvv_package::codec::camera_map::encode_camera_map(&maps[k], 8, 8, cameras)
+                        .expect("encode map");
+                w.add_camera_map(Some(f), l, &bytes).expect("camera map");
+            }
+            k += 1;
+        }
+    }
+    w.finish(manifest())
+}
+
+#[test]
+fn deflated_camera_maps_round_trip_through_a_package() {
+    let cameras = manifest().cameras.len() as u8;
+    let maps: Vec<Vec<u8>> = (0..FRAMES * LAYERS)
+        .map(|k| {
+            (0..64u32)
+                .map(|i| ((i / 8 + i % 8 + k) % (u32::from(cameras) + 1)) as u8)
+                .collect()
+        })
+        .collect();
+    let bytes = package_with_deflated_maps(Some(&maps)).expect("complete");
+    let mut pkg = Package::from_reader(Cursor::new(bytes)).expect("opens");
+    let mut k = 0;
+    for f in 0..FRAMES {
+        for l in 0..LAYERS {
+            let index = pkg
+                .lookup(ChunkKind::CameraMapDeflate, f, Some(l))
+                .expect("map chunk");
+            let map = pkg.read_camera_map(index).expect("decodes");
+            assert_eq!((map.width, map.height), (8, 8));
+            assert_eq!(map.values, maps[k], "frame {f} layer {l}");
+            k += 1;
+        }
+    }
+    pkg.verify().expect("verifies");
+}
+
+#[test]
+fn a_layered_package_without_camera_maps_is_refused() {
+    assert!(matches!(
+        package_with_deflated_maps(None),
+        Err(PackageError::MissingChunk {
+            kind: ChunkKind::CameraMapDeflate,
+            frame: Some(0),
+            layer: Some(0),
+        })
+    ));
+}
