@@ -358,3 +358,57 @@ fn propagate_follows_the_sliding_faerie_proxy() {
     let m = fvv_core::labels::read_label_png(&tmp.path().join("frame_0016.png")).expect("map");
     assert_eq!((m.width, m.height), (220, 193));
 }
+
+#[test]
+fn export_writes_a_package_and_reports_its_bytes() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let scene = tmp.path().join("scene");
+    sample(&scene, &[]);
+    let out = tmp.path().join("take.fvvpkg");
+    let (ok, stdout, err) = fvv(&[
+        "export",
+        scene.to_str().expect("utf8"),
+        "--out",
+        out.to_str().expect("utf8"),
+        "--uv-size",
+        "128",
+        "--layers",
+        "2",
+        "--frames",
+        "1..3",
+        "--format",
+        "etc2",
+        "--json",
+    ]);
+    assert!(ok, "export failed: {err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("json");
+    assert_eq!(v["frames"], 2);
+    assert_eq!(v["layers"], 2);
+    let bytes = v["bytes"].as_u64().expect("bytes");
+    assert_eq!(bytes, std::fs::metadata(&out).expect("package").len());
+    assert!(v["bytes_per_10s"].as_f64().expect("rate") > bytes as f64);
+    // ETC2 RGB at 4 bits per texel: the layers are an eighth of RGBA8.
+    let layers = v["bytes_by_kind"]
+        .as_array()
+        .expect("kinds")
+        .iter()
+        .find(|k| k[0] == "layers")
+        .and_then(|k| k[1].as_u64())
+        .expect("layer bytes");
+    let raw = v["uncompressed_layer_bytes"].as_u64().expect("raw");
+    assert!(layers * 7 < raw && layers * 9 > raw, "{layers} of {raw}");
+    fvv_package::Package::open(&out)
+        .expect("opens")
+        .verify()
+        .expect("verifies");
+    // What is not written yet says so.
+    let (ok, _, err) = fvv(&[
+        "export",
+        scene.to_str().expect("utf8"),
+        "--out",
+        out.to_str().expect("utf8"),
+        "--mode",
+        "relit",
+    ]);
+    assert!(!ok && err.contains("only the layered"), "{err}");
+}

@@ -45,6 +45,9 @@ pub enum ExportError {
         /// Cameras (indices run 0 = none ..= cameras).
         cameras: u8,
     },
+    /// The capture to export cannot be read or does not fit a package.
+    #[error("{0}")]
+    Input(String),
     /// The package crate refused something (KTX2 writing, camera maps).
     #[error(transparent)]
     Package(#[from] PackageError),

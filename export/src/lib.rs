@@ -3,9 +3,10 @@
 //! decoders so the export can measure what it ships, mip chains in linear
 //! light, and the two ways of carrying a layer's camera map.
 //!
-//! Rule: this crate depends on `fvv-package` (formats, KTX2, the camera-map
-//! codec) and the encoder crates, never on `fvv-core`, `fvv-app`, egui or
-//! wgpu, and the player never depends on it.
+//! Rule: this crate depends on `fvv-core` (the sequence it exports),
+//! `fvv-package` (formats, KTX2, the camera-map codec) and the encoder
+//! crates, never on `fvv-app`, egui or wgpu, and the player never depends
+//! on it.
 //!
 //! - [`encode`]: [`encode_rgba`] turns RGBA8 texels into the level payloads
 //!   the package's KTX2 writer takes ([`EncodedTexture::to_ktx2`]).
@@ -16,14 +17,17 @@
 //!   nearest) beside the lossless map of `fvv_package::codec::camera_map`,
 //!   and the rate of texels that name the wrong camera.
 //! - [`metrics`]: PSNR over a mask.
+//! - [`layered`]: [`export_layered`] writes a sequence as a layered package.
 
 pub mod camera;
 pub mod decode;
 pub mod encode;
 mod error;
+pub mod layered;
 pub mod metrics;
 pub mod mips;
 
 pub use decode::decode_level;
 pub use encode::{Effort, EncodeParams, EncodedTexture, encode_level, encode_rgba};
 pub use error::ExportError;
+pub use layered::{ExportReport, LayeredParams, export_layered};

@@ -10,6 +10,7 @@
 mod bench;
 mod demo;
 mod eval;
+mod export;
 mod layers;
 mod propagate;
 mod relight_eval;
@@ -28,6 +29,7 @@ use fvv_core::sequence::{Sequence, SequenceParams};
 pub use bench::{BenchArgs, BenchWhat};
 pub use demo::DemoArgs;
 pub use eval::EvalArgs;
+pub use export::ExportArgs;
 pub use layers::{LayerCount, LayersArgs};
 pub use propagate::PropagateArgs;
 pub use relight_eval::RelightEvalArgs;
@@ -66,6 +68,8 @@ pub enum Command {
     Propagate(PropagateArgs),
     /// Relight under the scene's novel light and score against its relit photographs.
     RelightEval(RelightEvalArgs),
+    /// Write a capture (or a project's) as a package the player streams.
+    Export(ExportArgs),
 }
 
 /// Runs a parsed command line.
@@ -80,6 +84,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Studio(a) => studio::run(&a),
         Command::Propagate(a) => propagate::run(&a),
         Command::RelightEval(a) => relight_eval::run(&a),
+        Command::Export(a) => export::run(&a),
     }
 }
 

@@ -1,0 +1,163 @@
+//! `fvv export`: a capture (or a project's capture) into a package the
+//! player streams.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, ValueEnum};
+
+use fvv_export::{LayeredParams, export_layered};
+use fvv_package::TextureFormat;
+use fvv_package::manifest::BlendParams;
+
+use super::{BlendArgs, open_sequence};
+use crate::console::bar;
+
+/// What the package holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ExportMode {
+    /// The λ texture layers with their camera maps (Eq. 1).
+    Layered,
+    /// Material map, detail map and materials (Eq. 2): not written yet.
+    Relit,
+    /// Both.
+    Both,
+}
+
+/// Colour format of the texture layers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ExportFormat {
+    /// ASTC 8x8 (2 bits per texel; phones).
+    #[value(alias = "astc8x8")]
+    Astc,
+    /// ASTC 6x6 (3.56 bits per texel).
+    Astc6x6,
+    /// ASTC 4x4 (8 bits per texel).
+    Astc4x4,
+    /// ETC2 RGB (4 bits per texel; every GLES3 phone).
+    Etc2,
+    /// BC7 (8 bits per texel; desktops).
+    Bc7,
+}
+
+impl ExportFormat {
+    fn texture_format(self) -> TextureFormat {
+        match self {
+            Self::Astc => TextureFormat::Astc8x8Srgb,
+            Self::Astc6x6 => TextureFormat::Astc6x6Srgb,
+            Self::Astc4x4 => TextureFormat::Astc4x4Srgb,
+            Self::Etc2 => TextureFormat::Etc2Rgb8Srgb,
+            Self::Bc7 => TextureFormat::Bc7Srgb,
+        }
+    }
+}
+
+/// `fvv export`.
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// Scene folder (or its scene.json), or a project folder (its scene).
+    pub input: PathBuf,
+    /// The package file to write (written to `<out>.partial`, renamed when
+    /// complete).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// What the package holds.
+    #[arg(long, value_enum, default_value_t = ExportMode::Layered)]
+    pub mode: ExportMode,
+    /// Colour format of the texture layers.
+    #[arg(long, value_enum, default_value_t = ExportFormat::Astc)]
+    pub format: ExportFormat,
+    /// Side of the texture layers in texels (at most 2048).
+    #[arg(long, default_value_t = 1024)]
+    pub uv_size: u32,
+    /// Layers per frame (λ).
+    #[arg(long, default_value_t = 4)]
+    pub layers: usize,
+    /// First frame and one past the last, `a..b` (all frames if absent).
+    #[arg(long)]
+    pub frames: Option<String>,
+    /// Frames per second the player plays at.
+    #[arg(long, default_value_t = 30.0)]
+    pub fps: f32,
+    /// k and γ the player blends with (stored in the manifest).
+    #[command(flatten)]
+    pub blend: BlendArgs,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The scene folder of a scene or project path.
+fn scene_of(input: &Path) -> Result<PathBuf> {
+    if input.join("project.json").exists() {
+        let data = fvv_core::project::load(input, fvv_core::project::Slot::Main)
+            .with_context(|| format!("opening project {}", input.display()))?;
+        return Ok(fvv_core::project::resolve_scene_path(input, &data.scene));
+    }
+    Ok(input.to_path_buf())
+}
+
+fn frame_range(s: &str) -> Result<std::ops::Range<usize>> {
+    let Some((a, b)) = s.split_once("..") else {
+        bail!("--frames takes a..b (first frame, one past the last), got {s}");
+    };
+    let (a, b): (usize, usize) = (a.trim().parse()?, b.trim().parse()?);
+    if a >= b {
+        bail!("--frames {s} is empty");
+    }
+    Ok(a..b)
+}
+
+pub(super) fn run(a: &ExportArgs) -> Result<()> {
+    if a.mode != ExportMode::Layered {
+        bail!(
+            "--mode {:?}: only the layered package is written so far",
+            a.mode
+        );
+    }
+    let scene = scene_of(&a.input)?;
+    let seq = open_sequence(&scene)?;
+    let params = LayeredParams {
+        uv_size: a.uv_size,
+        layers: a.layers,
+        format: a.format.texture_format(),
+        frames: a.frames.as_deref().map(frame_range).transpose()?,
+        frame_rate: a.fps,
+        blend: BlendParams {
+            k: a.blend.k as u32,
+            gamma: a.blend.gamma,
+        },
+        ..LayeredParams::default()
+    };
+    let (pb, progress) = bar("export");
+    let report = export_layered(&seq, &a.out, &params, &progress)?;
+    pb.finish_and_clear();
+    let Some(r) = report else {
+        bail!("export cancelled; nothing was written");
+    };
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        println!(
+            "{}: {} frames × {} layers ({}), {:.1} MB, {:.1} MB per 10 s, {:.1} s",
+            r.path.display(),
+            r.frames,
+            r.layers,
+            r.format,
+            r.bytes as f64 / 1e6,
+            r.bytes_per_10s / 1e6,
+            r.seconds
+        );
+        for (kind, bytes) in &r.bytes_by_kind {
+            println!("  {kind:<12} {:>10.1} KB", *bytes as f64 / 1e3);
+        }
+        println!(
+            "  uncompressed layers {:.1} MB; positions within {:?} m; {} vertices ({} in the capture, split at UV seams)",
+            r.uncompressed_layer_bytes as f64 / 1e6,
+            r.position_error,
+            r.vertices.0,
+            r.vertices.1
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,254 @@
+//! The layered export: a capture sequence into a package that a player
+//! renders with Eq. 1. Per frame, the quantised positions, the
+//! octahedral normals and the λ texture layers: the colour block-compressed
+//! in the chosen format and each layer's camera map as a lossless deflated
+//! chunk (a lossy alpha can name the wrong camera; `fvv bench encoders`
+//! measures by how much). The mesh is written once; vertices are split
+//! where a UV seam gives one position two texture coordinates, so the
+//! package's mesh has one UV per vertex.
+
+use std::collections::HashMap;
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use glam::{Vec2, Vec3};
+use serde::Serialize;
+
+use fvv_core::mesh::vertex_normals;
+use fvv_core::progress::Progress;
+use fvv_core::sequence::Sequence;
+use fvv_package::codec::camera_map::encode_camera_map;
+use fvv_package::codec::mesh::encode_mesh;
+use fvv_package::codec::normals::encode_normals;
+use fvv_package::codec::positions::{QuantBounds, encode_positions};
+use fvv_package::manifest::{BlendParams, DefaultLights, Geometry, Modes, RuntimeCamera};
+use fvv_package::{ChunkKind, Manifest, PackageFile, TextureFormat};
+
+use crate::camera::split_layer;
+use crate::{EncodeParams, ExportError, encode_rgba};
+
+/// What [`export_layered`] writes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LayeredParams {
+    /// Side of the texture layers in texels (≤ 2048, what phones sample).
+    pub uv_size: u32,
+    /// Layers per frame (λ).
+    pub layers: usize,
+    /// Colour format of the layers.
+    pub format: TextureFormat,
+    /// Encoder effort and mips.
+    pub encode: EncodeParams,
+    /// Frames exported (None: all).
+    pub frames: Option<Range<usize>>,
+    /// Frames per second the player plays at.
+    pub frame_rate: f32,
+    /// Cameras blended per pixel (k of Eq. 1) and the angular fall-off γ.
+    pub blend: BlendParams,
+}
+
+impl Default for LayeredParams {
+    fn default() -> Self {
+        Self {
+            uv_size: 1024,
+            layers: 4,
+            // 2 bits per texel: the budget of a phone (see `fvv bench encoders`).
+            format: TextureFormat::Astc8x8Srgb,
+            encode: EncodeParams::default(),
+            frames: None,
+            frame_rate: 30.0,
+            blend: BlendParams { k: 3, gamma: 0.7 },
+        }
+    }
+}
+
+/// What an export wrote.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ExportReport {
+    /// The package.
+    pub path: PathBuf,
+    /// Frames written.
+    pub frames: usize,
+    /// Layers per frame.
+    pub layers: usize,
+    /// Colour format of the layers.
+    pub format: String,
+    /// Bytes of the package file.
+    pub bytes: u64,
+    /// Bytes per kind of chunk (colour layers, camera maps, positions, …).
+    pub bytes_by_kind: Vec<(String, u64)>,
+    /// Bytes per 10 s at the package's frame rate.
+    pub bytes_per_10s: f64,
+    /// Bytes the same layers take uncompressed (RGBA8, base level only).
+    pub uncompressed_layer_bytes: u64,
+    /// Vertices after splitting at UV seams, and of the capture's mesh.
+    pub vertices: (usize, usize),
+    /// Largest position error per axis the quantisation allows.
+    pub position_error: [f32; 3],
+    /// Seconds the export took.
+    pub seconds: f64,
+}
+
+/// The capture's topology with one UV per vertex: for each package vertex,
+/// the capture vertex it copies, and the triangles over package vertices.
+struct SplitMesh {
+    source: Vec<u32>,
+    uvs: Vec<Vec2>,
+    indices: Vec<u32>,
+}
+
+fn split_at_seams(seq: &Sequence) -> SplitMesh {
+    let topo = &seq.scene().topology;
+    let mut index: HashMap<(u32, u32), u32> = HashMap::new();
+    let (mut source, mut uvs, mut indices) = (Vec::new(), Vec::new(), Vec::new());
+    for (t, tu) in topo.tris.iter().zip(&topo.tri_uvs) {
+        for k in 0..3 {
+            let key = (t[k], tu[k]);
+            let i = *index.entry(key).or_insert_with(|| {
+                source.push(t[k]);
+                uvs.push(topo.uvs.get(tu[k] as usize).copied().unwrap_or(Vec2::ZERO));
+                (source.len() - 1) as u32
+            });
+            indices.push(i);
+        }
+    }
+    SplitMesh {
+        source,
+        uvs,
+        indices,
+    }
+}
+
+fn runtime_camera(c: &fvv_core::camera::Camera) -> RuntimeCamera {
+    let m = c.camera_to_world();
+    RuntimeCamera {
+        name: c.name.clone(),
+        position: c.centre(),
+        forward: (-m.z_axis.truncate()).normalize_or_zero(),
+        up: m.y_axis.truncate().normalize_or_zero(),
+        width: c.width,
+        height: c.height,
+        fx: c.fx,
+        fy: c.fy,
+        cx: c.cx,
+        cy: c.cy,
+    }
+}
+
+/// Writes `seq`'s frames as a layered package at `out` (through a
+/// `.partial` file renamed when complete, so an interrupted export never
+/// leaves a package that looks whole). Returns None when cancelled.
+pub fn export_layered(
+    seq: &Sequence,
+    out: &Path,
+    params: &LayeredParams,
+    progress: &Progress,
+) -> Result<Option<ExportReport>, ExportError> {
+    let start = Instant::now();
+    let frames = params.frames.clone().unwrap_or(0..seq.frames());
+    if frames.is_empty() || frames.end > seq.frames() {
+        return Err(ExportError::Input(format!(
+            "frames {frames:?} of a sequence of {}",
+            seq.frames()
+        )));
+    }
+    let cameras = seq.cameras();
+    let ncams = u8::try_from(cameras.len())
+        .map_err(|_| ExportError::Input(format!("{} cameras, at most 255", cameras.len())))?;
+    progress.start(frames.len() + 1);
+    let mesh = split_at_seams(seq);
+    // The quantisation box over every exported frame.
+    let mut all = Vec::with_capacity(frames.len());
+    for f in frames.clone() {
+        all.push(
+            seq.positions(f)
+                .map_err(|e| ExportError::Input(e.to_string()))?,
+        );
+    }
+    let bounds = QuantBounds::around(all.iter().map(Vec::as_slice))?;
+    let mut file = PackageFile::create(out)?;
+    let mut by_kind: HashMap<&'static str, u64> = HashMap::new();
+    let mut add = |what: &'static str, n: usize| *by_kind.entry(what).or_default() += n as u64;
+    let mesh_bytes = encode_mesh(&mesh.indices, &mesh.uvs)?;
+    add("mesh", mesh_bytes.len());
+    file.add_chunk(ChunkKind::Mesh, None, &mesh_bytes)?;
+    progress.advance();
+    let size = params.uv_size;
+    let mut uncompressed = 0u64;
+    let topo = &seq.scene().topology;
+    for (j, f) in frames.clone().enumerate() {
+        if progress.is_cancelled() {
+            return Ok(None);
+        }
+        let frame = j as u32;
+        let pos = &all[j];
+        let normals = vertex_normals(pos, &topo.tris);
+        let split_pos: Vec<Vec3> = mesh.source.iter().map(|&v| pos[v as usize]).collect();
+        let split_n: Vec<Vec3> = mesh.source.iter().map(|&v| normals[v as usize]).collect();
+        let p = encode_positions(&split_pos, &bounds)?;
+        add("positions", p.len());
+        file.add_chunk(ChunkKind::Positions, Some(frame), &p)?;
+        let n = encode_normals(&split_n)?;
+        add("normals", n.len());
+        file.add_chunk(ChunkKind::Normals, Some(frame), &n)?;
+        let stack = seq
+            .layer_stack(f, size, params.layers)
+            .map_err(|e| ExportError::Input(e.to_string()))?;
+        for (l, layer) in stack.layers.iter().enumerate() {
+            let split = split_layer(layer.as_raw(), ncams)?;
+            uncompressed += layer.as_raw().len() as u64;
+            let tex = encode_rgba(&split.color, size, size, params.format, &params.encode)?;
+            let ktx = tex.to_ktx2()?;
+            add("layers", ktx.len());
+            file.add_texture(ChunkKind::LayerTexture, Some(frame), Some(l as u32), &ktx)?;
+            let map = encode_camera_map(&split.camera_map, size, size, ncams)?;
+            add("camera maps", map.len());
+            file.add_camera_map(Some(frame), l as u32, &map)?;
+        }
+        progress.advance();
+    }
+    let manifest = Manifest {
+        format_version: 0,
+        frame_rate: params.frame_rate,
+        frame_count: frames.len() as u32,
+        cameras: cameras.iter().map(runtime_camera).collect(),
+        blend: params.blend,
+        layers: params.layers as u32,
+        modes: Modes {
+            layered: true,
+            relit: false,
+        },
+        materials: Vec::new(),
+        lights: DefaultLights::default(),
+        geometry: Geometry {
+            vertex_count: mesh.source.len() as u32,
+            triangle_count: (mesh.indices.len() / 3) as u32,
+            bounds,
+        },
+        texture_size: size,
+        chunks: Vec::new(),
+        skipped: Vec::new(),
+    };
+    let path = file.finish(manifest)?;
+    let bytes = std::fs::metadata(&path)
+        .map_err(|e| ExportError::Input(format!("{}: {e}", path.display())))?
+        .len();
+    let mut bytes_by_kind: Vec<(String, u64)> = by_kind
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
+    bytes_by_kind.sort();
+    Ok(Some(ExportReport {
+        path,
+        frames: frames.len(),
+        layers: params.layers,
+        format: format!("{:?}", params.format),
+        bytes,
+        bytes_by_kind,
+        bytes_per_10s: bytes as f64 / frames.len() as f64 * f64::from(params.frame_rate) * 10.0,
+        uncompressed_layer_bytes: uncompressed,
+        vertices: (mesh.source.len(), topo.vertex_count),
+        position_error: bounds.max_error().to_array(),
+        seconds: start.elapsed().as_secs_f64(),
+    }))
+}

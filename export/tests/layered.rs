@@ -1,0 +1,107 @@
+//! A layered export of the built-in sample read back through the package
+//! reader: every chunk verifies, each camera map is the layer's exactly,
+//! positions keep their stated bound, the colour survives ASTC 8x8, and a
+//! cancelled export leaves nothing that looks like a package.
+
+use fvv_core::progress::Progress;
+use fvv_core::sequence::{Sequence, SequenceParams};
+use fvv_export::{LayeredParams, decode_level, export_layered};
+use fvv_package::{ChunkKind, Package, TextureFormat};
+
+const UV: u32 = 64;
+
+fn sample(dir: &std::path::Path) -> Sequence {
+    let params = fvv_samples::SampleParams {
+        frames: 2,
+        image_size: 96,
+        uv_size: UV,
+        ..Default::default()
+    };
+    fvv_samples::write_sample(dir, &params, &|_, _| {}).expect("sample");
+    Sequence::open(dir, SequenceParams::default()).expect("sequence")
+}
+
+#[test]
+fn a_layered_export_reads_back() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let seq = sample(&tmp.path().join("scene"));
+    let out = tmp.path().join("take.fvvpkg");
+    let params = LayeredParams {
+        uv_size: UV,
+        layers: 2,
+        ..LayeredParams::default()
+    };
+    let report = export_layered(&seq, &out, &params, &Progress::new())
+        .expect("export")
+        .expect("not cancelled");
+    assert_eq!((report.frames, report.layers), (2, 2));
+    assert!(
+        report.vertices.0 >= report.vertices.1,
+        "{:?}",
+        report.vertices
+    );
+    assert_eq!(report.bytes, std::fs::metadata(&out).expect("file").len());
+    let mut pkg = Package::open(&out).expect("opens");
+    pkg.verify().expect("every chunk verifies");
+    let m = pkg.manifest().clone();
+    assert_eq!(m.cameras.len(), seq.cameras().len());
+    assert_eq!(m.texture_size, UV);
+    for f in 0..2u32 {
+        let stack = seq.layer_stack(f as usize, UV, 2).expect("layers");
+        let positions = pkg.read_positions(f).expect("positions");
+        assert_eq!(positions.len(), m.geometry.vertex_count as usize);
+        let err = m.geometry.bounds.max_error();
+        let truth = seq.positions(f as usize).expect("positions");
+        // Every package vertex copies some capture vertex within the bound.
+        for p in &positions {
+            assert!(
+                truth
+                    .iter()
+                    .any(|t| ((*t - *p).abs() - err).max_element() <= 1e-5),
+                "{p} is no capture vertex"
+            );
+        }
+        for l in 0..2u32 {
+            let layer = &stack.layers[l as usize];
+            let i = pkg
+                .lookup(ChunkKind::CameraMapDeflate, f, Some(l))
+                .expect("camera map");
+            let map = pkg.read_camera_map(i).expect("decodes");
+            let alpha: Vec<u8> = layer.as_raw().chunks_exact(4).map(|p| p[3]).collect();
+            assert_eq!(
+                map.values, alpha,
+                "frame {f} layer {l}: the camera map is exact"
+            );
+            let i = pkg
+                .lookup(ChunkKind::LayerTexture, f, Some(l))
+                .expect("layer texture");
+            let tex = pkg.read_texture(i).expect("texture");
+            let base = tex.level(0).expect("base level");
+            let rgba = decode_level(TextureFormat::Astc8x8Srgb, base, UV, UV).expect("decodes");
+            let covered: Vec<bool> = alpha.iter().map(|&a| a != 0).collect();
+            let psnr = fvv_export::metrics::psnr_rgb(&rgba, layer.as_raw(), Some(&covered));
+            assert!(psnr > 28.0, "frame {f} layer {l}: {psnr:.1} dB");
+        }
+    }
+}
+
+#[test]
+fn a_cancelled_export_leaves_no_package() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let seq = sample(&tmp.path().join("scene"));
+    let out = tmp.path().join("take.fvvpkg");
+    let progress = Progress::new();
+    progress.cancel();
+    let params = LayeredParams {
+        uv_size: UV,
+        layers: 1,
+        ..LayeredParams::default()
+    };
+    let r = export_layered(&seq, &out, &params, &progress).expect("no error");
+    assert!(r.is_none(), "cancelled");
+    assert!(!out.exists(), "no package");
+    assert!(
+        !fvv_package::container::partial_path(&out).exists(),
+        "no partial file"
+    );
+}
