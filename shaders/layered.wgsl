@@ -1,8 +1,9 @@
 // Layered free-viewpoint rendering (Eq. 1) per fragment, the GPU twin of
 // fvv_core::render::render_view: the proxy mesh rasterised into the
 // viewer, each fragment blending the k capture cameras nearest the viewer
-// from the λ texture layers, whose alpha is the camera map (1-based camera
-// index, 0 = no data).
+// from the λ texture layers (colour in an sRGB format, plain or
+// block-compressed, so reads return linear light) and their camera maps
+// (R8Uint: 1-based camera index, 0 = no data).
 //
 // R(x) = Σ_c I_c(x)·(N·D_c)·exp(−angle(c)²/γ²) / α, with I_c found by
 // searching the camera maps at each bilinear tap (one lookup per layer),
@@ -29,6 +30,7 @@ struct View {
 
 @group(0) @binding(0) var<uniform> view: View;
 @group(0) @binding(1) var layers: texture_2d_array<f32>;
+@group(0) @binding(2) var maps: texture_2d_array<u32>;
 
 struct VertexIn {
     @location(0) position: vec3<f32>,
@@ -51,12 +53,6 @@ fn vs_main(v: VertexIn) -> VertexOut {
     o.normal = v.normal;
     o.world = v.position;
     return o;
-}
-
-fn srgb_to_linear(c: vec3<f32>) -> vec3<f32> {
-    let lo = c / 12.92;
-    let hi = pow((c + 0.055) / 1.055, vec3<f32>(2.4));
-    return select(hi, lo, c <= vec3<f32>(0.04045));
 }
 
 fn normalize_or_zero(v: vec3<f32>) -> vec3<f32> {
@@ -94,8 +90,8 @@ fn taps(p: vec2<f32>, size: u32) -> Taps {
     return t;
 }
 
-fn camera_id(px: vec4<f32>) -> u32 {
-    return u32(round(px.a * 255.0));
+fn camera_id(xy: vec2<i32>, l: u32) -> u32 {
+    return textureLoad(maps, xy, i32(l), 0).x;
 }
 
 struct Sample {
@@ -107,9 +103,8 @@ struct Sample {
 // its colour, alpha 1; or zero.
 fn tap_view(xy: vec2<i32>, cam: u32) -> vec4<f32> {
     for (var l = 0u; l < view.counts.y; l++) {
-        let px = textureLoad(layers, xy, i32(l), 0);
-        if (camera_id(px) == cam) {
-            return vec4<f32>(srgb_to_linear(px.rgb), 1.0);
+        if (camera_id(xy, l) == cam) {
+            return vec4<f32>(textureLoad(layers, xy, i32(l), 0).rgb, 1.0);
         }
     }
     return vec4<f32>(0.0);
@@ -134,9 +129,8 @@ fn top_layer(t: Taps) -> Sample {
     var acc = vec3<f32>(0.0);
     var w = 0.0;
     for (var i = 0u; i < 4u; i++) {
-        let px = textureLoad(layers, t.xy[i], 0, 0);
-        if (camera_id(px) != 0u) {
-            acc += srgb_to_linear(px.rgb) * t.w[i];
+        if (camera_id(t.xy[i], 0u) != 0u) {
+            acc += textureLoad(layers, t.xy[i], 0, 0).rgb * t.w[i];
             w += t.w[i];
         }
     }

@@ -10,6 +10,8 @@
 
 use std::time::Instant;
 
+use glam::Vec3;
+
 use rayon::prelude::*;
 use serde::Serialize;
 use thiserror::Error;
@@ -46,6 +48,24 @@ pub enum EvalError {
     /// The caller cancelled.
     #[error("cancelled")]
     Cancelled,
+    /// A frame source gave fewer layers than evaluated.
+    #[error("frame {frame}: {got} layers, {want} evaluated")]
+    StackLayers {
+        /// Frame index.
+        frame: usize,
+        /// Layers given.
+        got: usize,
+        /// Layers evaluated.
+        want: usize,
+    },
+    /// A frame source failed.
+    #[error("frame {frame}: {message}")]
+    Source {
+        /// Frame index.
+        frame: usize,
+        /// What went wrong.
+        message: String,
+    },
 }
 
 /// Parameters of [`evaluate`].
@@ -205,6 +225,30 @@ pub fn evaluate(
     params: &EvalParams,
     progress: &Progress,
 ) -> Result<EvalReport, EvalError> {
+    let layers = params.layers_max.min(seq.cameras().len());
+    let mut built = |_: usize, positions: Vec<Vec3>, photos: &[LinearImage]| {
+        let stack = seq.build_stack_from(params.uv_size, layers, &positions, photos)?;
+        Ok((positions, stack))
+    };
+    evaluate_with(seq, params, progress, &mut built)
+}
+
+/// What [`evaluate_with`] renders a frame from: given the frame index, its
+/// captured positions and the capture cameras' photographs, the positions
+/// and layer stack to render (built from them, or read from elsewhere,
+/// e.g. a package's decoded textures and quantised positions).
+pub type FrameSource<'a> =
+    dyn FnMut(usize, Vec<Vec3>, &[LinearImage]) -> Result<(Vec<Vec3>, LayerStack), EvalError> + 'a;
+
+/// [`evaluate`] with the layers and positions of each frame from `source`
+/// (the stack must hold at least `params.layers_max` layers, or as many as
+/// there are cameras); "layers ms/frame" then times `source`.
+pub fn evaluate_with(
+    seq: &Sequence,
+    params: &EvalParams,
+    progress: &Progress,
+    source: &mut FrameSource<'_>,
+) -> Result<EvalReport, EvalError> {
     let start = Instant::now();
     if params.layers_max == 0 {
         return Err(EvalError::NoLayers);
@@ -236,9 +280,15 @@ pub fn evaluate(
             .map(|&c| scene.load_image(c, f))
             .collect::<Result<_, _>>()?;
         let t = Instant::now();
-        let stack: LayerStack =
-            seq.build_stack_from(params.uv_size, layers, &positions, &images[..cams.len()])?;
+        let (positions, stack) = source(f, positions, &images[..cams.len()])?;
         layer_ms += t.elapsed().as_secs_f64() * 1e3;
+        if stack.layers.len() < layers {
+            return Err(EvalError::StackLayers {
+                frame: f,
+                got: stack.layers.len(),
+                want: layers,
+            });
+        }
         for (a, b) in fill.iter_mut().zip(stack.fill_ratio()) {
             *a += b;
         }

@@ -18,6 +18,60 @@
 
 use crate::error::ExportError;
 
+/// Gives the colour of texels no renderer reads (camera map 0: no camera,
+/// a gutter or a texel this layer has no camera for; Eq. 1 and the
+/// best-camera fallback read colour only where the map names a camera) a
+/// value that costs the encoder nothing: per `block` (the format's texel
+/// block), the mean colour of the block's read texels, or black where the
+/// block has none. The encoder then spends its bits on what is read, and a
+/// block of unread texels is one constant block, which supercompression
+/// shrinks to a few bytes. `color` is RGBA8, `width × height`, as is the
+/// map (one byte per texel). Read texels are untouched.
+pub fn fill_unread(
+    color: &mut [u8],
+    camera_map: &[u8],
+    width: u32,
+    height: u32,
+    block: (u32, u32),
+) -> Result<(), ExportError> {
+    let (w, h) = (width as usize, height as usize);
+    crate::error::check_len("layer colour", color.len(), (w * h * 4) as u64)?;
+    crate::error::check_len("camera map", camera_map.len(), (w * h) as u64)?;
+    let (bw, bh) = (block.0.max(1) as usize, block.1.max(1) as usize);
+    for by in (0..h).step_by(bh) {
+        for bx in (0..w).step_by(bw) {
+            let (ys, xs) = (by..(by + bh).min(h), bx..(bx + bw).min(w));
+            let mut sum = [0u32; 3];
+            let mut n = 0u32;
+            for y in ys.clone() {
+                for x in xs.clone() {
+                    let i = y * w + x;
+                    if camera_map[i] != 0 {
+                        for (acc, &c) in sum.iter_mut().zip(&color[i * 4..i * 4 + 3]) {
+                            *acc += u32::from(c);
+                        }
+                        n += 1;
+                    }
+                }
+            }
+            let fill = if n == 0 {
+                [0, 0, 0]
+            } else {
+                sum.map(|v| ((v + n / 2) / n) as u8)
+            };
+            for y in ys.clone() {
+                for x in xs.clone() {
+                    let i = y * w + x;
+                    if camera_map[i] == 0 {
+                        color[i * 4..i * 4 + 3].copy_from_slice(&fill);
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
 /// The alpha level that stores camera index `index` (`0..=cameras`):
 /// `round(index · 255 / cameras)`. With no cameras everything is 0.
 #[must_use]
@@ -156,5 +210,33 @@ mod tests {
             wrong_camera_rate(&split.camera_map, &damaged, 8, Some(&[true, true, false])),
             (0, 2)
         );
+    }
+
+    #[test]
+    fn unread_texels_take_their_blocks_mean() {
+        // 4×2 texels in 2×2 blocks: the left block has two read texels,
+        // the right one none.
+        let map = [1, 0, 0, 0, 0, 2, 0, 0];
+        let mut color: Vec<u8> = (0..8u8)
+            .flat_map(|i| [10 * i + 1, 10 * i + 2, 10 * i + 3, 255])
+            .collect();
+        let before = color.clone();
+        fill_unread(&mut color, &map, 4, 2, (2, 2)).expect("fill");
+        let px = |i: usize| [color[i * 4], color[i * 4 + 1], color[i * 4 + 2]];
+        // Read texels keep their colour.
+        assert_eq!(color[0..4], before[0..4]);
+        assert_eq!(color[20..24], before[20..24]);
+        // Unread texels of the left block: mean of texels 0 and 5.
+        // Texels 0 and 5 hold (1, 2, 3) and (51, 52, 53); the mean rounds.
+        let mean = [26, 27, 28];
+        assert_eq!(px(1), mean);
+        assert_eq!(px(4), mean);
+        // The right block is black.
+        for i in [2, 3, 6, 7] {
+            assert_eq!(px(i), [0, 0, 0]);
+        }
+        // Alpha is left alone.
+        assert!(color.chunks_exact(4).all(|p| p[3] == 255));
+        assert!(fill_unread(&mut color, &map[..7], 4, 2, (2, 2)).is_err());
     }
 }

@@ -20,6 +20,7 @@ use ctt::{
     PipelineOutput, Quality, SurfaceRef, TargetFormat, TextureKind,
 };
 use fvv_package::TextureFormat;
+use fvv_package::ktx2::Supercompression;
 
 use crate::error::{ExportError, check_len, check_size};
 use crate::mips::mip_chain;
@@ -113,12 +114,19 @@ impl EncodedTexture {
 
     /// The texture as a KTX2 file (`fvv_package::ktx2::write_ktx2`).
     pub fn to_ktx2(&self) -> Result<Vec<u8>, ExportError> {
+        self.to_ktx2_with(Supercompression::None)
+    }
+
+    /// The texture as a KTX2 file with its levels stored as
+    /// `supercompression` says.
+    pub fn to_ktx2_with(&self, supercompression: Supercompression) -> Result<Vec<u8>, ExportError> {
         let refs: Vec<&[u8]> = self.levels.iter().map(Vec::as_slice).collect();
-        Ok(fvv_package::ktx2::write_ktx2(
+        Ok(fvv_package::ktx2::write_ktx2_with(
             self.format,
             self.width,
             self.height,
             &refs,
+            supercompression,
         )?)
     }
 }

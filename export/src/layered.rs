@@ -22,10 +22,11 @@ use fvv_package::codec::camera_map::encode_camera_map;
 use fvv_package::codec::mesh::encode_mesh;
 use fvv_package::codec::normals::encode_normals;
 use fvv_package::codec::positions::{QuantBounds, encode_positions};
+use fvv_package::ktx2::Supercompression;
 use fvv_package::manifest::{BlendParams, DefaultLights, Geometry, Modes, RuntimeCamera};
 use fvv_package::{ChunkKind, Manifest, PackageFile, TextureFormat};
 
-use crate::camera::split_layer;
+use crate::camera::{fill_unread, split_layer};
 use crate::{EncodeParams, ExportError, encode_rgba};
 
 /// What [`export_layered`] writes.
@@ -45,6 +46,10 @@ pub struct LayeredParams {
     pub frame_rate: f32,
     /// Cameras blended per pixel (k of Eq. 1) and the angular fall-off γ.
     pub blend: BlendParams,
+    /// How the layers' KTX2 levels are stored. With zlib, the colour of
+    /// texels no camera map names is first made constant per block
+    /// ([`fill_unread`]), so what no renderer reads costs almost nothing.
+    pub supercompression: Supercompression,
 }
 
 impl Default for LayeredParams {
@@ -58,6 +63,7 @@ impl Default for LayeredParams {
             frames: None,
             frame_rate: 30.0,
             blend: BlendParams { k: 3, gamma: 0.7 },
+            supercompression: Supercompression::Zlib,
         }
     }
 }
@@ -81,6 +87,11 @@ pub struct ExportReport {
     pub bytes_per_10s: f64,
     /// Bytes the same layers take uncompressed (RGBA8, base level only).
     pub uncompressed_layer_bytes: u64,
+    /// Bytes the layers' block data would take without supercompression.
+    pub block_layer_bytes: u64,
+    /// Share of the layers' texels no camera map names (colour nobody
+    /// reads), over all exported layers.
+    pub unread_texel_share: f64,
     /// Vertices after splitting at UV seams, and of the capture's mesh.
     pub vertices: (usize, usize),
     /// Largest position error per axis the quantisation allows.
@@ -89,15 +100,22 @@ pub struct ExportReport {
     pub seconds: f64,
 }
 
-/// The capture's topology with one UV per vertex: for each package vertex,
-/// the capture vertex it copies, and the triangles over package vertices.
-struct SplitMesh {
-    source: Vec<u32>,
-    uvs: Vec<Vec2>,
-    indices: Vec<u32>,
+/// The capture's topology with one UV per vertex, as a package stores it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SplitMesh {
+    /// For each package vertex, the capture vertex it copies.
+    pub source: Vec<u32>,
+    /// Each package vertex's UV.
+    pub uvs: Vec<Vec2>,
+    /// Triangles over package vertices.
+    pub indices: Vec<u32>,
 }
 
-fn split_at_seams(seq: &Sequence) -> SplitMesh {
+/// Splits `seq`'s vertices where a UV seam gives one position two texture
+/// coordinates, in the order of first use by the triangles (so the same
+/// capture always splits the same way).
+#[must_use]
+pub fn split_at_seams(seq: &Sequence) -> SplitMesh {
     let topo = &seq.scene().topology;
     let mut index: HashMap<(u32, u32), u32> = HashMap::new();
     let (mut source, mut uvs, mut indices) = (Vec::new(), Vec::new(), Vec::new());
@@ -174,7 +192,7 @@ pub fn export_layered(
     file.add_chunk(ChunkKind::Mesh, None, &mesh_bytes)?;
     progress.advance();
     let size = params.uv_size;
-    let mut uncompressed = 0u64;
+    let (mut uncompressed, mut block_bytes, mut unread, mut texels) = (0u64, 0u64, 0u64, 0u64);
     let topo = &seq.scene().topology;
     for (j, f) in frames.clone().enumerate() {
         if progress.is_cancelled() {
@@ -195,10 +213,22 @@ pub fn export_layered(
             .layer_stack(f, size, params.layers)
             .map_err(|e| ExportError::Input(e.to_string()))?;
         for (l, layer) in stack.layers.iter().enumerate() {
-            let split = split_layer(layer.as_raw(), ncams)?;
+            let mut split = split_layer(layer.as_raw(), ncams)?;
             uncompressed += layer.as_raw().len() as u64;
+            unread += split.camera_map.iter().filter(|&&c| c == 0).count() as u64;
+            texels += split.camera_map.len() as u64;
+            if params.supercompression != Supercompression::None {
+                fill_unread(
+                    &mut split.color,
+                    &split.camera_map,
+                    size,
+                    size,
+                    params.format.block_dims(),
+                )?;
+            }
             let tex = encode_rgba(&split.color, size, size, params.format, &params.encode)?;
-            let ktx = tex.to_ktx2()?;
+            block_bytes += tex.payload_bytes() as u64;
+            let ktx = tex.to_ktx2_with(params.supercompression)?;
             add("layers", ktx.len());
             file.add_texture(ChunkKind::LayerTexture, Some(frame), Some(l as u32), &ktx)?;
             let map = encode_camera_map(&split.camera_map, size, size, ncams)?;
@@ -247,6 +277,8 @@ pub fn export_layered(
         bytes_by_kind,
         bytes_per_10s: bytes as f64 / frames.len() as f64 * f64::from(params.frame_rate) * 10.0,
         uncompressed_layer_bytes: uncompressed,
+        block_layer_bytes: block_bytes,
+        unread_texel_share: unread as f64 / texels.max(1) as f64,
         vertices: (mesh.source.len(), topo.vertex_count),
         position_error: bounds.max_error().to_array(),
         seconds: start.elapsed().as_secs_f64(),

@@ -13,6 +13,7 @@
 //! All integers are little-endian. The footer is written last, so a file
 //! cut short anywhere lacks it and is rejected as incomplete.
 
+use std::borrow::Cow;
 use std::fs::File;
 use std::io::{BufReader, BufWriter, Read, Seek, SeekFrom, Write};
 use std::ops::Range;
@@ -25,7 +26,7 @@ use crate::codec::mesh::{MeshTopology, decode_mesh};
 use crate::codec::normals::decode_normals;
 use crate::codec::positions::decode_positions;
 use crate::format::TextureFormat;
-use crate::ktx2::{parse_ktx2, parse_layout};
+use crate::ktx2::{Supercompression, parse_ktx2, parse_layout, unpack_level};
 use crate::manifest::{ChunkArea, ChunkEntry, ChunkKind, Manifest, TextureInfo};
 use crate::{FORMAT_VERSION, PackageError};
 
@@ -198,6 +199,7 @@ impl<W: Write> PackageWriter<W> {
             width: view.width,
             height: view.height,
             mip_count: view.levels.len() as u32,
+            zlib: view.supercompression == Supercompression::Zlib,
         };
         self.push(kind, frame, layer, Some(info), ktx2)
     }
@@ -350,6 +352,8 @@ pub struct Texture {
     pub height: u32,
     bytes: Vec<u8>,
     levels: Vec<Range<usize>>,
+    /// The payloads inflated, where the file is supercompressed.
+    inflated: Option<Vec<Vec<u8>>>,
 }
 
 impl Texture {
@@ -362,9 +366,22 @@ impl Texture {
     /// Payload of mip `level` (0 = base), ready for upload.
     #[must_use]
     pub fn level(&self, level: usize) -> Option<&[u8]> {
-        self.levels
-            .get(level)
-            .and_then(|r| self.bytes.get(r.clone()))
+        match &self.inflated {
+            Some(levels) => levels.get(level).map(Vec::as_slice),
+            None => self
+                .levels
+                .get(level)
+                .and_then(|r| self.bytes.get(r.clone())),
+        }
+    }
+
+    /// Bytes the level payloads take as the GPU takes them.
+    #[must_use]
+    pub fn payload_bytes(&self) -> usize {
+        (0..self.level_count())
+            .filter_map(|l| self.level(l))
+            .map(<[u8]>::len)
+            .sum()
     }
 
     /// The whole KTX2 file.
@@ -644,6 +661,7 @@ impl<R: Read + Seek> Package<R> {
             width: layout.width,
             height: layout.height,
             mip_count: layout.levels.len() as u32,
+            zlib: layout.supercompression == Supercompression::Zlib,
         };
         if found != info {
             return Err(PackageError::TextureMismatch {
@@ -652,12 +670,30 @@ impl<R: Read + Seek> Package<R> {
                 expected: format!("{info:?}"),
             });
         }
+        let inflated = match layout.supercompression {
+            Supercompression::None => None,
+            sc => Some(
+                layout
+                    .levels
+                    .iter()
+                    .enumerate()
+                    .map(|(i, r)| {
+                        let expected =
+                            found
+                                .format
+                                .level_bytes(found.width, found.height, i as u32);
+                        unpack_level(&bytes[r.clone()], sc, i, expected).map(Cow::into_owned)
+                    })
+                    .collect::<Result<Vec<_>, _>>()?,
+            ),
+        };
         Ok(Texture {
             format: found.format,
             width: found.width,
             height: found.height,
             bytes,
             levels: layout.levels,
+            inflated,
         })
     }
 

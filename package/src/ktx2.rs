@@ -3,12 +3,14 @@
 //! What it writes (KTX 2.0 specification, "File Structure"): the 12-byte
 //! identifier `«KTX 20»\r\n\x1A\n`; the header (`vkFormat`, `typeSize`,
 //! `pixelWidth`, `pixelHeight`, `pixelDepth` 0, `layerCount` 0, `faceCount`
-//! 1, `levelCount`, `supercompressionScheme` 0); the index (DFD, key/value
+//! 1, `levelCount`, `supercompressionScheme` 0, or 3 for zlib); the index (DFD, key/value
 //! and supercompression global data offsets and lengths); the level index,
 //! base level first; a basic Data Format Descriptor for the format (Khronos
 //! Data Format 1.3 block, version 2); one `KTXwriter` key/value entry; and
 //! the mip levels, **smallest first**, each aligned to
-//! `lcm(texel block size, 4)` with zero `mipPadding`.
+//! `lcm(texel block size, 4)` with zero `mipPadding` (byte-aligned and
+//! each a zlib stream of its payload under scheme 3,
+//! [`Supercompression::Zlib`]).
 //!
 //! The writer takes level payloads already encoded (raw pixels or compressed
 //! blocks); encoders are not part of this crate. The reader accepts any file
@@ -73,8 +75,55 @@ pub struct Ktx2View<'a> {
     pub width: u32,
     /// Base level height in pixels.
     pub height: u32,
-    /// Level payloads, base level first.
+    /// Level payloads as stored (zlib streams when `supercompression` is
+    /// [`Supercompression::Zlib`]), base level first; [`Ktx2View::level`]
+    /// gives them as the GPU takes them.
     pub levels: Vec<&'a [u8]>,
+    /// How the payloads are stored.
+    pub supercompression: Supercompression,
+}
+
+impl Ktx2View<'_> {
+    /// Level `index`'s payload as the GPU takes it: inflated (to exactly
+    /// the size its format and extent need, never more) where the file is
+    /// supercompressed.
+    pub fn level(&self, index: usize) -> Result<std::borrow::Cow<'_, [u8]>, PackageError> {
+        let stored = self
+            .levels
+            .get(index)
+            .ok_or_else(|| bad(format!("no level {index} of {}", self.levels.len())))?;
+        let expected = self
+            .format
+            .level_bytes(self.width, self.height, index as u32);
+        unpack_level(stored, self.supercompression, index, expected)
+    }
+}
+
+/// A stored level payload as the GPU takes it, `expected` bytes long.
+pub(crate) fn unpack_level(
+    stored: &[u8],
+    supercompression: Supercompression,
+    index: usize,
+    expected: u64,
+) -> Result<std::borrow::Cow<'_, [u8]>, PackageError> {
+    match supercompression {
+        Supercompression::None => Ok(stored.into()),
+        Supercompression::Zlib => {
+            // The limit caps what a hostile stream can make us allocate.
+            let out =
+                miniz_oxide::inflate::decompress_to_vec_zlib_with_limit(stored, expected as usize)
+                    .map_err(|e| {
+                        bad(format!("level {index}: zlib stream does not inflate: {e}"))
+                    })?;
+            if out.len() as u64 != expected {
+                return Err(bad(format!(
+                    "level {index} inflates to {} bytes, {expected} expected",
+                    out.len()
+                )));
+            }
+            Ok(out.into())
+        }
+    }
 }
 
 fn rgba_samples(bits: u8, qualifier: u8, lower: u32, upper: u32, srgb: bool) -> Vec<Sample> {
@@ -218,6 +267,34 @@ fn align_up(v: u64, a: u64) -> u64 {
     v.div_ceil(a) * a
 }
 
+/// How a KTX2 file stores its level payloads (`supercompressionScheme`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Supercompression {
+    /// Scheme 0: payloads as the GPU takes them.
+    #[default]
+    None,
+    /// Scheme 3: each level a zlib stream (RFC 1950) of its payload. Block
+    /// data of texels nobody reads (gutters, texels no camera sees, filled
+    /// with one colour per block by the exporter) shrinks to almost
+    /// nothing; the player inflates a level before upload.
+    Zlib,
+}
+
+impl Supercompression {
+    /// The header's `supercompressionScheme` value.
+    #[must_use]
+    pub const fn scheme(self) -> u32 {
+        match self {
+            Self::None => 0,
+            Self::Zlib => 3,
+        }
+    }
+}
+
+/// zlib level the writer uses: close to the best ratio on block data at a
+/// fraction of level 9's time.
+const ZLIB_LEVEL: u8 = 6;
+
 /// Writes a KTX2 file for one 2D texture. `levels[0]` is the base level;
 /// each payload must have exactly the size its format and extent need
 /// ([`TextureFormat::level_bytes`]). Levels are stored smallest first.
@@ -226,6 +303,17 @@ pub fn write_ktx2(
     width: u32,
     height: u32,
     levels: &[&[u8]],
+) -> Result<Vec<u8>, PackageError> {
+    write_ktx2_with(format, width, height, levels, Supercompression::None)
+}
+
+/// [`write_ktx2`] with the level payloads stored as `supercompression` says.
+pub fn write_ktx2_with(
+    format: TextureFormat,
+    width: u32,
+    height: u32,
+    levels: &[&[u8]],
+    supercompression: Supercompression,
 ) -> Result<Vec<u8>, PackageError> {
     let count = u32::try_from(levels.len()).unwrap_or(u32::MAX);
     check_texture_extent(width, height, count)?;
@@ -242,15 +330,26 @@ pub fn write_ktx2(
             });
         }
     }
+    let stored: Vec<std::borrow::Cow<'_, [u8]>> = match supercompression {
+        Supercompression::None => levels.iter().map(|l| (*l).into()).collect(),
+        Supercompression::Zlib => levels
+            .iter()
+            .map(|l| miniz_oxide::deflate::compress_to_vec_zlib(l, ZLIB_LEVEL).into())
+            .collect(),
+    };
     let dfd = dfd_bytes(format);
     let kvd = kvd_bytes();
     let dfd_offset = FIXED_BYTES + LEVEL_ENTRY_BYTES * levels.len();
     let kvd_offset = dfd_offset + dfd.len();
     let mut data_start = (kvd_offset + kvd.len()) as u64;
-    let align = format.level_alignment();
+    // Supercompressed levels are byte-aligned (KTX 2.0, "mipPadding").
+    let align = match supercompression {
+        Supercompression::None => format.level_alignment(),
+        Supercompression::Zlib => 1,
+    };
     // Offsets, smallest level (last index) first in the file.
     let mut offsets = vec![0u64; levels.len()];
-    for (i, level) in levels.iter().enumerate().rev() {
+    for (i, level) in stored.iter().enumerate().rev() {
         let offset = align_up(data_start, align);
         offsets[i] = offset;
         data_start = offset + level.len() as u64;
@@ -266,7 +365,7 @@ pub fn write_ktx2(
         0, // layerCount: not an array
         1, // faceCount: not a cubemap
         count,
-        0, // supercompressionScheme: none
+        supercompression.scheme(),
         dfd_offset as u32,
         dfd.len() as u32,
         kvd_offset as u32,
@@ -276,15 +375,14 @@ pub fn write_ktx2(
     }
     out.extend_from_slice(&0u64.to_le_bytes()); // sgdByteOffset
     out.extend_from_slice(&0u64.to_le_bytes()); // sgdByteLength
-    for (level, &offset) in levels.iter().zip(&offsets) {
-        let len = level.len() as u64;
+    for ((level, raw), &offset) in stored.iter().zip(levels).zip(&offsets) {
         out.extend_from_slice(&offset.to_le_bytes());
-        out.extend_from_slice(&len.to_le_bytes());
-        out.extend_from_slice(&len.to_le_bytes());
+        out.extend_from_slice(&(level.len() as u64).to_le_bytes());
+        out.extend_from_slice(&(raw.len() as u64).to_le_bytes());
     }
     out.extend_from_slice(&dfd);
     out.extend_from_slice(&kvd);
-    for (i, level) in levels.iter().enumerate().rev() {
+    for (i, level) in stored.iter().enumerate().rev() {
         out.resize(offsets[i] as usize, 0);
         out.extend_from_slice(level);
     }
@@ -397,7 +495,7 @@ fn check_dfd(dfd: &[u8], format: TextureFormat) -> Result<(), PackageError> {
 /// Parses and checks a KTX2 file of one 2D texture without copying its
 /// levels. Rejects, with a message naming the field: a wrong identifier,
 /// formats other than [`TextureFormat`]'s, a wrong `typeSize`, arrays,
-/// cubemaps and 3D textures, supercompression, sizes outside the player's
+/// cubemaps and 3D textures, supercompression other than zlib, sizes outside the player's
 /// limits, too many levels, a descriptor that does not match the format,
 /// and any level that is out of the file, misaligned, of the wrong size,
 /// overlapping another or not stored smallest first.
@@ -408,6 +506,7 @@ pub fn parse_ktx2(bytes: &[u8]) -> Result<Ktx2View<'_>, PackageError> {
         width: layout.width,
         height: layout.height,
         levels: layout.levels.into_iter().map(|r| &bytes[r]).collect(),
+        supercompression: layout.supercompression,
     })
 }
 
@@ -419,6 +518,8 @@ pub(crate) struct Ktx2Layout {
     pub height: u32,
     /// Byte range of each level in the file, base level first.
     pub levels: Vec<std::ops::Range<usize>>,
+    /// How the levels are stored.
+    pub supercompression: Supercompression,
 }
 
 /// [`parse_ktx2`]'s checks, returning where the levels are.
@@ -461,12 +562,15 @@ pub(crate) fn parse_layout(bytes: &[u8]) -> Result<Ktx2Layout, PackageError> {
         n => n,
     };
     check_texture_extent(width, height, level_count)?;
-    let scheme = field(8)?;
-    if scheme != 0 {
-        return Err(bad(format!(
-            "supercompressionScheme {scheme} is not supported (only 0, none)"
-        )));
-    }
+    let supercompression = match field(8)? {
+        0 => Supercompression::None,
+        3 => Supercompression::Zlib,
+        scheme => {
+            return Err(bad(format!(
+                "supercompressionScheme {scheme} is not supported (only 0, none, and 3, zlib)"
+            )));
+        }
+    };
     let (dfd_offset, dfd_len) = (field(9)?, field(10)?);
     let (kvd_offset, kvd_len) = (field(11)?, field(12)?);
     let sgd_len = u64_at(bytes, 12 + 4 * 13 + 8)?;
@@ -502,7 +606,10 @@ pub(crate) fn parse_layout(bytes: &[u8]) -> Result<Ktx2Layout, PackageError> {
         }
         meta_end = kvd_end;
     }
-    let align = format.level_alignment();
+    let align = match supercompression {
+        Supercompression::None => format.level_alignment(),
+        Supercompression::Zlib => 1,
+    };
     let mut levels = Vec::with_capacity(level_count as usize);
     // The level stored just after this one (the next smaller level sits before it).
     let mut prev_start: Option<usize> = None;
@@ -514,13 +621,18 @@ pub(crate) fn parse_layout(bytes: &[u8]) -> Result<Ktx2Layout, PackageError> {
             u64_at(bytes, at + 16)?,
         );
         let expected = format.level_bytes(width, height, p as u32);
-        if len != expected || ulen != expected {
+        let stored_ok = match supercompression {
+            Supercompression::None => len == expected,
+            // A zlib stream is at least its 2-byte header and 4-byte check.
+            Supercompression::Zlib => len >= 6,
+        };
+        if !stored_ok || ulen != expected {
             let (w, h) = level_extent(width, height, p as u32);
             return Err(PackageError::LevelSize {
                 level: p as u32,
                 width: w,
                 height: h,
-                size: len.max(ulen),
+                size: if stored_ok { ulen } else { len },
                 expected,
             });
         }
@@ -551,6 +663,7 @@ pub(crate) fn parse_layout(bytes: &[u8]) -> Result<Ktx2Layout, PackageError> {
         width,
         height,
         levels,
+        supercompression,
     })
 }
 
@@ -719,6 +832,10 @@ mod tests {
         assert!(matches!(err, PackageError::MipCount { mips: 0, .. }));
     }
 
+    fn set_u64(file: &mut [u8], at: usize, v: u64) {
+        file[at..at + 8].copy_from_slice(&v.to_le_bytes());
+    }
+
     fn set_u32(file: &mut [u8], at: usize, v: u32) {
         file[at..at + 4].copy_from_slice(&v.to_le_bytes());
     }
@@ -803,5 +920,100 @@ mod tests {
         for cut in [0, 11, 40, 79, good.len() - 1] {
             assert!(parse_ktx2(&good[..cut]).is_err(), "cut at {cut}");
         }
+    }
+
+    #[test]
+    fn zlib_levels_round_trip_and_shrink_constant_blocks() {
+        let format = TextureFormat::Astc8x8Srgb;
+        // 64×64 at 8×8: 64 blocks of 16 bytes; all but one constant.
+        let mut base = vec![7u8; format.level_bytes(64, 64, 0) as usize];
+        for (i, b) in base[..16].iter_mut().enumerate() {
+            *b = (i * 37) as u8;
+        }
+        let levels = [base.as_slice()];
+        let plain = write_ktx2(format, 64, 64, &levels).expect("plain");
+        let packed =
+            write_ktx2_with(format, 64, 64, &levels, Supercompression::Zlib).expect("zlib");
+        assert_eq!(u32_at(&packed, 12 + 4 * 8).expect("scheme"), 3);
+        assert!(
+            packed.len() + 900 < plain.len(),
+            "{} vs {}",
+            packed.len(),
+            plain.len()
+        );
+        let view = parse_ktx2(&packed).expect("parses");
+        assert_eq!(view.supercompression, Supercompression::Zlib);
+        assert_ne!(view.levels[0], base.as_slice());
+        assert_eq!(view.level(0).expect("inflates").as_ref(), base.as_slice());
+        // uncompressedByteLength is the payload's size, byteLength the stream's.
+        let at = FIXED_BYTES;
+        assert_eq!(u64_at(&packed, at + 16).expect("ulen"), base.len() as u64);
+        assert_eq!(
+            u64_at(&packed, at + 8).expect("len"),
+            view.levels[0].len() as u64
+        );
+        // Mips round-trip too.
+        let chain = chain(TextureFormat::Rgba8Srgb, 8, 4, 4);
+        let refs: Vec<&[u8]> = chain.iter().map(Vec::as_slice).collect();
+        let file = write_ktx2_with(
+            TextureFormat::Rgba8Srgb,
+            8,
+            4,
+            &refs,
+            Supercompression::Zlib,
+        )
+        .expect("zlib mips");
+        let view = parse_ktx2(&file).expect("parses");
+        for (l, want) in chain.iter().enumerate() {
+            assert_eq!(view.level(l).expect("inflates").as_ref(), want.as_slice());
+        }
+    }
+
+    #[test]
+    fn hostile_zlib_levels_are_refused() {
+        let format = TextureFormat::Rgba8Unorm;
+        let base = vec![9u8; format.level_bytes(16, 16, 0) as usize];
+        let good = write_ktx2_with(format, 16, 16, &[&base], Supercompression::Zlib).expect("zlib");
+        let view = parse_ktx2(&good).expect("parses");
+        let (start, len) = {
+            let off = u64_at(&good, FIXED_BYTES).expect("offset") as usize;
+            (off, view.levels[0].len())
+        };
+        // A damaged stream parses (the layout is sound) but does not inflate.
+        let mut f = good.clone();
+        f[start + len - 1] ^= 0xFF;
+        let v = parse_ktx2(&f).expect("layout still sound");
+        assert!(v.level(0).is_err());
+        // A stream that inflates to more than the level holds: refused
+        // without inflating past the expected size.
+        let big = vec![0u8; base.len() * 64];
+        let bomb = miniz_oxide::deflate::compress_to_vec_zlib(&big, 6);
+        let v = Ktx2View {
+            levels: vec![&bomb],
+            ..view.clone()
+        };
+        assert!(v.level(0).is_err());
+        // And one that inflates to less.
+        let short = miniz_oxide::deflate::compress_to_vec_zlib(&base[..10], 6);
+        let v = Ktx2View {
+            levels: vec![&short],
+            ..view.clone()
+        };
+        let e = v.level(0).expect_err("short");
+        assert!(e.to_string().contains("inflates to 10 bytes"), "{e}");
+        // uncompressedByteLength must be the level's size.
+        let mut f = good.clone();
+        set_u64(&mut f, FIXED_BYTES + 16, base.len() as u64 + 1);
+        assert!(matches!(
+            parse_ktx2(&f),
+            Err(PackageError::LevelSize { .. })
+        ));
+        // A stored length too short to be a zlib stream.
+        let mut f = good.clone();
+        set_u64(&mut f, FIXED_BYTES + 8, 3);
+        assert!(matches!(
+            parse_ktx2(&f),
+            Err(PackageError::LevelSize { .. })
+        ));
     }
 }

@@ -233,6 +233,10 @@ pub struct TextureInfo {
     pub height: u32,
     /// Mip levels, `1..=floor(log2(max(width, height))) + 1`.
     pub mip_count: u32,
+    /// Levels stored as zlib streams (KTX2 `supercompressionScheme` 3),
+    /// inflated by the reader to their exact sizes.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub zlib: bool,
 }
 
 /// Where one chunk lies and what it holds.
@@ -591,9 +595,16 @@ impl Manifest {
                         t.format
                     )));
                 }
-                // The level payloads alone need this much; the KTX2 header more.
+                // The level payloads alone need this much; the KTX2 header more
+                // (zlib streams: each at least 6 bytes, whatever they inflate to).
                 let payload: u64 = (0..t.mip_count)
-                    .map(|l| t.format.level_bytes(t.width, t.height, l))
+                    .map(|l| {
+                        if t.zlib {
+                            6
+                        } else {
+                            t.format.level_bytes(t.width, t.height, l)
+                        }
+                    })
                     .sum();
                 if c.size < payload {
                     return Err(PackageError::ChunkSize {

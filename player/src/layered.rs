@@ -72,6 +72,23 @@ pub enum LayeredPassError {
     /// No mesh was sent yet.
     #[error("no mesh: call set_mesh first")]
     NoMesh,
+    /// The colour format is not sRGB, needs a feature the device lacks,
+    /// or its blocks do not tile the atlas; or layers were sent in another
+    /// format than the pass holds.
+    #[error("layer colour format {0:?} cannot be used by this pass on this device")]
+    ColourFormat(wgpu::TextureFormat),
+    /// A layer's colour payload or camera map has the wrong length.
+    #[error("layer {layer}: {colour} colour bytes and {map} map bytes, {want:?} expected")]
+    LayerBytes {
+        /// Layer index.
+        layer: usize,
+        /// Colour bytes given.
+        colour: usize,
+        /// Camera-map bytes given.
+        map: usize,
+        /// Colour and map bytes expected.
+        want: (usize, usize),
+    },
     /// The target is not a [`LAYERED_TARGET_FORMAT`] texture.
     #[error("target format {0:?}, the pass draws {LAYERED_TARGET_FORMAT:?}")]
     Target(wgpu::TextureFormat),
@@ -86,6 +103,28 @@ pub struct ViewBlock {
     counts: [u32; 4],
     near: [[f32; 4]; MAX_K],
     near_ids: [[u32; 4]; MAX_K / 4],
+}
+
+/// One layer of a frame as a package holds it.
+#[derive(Debug, Clone, Copy)]
+pub struct LayerData<'a> {
+    /// Base-level payload in the pass's colour format.
+    pub colour: &'a [u8],
+    /// Camera index per texel, rows top to bottom (`0` = none).
+    pub camera_map: &'a [u8],
+}
+
+/// A frame's mesh with one UV per vertex (vertices split at UV seams).
+#[derive(Debug, Clone, Copy)]
+pub struct IndexedMesh<'a> {
+    /// Position per vertex.
+    pub positions: &'a [Vec3],
+    /// Unit normal per vertex.
+    pub normals: &'a [Vec3],
+    /// UV per vertex.
+    pub uvs: &'a [glam::Vec2],
+    /// Triangles, three indices each.
+    pub indices: &'a [u32],
 }
 
 /// One vertex of the expanded (non-indexed) triangle list.
@@ -107,7 +146,11 @@ pub struct LayeredPass {
     stack_cameras: usize,
     pipeline: wgpu::RenderPipeline,
     uniform: wgpu::Buffer,
-    layers: wgpu::Texture,
+    /// Colour of the λ layers, in `colour_format` (sRGB, decoded on read).
+    colour: wgpu::Texture,
+    colour_format: wgpu::TextureFormat,
+    /// The λ camera maps, one byte per texel (R8Uint).
+    maps: wgpu::Texture,
     group: wgpu::BindGroup,
     vertices: Option<(wgpu::Buffer, u32)>,
     /// Centroid of the mesh (where view angles are measured) and the
@@ -118,11 +161,35 @@ pub struct LayeredPass {
 }
 
 impl LayeredPass {
-    /// A pass for `size`² layers, up to [`MAX_LAYERS`] of them.
+    /// A pass for `size`² RGBA8 layers ([`LayeredPass::set_layers`]), up
+    /// to [`MAX_LAYERS`] of them.
     pub fn new(device: &wgpu::Device, size: u32) -> Result<Self, LayeredPassError> {
+        Self::with_format(device, size, wgpu::TextureFormat::Rgba8UnormSrgb)
+    }
+
+    /// A pass whose layer colour is held in `colour_format`, an sRGB
+    /// format the device can sample (block-compressed ones need their
+    /// feature enabled on the device): what [`LayeredPass::set_layer_data`]
+    /// uploads as it is.
+    pub fn with_format(
+        device: &wgpu::Device,
+        size: u32,
+        colour_format: wgpu::TextureFormat,
+    ) -> Result<Self, LayeredPassError> {
         let max = device.limits().max_texture_dimension_2d;
         if size == 0 || size > max {
             return Err(LayeredPassError::TextureSize { size, max });
+        }
+        // Compressed textures must be whole blocks on each side.
+        let (bw, bh) = colour_format.block_dimensions();
+        if !colour_format.is_srgb()
+            || !device
+                .features()
+                .contains(colour_format.required_features())
+            || !size.is_multiple_of(bw)
+            || !size.is_multiple_of(bh)
+        {
+            return Err(LayeredPassError::ColourFormat(colour_format));
         }
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("layered"),
@@ -147,6 +214,16 @@ impl LayeredPass {
                     ty: wgpu::BindingType::Texture {
                         multisampled: false,
                         sample_type: wgpu::TextureSampleType::Float { filterable: false },
+                        view_dimension: wgpu::TextureViewDimension::D2Array,
+                    },
+                    count: None,
+                },
+                wgpu::BindGroupLayoutEntry {
+                    binding: 2,
+                    visibility: wgpu::ShaderStages::FRAGMENT,
+                    ty: wgpu::BindingType::Texture {
+                        multisampled: false,
+                        sample_type: wgpu::TextureSampleType::Uint,
                         view_dimension: wgpu::TextureViewDimension::D2Array,
                     },
                     count: None,
@@ -200,26 +277,33 @@ impl LayeredPass {
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let layers = device.create_texture(&wgpu::TextureDescriptor {
-            label: Some("layered_layers"),
-            size: wgpu::Extent3d {
-                width: size,
-                height: size,
-                depth_or_array_layers: MAX_LAYERS,
-            },
-            mip_level_count: 1,
-            sample_count: 1,
-            dimension: wgpu::TextureDimension::D2,
-            // The camera map rides in alpha: read as stored, decoded in the
-            // shader (an sRGB view would decode alpha's neighbours only).
-            format: wgpu::TextureFormat::Rgba8Unorm,
-            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-            view_formats: &[],
-        });
-        let view = layers.create_view(&wgpu::TextureViewDescriptor {
-            dimension: Some(wgpu::TextureViewDimension::D2Array),
-            ..Default::default()
-        });
+        let array = |label, format| {
+            device.create_texture(&wgpu::TextureDescriptor {
+                label: Some(label),
+                size: wgpu::Extent3d {
+                    width: size,
+                    height: size,
+                    depth_or_array_layers: MAX_LAYERS,
+                },
+                mip_level_count: 1,
+                sample_count: 1,
+                dimension: wgpu::TextureDimension::D2,
+                format,
+                usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+                view_formats: &[],
+            })
+        };
+        // Colour in an sRGB format, so reads decode it to linear light; the
+        // camera maps apart, lossless, whatever the colour's compression.
+        let colour = array("layered_colour", colour_format);
+        let maps = array("layered_maps", wgpu::TextureFormat::R8Uint);
+        let view_of = |t: &wgpu::Texture| {
+            t.create_view(&wgpu::TextureViewDescriptor {
+                dimension: Some(wgpu::TextureViewDimension::D2Array),
+                ..Default::default()
+            })
+        };
+        let (colour_view, maps_view) = (view_of(&colour), view_of(&maps));
         let group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("layered"),
             layout: &layout,
@@ -230,7 +314,11 @@ impl LayeredPass {
                 },
                 wgpu::BindGroupEntry {
                     binding: 1,
-                    resource: wgpu::BindingResource::TextureView(&view),
+                    resource: wgpu::BindingResource::TextureView(&colour_view),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 2,
+                    resource: wgpu::BindingResource::TextureView(&maps_view),
                 },
             ],
         });
@@ -241,7 +329,9 @@ impl LayeredPass {
             stack_cameras: 0,
             pipeline,
             uniform,
-            layers,
+            colour,
+            colour_format,
+            maps,
             group,
             vertices: None,
             target: Vec3::ZERO,
@@ -250,15 +340,15 @@ impl LayeredPass {
         })
     }
 
-    /// Sends a frame's λ layers (RGBA8: sRGB colour, camera map in alpha).
+    /// Sends a frame's λ layers (RGBA8: sRGB colour, camera map in alpha)
+    /// to a pass of [`LayeredPass::new`] (colour `Rgba8UnormSrgb`).
     pub fn set_layers(
         &mut self,
         queue: &wgpu::Queue,
         stack: &LayerStack,
     ) -> Result<(), LayeredPassError> {
-        let n = stack.layers.len();
-        if n == 0 || n > MAX_LAYERS as usize {
-            return Err(LayeredPassError::Layers(n));
+        if self.colour_format != wgpu::TextureFormat::Rgba8UnormSrgb {
+            return Err(LayeredPassError::ColourFormat(self.colour_format));
         }
         if stack.size != self.size
             || stack
@@ -271,33 +361,90 @@ impl LayeredPass {
                 want: self.size,
             });
         }
-        for (l, img) in stack.layers.iter().enumerate() {
-            queue.write_texture(
-                wgpu::TexelCopyTextureInfo {
-                    texture: &self.layers,
-                    mip_level: 0,
-                    origin: wgpu::Origin3d {
-                        x: 0,
-                        y: 0,
-                        z: l as u32,
-                    },
-                    aspect: wgpu::TextureAspect::All,
+        let maps: Vec<Vec<u8>> = stack
+            .layers
+            .iter()
+            .map(|l| l.as_raw().chunks_exact(4).map(|p| p[3]).collect())
+            .collect();
+        let layers: Vec<LayerData<'_>> = stack
+            .layers
+            .iter()
+            .zip(&maps)
+            .map(|(l, m)| LayerData {
+                colour: l.as_raw(),
+                camera_map: m,
+            })
+            .collect();
+        self.set_layer_data(queue, &layers, stack.cameras)
+    }
+
+    /// Sends a frame's λ layers as a package holds them: each layer's
+    /// colour payload in the pass's colour format (base level) and its
+    /// camera map (one byte per texel, `0..=cameras`).
+    pub fn set_layer_data(
+        &mut self,
+        queue: &wgpu::Queue,
+        layers: &[LayerData<'_>],
+        cameras: usize,
+    ) -> Result<(), LayeredPassError> {
+        let n = layers.len();
+        if n == 0 || n > MAX_LAYERS as usize {
+            return Err(LayeredPassError::Layers(n));
+        }
+        let f = self.colour_format;
+        let (bw, bh) = f.block_dimensions();
+        let block_bytes = f.block_copy_size(None).unwrap_or(4);
+        let (cols, rows) = (self.size.div_ceil(bw), self.size.div_ceil(bh));
+        let colour_bytes = (cols * rows * block_bytes) as usize;
+        let texels = (self.size * self.size) as usize;
+        for (l, layer) in layers.iter().enumerate() {
+            if layer.colour.len() != colour_bytes || layer.camera_map.len() != texels {
+                return Err(LayeredPassError::LayerBytes {
+                    layer: l,
+                    colour: layer.colour.len(),
+                    map: layer.camera_map.len(),
+                    want: (colour_bytes, texels),
+                });
+            }
+            let at = |texture| wgpu::TexelCopyTextureInfo {
+                texture,
+                mip_level: 0,
+                origin: wgpu::Origin3d {
+                    x: 0,
+                    y: 0,
+                    z: l as u32,
                 },
-                img.as_raw(),
+                aspect: wgpu::TextureAspect::All,
+            };
+            let extent = wgpu::Extent3d {
+                width: self.size,
+                height: self.size,
+                depth_or_array_layers: 1,
+            };
+            // Rows of blocks for compressed formats, of texels otherwise.
+            queue.write_texture(
+                at(&self.colour),
+                layer.colour,
                 wgpu::TexelCopyBufferLayout {
                     offset: 0,
-                    bytes_per_row: Some(self.size * 4),
+                    bytes_per_row: Some(cols * block_bytes),
+                    rows_per_image: Some(rows),
+                },
+                extent,
+            );
+            queue.write_texture(
+                at(&self.maps),
+                layer.camera_map,
+                wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(self.size),
                     rows_per_image: Some(self.size),
                 },
-                wgpu::Extent3d {
-                    width: self.size,
-                    height: self.size,
-                    depth_or_array_layers: 1,
-                },
+                extent,
             );
         }
         self.layer_count = n as u32;
-        self.stack_cameras = stack.cameras;
+        self.stack_cameras = cameras;
         Ok(())
     }
 
@@ -327,7 +474,48 @@ impl LayeredPass {
                 });
             }
         }
-        let bytes: &[u8] = bytemuck::cast_slice(&verts);
+        self.upload_vertices(queue, &verts, positions);
+        Ok(())
+    }
+
+    /// Sends a frame's mesh as a package holds it: one position, normal and
+    /// UV per vertex and triangles over them.
+    pub fn set_indexed_mesh(
+        &mut self,
+        queue: &wgpu::Queue,
+        mesh: &IndexedMesh<'_>,
+    ) -> Result<(), LayeredPassError> {
+        let n = mesh.positions.len();
+        if mesh.normals.len() != n || mesh.uvs.len() != n {
+            return Err(LayeredPassError::VertexCount {
+                got: mesh.normals.len().min(mesh.uvs.len()),
+                want: n,
+            });
+        }
+        if let Some(&bad) = mesh.indices.iter().find(|&&i| i as usize >= n) {
+            return Err(LayeredPassError::VertexCount {
+                got: n,
+                want: bad as usize + 1,
+            });
+        }
+        let verts: Vec<Vertex> = mesh
+            .indices
+            .iter()
+            .map(|&i| {
+                let i = i as usize;
+                Vertex {
+                    position: mesh.positions[i].to_array(),
+                    normal: mesh.normals[i].to_array(),
+                    uv: mesh.uvs[i].to_array(),
+                }
+            })
+            .collect();
+        self.upload_vertices(queue, &verts, mesh.positions);
+        Ok(())
+    }
+
+    fn upload_vertices(&mut self, queue: &wgpu::Queue, verts: &[Vertex], positions: &[Vec3]) {
+        let bytes: &[u8] = bytemuck::cast_slice(verts);
         let fits = self
             .vertices
             .as_ref()
@@ -354,7 +542,6 @@ impl LayeredPass {
             .map(|p| p.distance(self.target))
             .fold(0.0f32, f32::max)
             .max(1e-3);
-        Ok(())
     }
 
     /// What the shader reads for a view from `viewer`.

@@ -12,13 +12,24 @@
 //!   proxy into a viewer, blending the k nearest capture cameras from the
 //!   λ layers with the camera map read from their alpha.
 //!
+//! - [`player`]: a [`Player`] plays a layered package: a [`stream`]
+//!   loading frames ahead on a thread into a small ring, uploaded in the
+//!   colour format the device samples ([`formats`]: the package's own
+//!   block-compressed format, or RGBA8 decoded in software), drawn by the
+//!   [`LayeredPass`] for any camera pose.
+//!
 //! Rule: the player depends on `fvv-core` (its data types and CPU
-//! references), the package format and the shaders, never on the editor
-//! (`fvv-app`) or on egui. Playback lands with the package export.
+//! references), the package reader (`fvv-package`) and the shaders, never
+//! on the editor (`fvv-app`), the exporter (`fvv-export`) or egui.
 
+pub mod formats;
 mod half;
 pub mod layered;
+pub mod player;
 pub mod relight;
+pub mod stream;
 
-pub use layered::{LAYERED_TARGET_FORMAT, LayeredPass, LayeredPassError};
+pub use layered::{IndexedMesh, LAYERED_TARGET_FORMAT, LayerData, LayeredPass, LayeredPassError};
+pub use player::{Player, PlayerError, ShowStats};
 pub use relight::{RelightPass, RelightPassError, RelitTarget};
+pub use stream::{FrameStream, StreamError, StreamParams};

@@ -6,8 +6,13 @@ use std::path::PathBuf;
 use anyhow::Result;
 use clap::Args;
 
-use fvv_core::eval::{EvalParams, EvalReport, GroupPair, GroupStats, evaluate};
+use fvv_core::eval::{
+    EvalError, EvalParams, EvalReport, GroupPair, GroupStats, evaluate, evaluate_with,
+};
 use fvv_core::sequence::Sequence;
+use fvv_core::texture::LinearImage;
+use fvv_export::LayeredReadback;
+use serde::Serialize;
 
 use super::{BlendArgs, open_sequence};
 use crate::console::bar;
@@ -35,6 +40,11 @@ pub struct EvalArgs {
     /// Blending.
     #[command(flatten)]
     pub blend: BlendArgs,
+    /// Render from this layered package of the scene (decoded textures,
+    /// quantised positions; its λ, size, k and γ) as well as from the
+    /// uncompressed layers, and report the PSNR the package loses.
+    #[arg(long)]
+    pub package: Option<PathBuf>,
 }
 
 /// Runs the evaluation with a progress bar.
@@ -47,7 +57,7 @@ pub(super) fn run_eval(seq: &Sequence, params: &EvalParams) -> Result<EvalReport
 
 pub(super) fn run(a: &EvalArgs) -> Result<()> {
     let seq = open_sequence(&a.scene)?;
-    let params = EvalParams {
+    let mut params = EvalParams {
         uv_size: a.uv_size,
         layers_max: a.layers_max,
         render: a.blend.render_params(),
@@ -55,7 +65,13 @@ pub(super) fn run(a: &EvalArgs) -> Result<()> {
         max_frames: a.max_frames,
         ..Default::default()
     };
-    let report = run_eval(&seq, &params)?;
+    let (report, package) = match &a.package {
+        None => (run_eval(&seq, &params)?, None),
+        Some(path) => {
+            let (r, p) = eval_package(&seq, path, &mut params)?;
+            (r, Some(p))
+        }
+    };
     if a.json {
         let mut v = serde_json::to_value(&report)?;
         if let Some(o) = v.as_object_mut() {
@@ -63,12 +79,121 @@ pub(super) fn run(a: &EvalArgs) -> Result<()> {
                 "scene".into(),
                 serde_json::Value::String(a.scene.display().to_string()),
             );
+            if let Some(p) = &package {
+                o.insert("package".into(), serde_json::to_value(p)?);
+            }
         }
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         print_report(&a.scene.display().to_string(), &report);
+        if let Some(p) = &package {
+            print_package(p);
+        }
     }
     Ok(())
+}
+
+/// What a package costs against the uncompressed layers (`package` in
+/// `fvv eval --package --json`).
+#[derive(Debug, Serialize)]
+pub(super) struct PackageScore {
+    /// The package file.
+    path: String,
+    /// Colour format of its layers.
+    format: String,
+    /// Bytes of the file.
+    bytes: u64,
+    /// Bytes per 10 s at its frame rate.
+    bytes_per_10s: f64,
+    /// λ, the package's layer count (the row compared).
+    layers: usize,
+    /// Mean held-out PSNR (capture where the scene has no held-out
+    /// cameras) from the uncompressed layers, less the same from the
+    /// package, at λ = `layers`.
+    psnr_loss_db: f64,
+    /// The same on capture cameras.
+    psnr_loss_capture_db: Option<f64>,
+    /// Scores from the uncompressed layers at λ = `layers`.
+    uncompressed: GroupPair,
+}
+
+/// Evaluates `path` (a layered package of `seq`) and the uncompressed
+/// layers with the package's λ, texture size, k and γ, on the frames the
+/// package holds; returns the package's report and what it loses.
+fn eval_package(
+    seq: &Sequence,
+    path: &std::path::Path,
+    params: &mut EvalParams,
+) -> Result<(EvalReport, PackageScore)> {
+    let mut rb = LayeredReadback::open(path, seq)?;
+    let m = rb.manifest().clone();
+    params.layers_max = m.layers as usize;
+    params.uv_size = m.texture_size;
+    params.render.k = m.blend.k as usize;
+    params.render.gamma = m.blend.gamma;
+    // Frames 0, step, 2·step, … below the package's frame count.
+    let step = params.frame_step.max(1);
+    let held = (m.frame_count as usize).div_ceil(step);
+    params.max_frames = Some(params.max_frames.map_or(held, |n| n.min(held)));
+    let uncompressed = run_eval(seq, params)?;
+    let (pb, progress) = bar("eval package");
+    let mut source = |f: usize, base: Vec<glam::Vec3>, _: &[LinearImage]| {
+        let frame = u32::try_from(f).map_err(|_| EvalError::Source {
+            frame: f,
+            message: "frame index beyond u32".into(),
+        })?;
+        rb.frame(frame, base).map_err(|e| EvalError::Source {
+            frame: f,
+            message: e.to_string(),
+        })
+    };
+    let report = evaluate_with(seq, params, &progress, &mut source)?;
+    pb.finish_and_clear();
+    let row = |r: &EvalReport| r.per_layers.last().map(|l| l.scores.clone());
+    let (Some(ours), Some(base)) = (row(&report), row(&uncompressed)) else {
+        anyhow::bail!("no λ row evaluated");
+    };
+    let avg = |g: &Option<GroupStats>| g.as_ref().map(|g| g.psnr_avg);
+    let loss = |a: Option<f64>, b: Option<f64>| a.zip(b).map(|(a, b)| a - b);
+    let capture_loss = loss(avg(&base.capture), avg(&ours.capture));
+    let psnr_loss_db = loss(avg(&base.heldout), avg(&ours.heldout))
+        .or(capture_loss)
+        .unwrap_or(0.0);
+    let bytes = std::fs::metadata(path)?.len();
+    let format = m
+        .chunks
+        .iter()
+        .find_map(|c| c.texture.map(|t| format!("{:?}", t.format)))
+        .unwrap_or_default();
+    Ok((
+        report,
+        PackageScore {
+            path: path.display().to_string(),
+            format,
+            bytes,
+            bytes_per_10s: bytes as f64 / f64::from(m.frame_count.max(1))
+                * f64::from(m.frame_rate)
+                * 10.0,
+            layers: m.layers as usize,
+            psnr_loss_db,
+            psnr_loss_capture_db: capture_loss,
+            uncompressed: base,
+        },
+    ))
+}
+
+fn print_package(p: &PackageScore) {
+    println!(
+        "package {}: {} {:.2} MB ({:.1} MB per 10 s), λ = {}: {:.3} dB lost against the uncompressed layers{}",
+        p.path,
+        p.format,
+        p.bytes as f64 / 1e6,
+        p.bytes_per_10s / 1e6,
+        p.layers,
+        p.psnr_loss_db,
+        p.psnr_loss_capture_db
+            .map_or(String::new(), |c| format!(" ({c:.3} dB on capture views)"))
+    );
 }
 
 fn fmt_group(g: &Option<GroupStats>) -> String {

@@ -8,6 +8,7 @@ use clap::{Args, ValueEnum};
 
 use fvv_export::{LayeredParams, export_layered};
 use fvv_package::TextureFormat;
+use fvv_package::ktx2::Supercompression;
 use fvv_package::manifest::BlendParams;
 
 use super::{BlendArgs, open_sequence};
@@ -82,6 +83,10 @@ pub struct ExportArgs {
     /// k and γ the player blends with (stored in the manifest).
     #[command(flatten)]
     pub blend: BlendArgs,
+    /// Store the layers' block data as it is, without zlib
+    /// supercompression (and without making unread texels constant).
+    #[arg(long)]
+    pub no_supercompression: bool,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -97,7 +102,7 @@ fn scene_of(input: &Path) -> Result<PathBuf> {
     Ok(input.to_path_buf())
 }
 
-fn frame_range(s: &str) -> Result<std::ops::Range<usize>> {
+pub(super) fn frame_range(s: &str) -> Result<std::ops::Range<usize>> {
     let Some((a, b)) = s.split_once("..") else {
         bail!("--frames takes a..b (first frame, one past the last), got {s}");
     };
@@ -127,6 +132,11 @@ pub(super) fn run(a: &ExportArgs) -> Result<()> {
             k: a.blend.k as u32,
             gamma: a.blend.gamma,
         },
+        supercompression: if a.no_supercompression {
+            Supercompression::None
+        } else {
+            Supercompression::Zlib
+        },
         ..LayeredParams::default()
     };
     let (pb, progress) = bar("export");
@@ -151,6 +161,11 @@ pub(super) fn run(a: &ExportArgs) -> Result<()> {
         for (kind, bytes) in &r.bytes_by_kind {
             println!("  {kind:<12} {:>10.1} KB", *bytes as f64 / 1e3);
         }
+        println!(
+            "  layers' block data {:.1} MB before supercompression; {:.1} % of layer texels unread",
+            r.block_layer_bytes as f64 / 1e6,
+            r.unread_texel_share * 100.0
+        );
         println!(
             "  uncompressed layers {:.1} MB; positions within {:?} m; {} vertices ({} in the capture, split at UV seams)",
             r.uncompressed_layer_bytes as f64 / 1e6,

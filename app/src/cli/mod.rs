@@ -12,6 +12,8 @@ mod demo;
 mod eval;
 mod export;
 mod layers;
+mod play;
+mod play_window;
 mod propagate;
 mod relight_eval;
 mod render;
@@ -31,6 +33,7 @@ pub use demo::DemoArgs;
 pub use eval::EvalArgs;
 pub use export::ExportArgs;
 pub use layers::{LayerCount, LayersArgs};
+pub use play::{BackendArg, PlayArgs};
 pub use propagate::PropagateArgs;
 pub use relight_eval::RelightEvalArgs;
 pub use render::RenderArgs;
@@ -70,6 +73,8 @@ pub enum Command {
     RelightEval(RelightEvalArgs),
     /// Write a capture (or a project's) as a package the player streams.
     Export(ExportArgs),
+    /// Play a package with the embedded player: a window, or headless frames and timings.
+    Play(PlayArgs),
 }
 
 /// Runs a parsed command line.
@@ -85,6 +90,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Propagate(a) => propagate::run(&a),
         Command::RelightEval(a) => relight_eval::run(&a),
         Command::Export(a) => export::run(&a),
+        Command::Play(a) => play::run(&a),
     }
 }
 

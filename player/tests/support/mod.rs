@@ -35,8 +35,8 @@ pub fn device() -> (wgpu::Device, wgpu::Queue) {
 }
 
 /// A headless device per backend that has an adapter here, Vulkan and GL
-/// (Mesa's lavapipe and llvmpipe), under the same limits; the name says
-/// which. At least one, or the test cannot run.
+/// (Mesa's lavapipe and llvmpipe), under the same limits and with the
+/// texture-compression features the adapter has; the name says which. At least one, or the test cannot run.
 pub fn devices() -> Vec<(wgpu::Device, wgpu::Queue, String)> {
     let mut out = Vec::new();
     for backends in [wgpu::Backends::VULKAN, wgpu::Backends::GL] {
@@ -54,6 +54,8 @@ pub fn devices() -> Vec<(wgpu::Device, wgpu::Queue, String)> {
             pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
                 required_limits:
                     wgpu::Limits::downlevel_webgl2_defaults().using_resolution(adapter.limits()),
+                // What the package player can sample natively.
+                required_features: fvv_player::formats::compression_features(adapter.features()),
                 ..Default::default()
             }))
         else {

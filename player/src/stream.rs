@@ -1,0 +1,395 @@
+//! Streaming a package's frames from storage with bounded memory: a
+//! loading thread reads frames ahead of playback into a ring of a few
+//! frames (reading, checking and inflating chunks, and decoding the layer
+//! colour where the device cannot sample its format), and the player takes
+//! them in play order. A request for a frame the ring does not hold (a
+//! seek, or playback outrunning the loader) restarts loading there.
+
+use std::collections::VecDeque;
+use std::fs::File;
+use std::io::BufReader;
+use std::path::Path;
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use glam::Vec3;
+use thiserror::Error;
+
+use fvv_package::codec::mesh::MeshTopology;
+use fvv_package::{ChunkKind, Manifest, Package, PackageError, TextureFormat};
+
+use crate::formats::{Upload, decode_rgba8};
+
+/// Why a stream could not open or a frame could not be read.
+#[derive(Debug, Error, Clone)]
+pub enum StreamError {
+    /// The package was refused or a chunk could not be read.
+    #[error("{0}")]
+    Package(String),
+    /// The package holds no layered mode, or its layers are not one
+    /// colour format.
+    #[error("{0}")]
+    Unsupported(String),
+    /// A frame beyond the package's count was asked for.
+    #[error("frame {frame} of a package of {count}")]
+    NoSuchFrame {
+        /// Frame asked for.
+        frame: u32,
+        /// Frames in the package.
+        count: u32,
+    },
+    /// The loading thread is gone.
+    #[error("the loading thread stopped")]
+    Stopped,
+}
+
+impl From<PackageError> for StreamError {
+    fn from(e: PackageError) -> Self {
+        Self::Package(e.to_string())
+    }
+}
+
+/// Parameters of a [`FrameStream`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct StreamParams {
+    /// Frames held ahead of playback (the ring's size), at least 1.
+    pub ring: usize,
+    /// How layer colour reaches the GPU (see [`crate::formats`]).
+    pub upload: Upload,
+}
+
+impl Default for StreamParams {
+    fn default() -> Self {
+        Self {
+            ring: 4,
+            upload: Upload::Decoded,
+        }
+    }
+}
+
+/// One layer of a loaded frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoadedLayer {
+    /// Base-level colour in the upload format (the package's, or RGBA8).
+    pub colour: Vec<u8>,
+    /// Camera index per texel.
+    pub camera_map: Vec<u8>,
+}
+
+/// A frame read (and decoded where needed) by the loading thread.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoadedFrame {
+    /// Package frame index.
+    pub index: u32,
+    /// Dequantised position per package vertex.
+    pub positions: Vec<Vec3>,
+    /// Decoded normal per package vertex.
+    pub normals: Vec<Vec3>,
+    /// The λ layers.
+    pub layers: Vec<LoadedLayer>,
+    /// Bytes read from the file for this frame.
+    pub bytes_read: u64,
+    /// Milliseconds the loading thread spent reading and decoding it.
+    pub load_ms: f64,
+}
+
+impl LoadedFrame {
+    /// Bytes this frame holds in memory.
+    #[must_use]
+    pub fn resident_bytes(&self) -> usize {
+        let v = std::mem::size_of::<Vec3>() * (self.positions.len() + self.normals.len());
+        v + self
+            .layers
+            .iter()
+            .map(|l| l.colour.len() + l.camera_map.len())
+            .sum::<usize>()
+    }
+}
+
+/// What a package holds once, read when the stream opens.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PackageInfo {
+    /// The manifest.
+    pub manifest: Manifest,
+    /// Topology and UVs.
+    pub mesh: MeshTopology,
+    /// Colour format of the layers as stored.
+    pub format: TextureFormat,
+}
+
+#[derive(Debug)]
+struct State {
+    ring: VecDeque<Arc<LoadedFrame>>,
+    /// The frame the loader reads next.
+    next: u32,
+    /// The frame it is reading now.
+    loading: Option<u32>,
+    /// Bumped by a seek: a load begun before it is thrown away.
+    generation: u64,
+    stop: bool,
+    error: Option<StreamError>,
+}
+
+type Shared = Arc<(Mutex<State>, Condvar)>;
+
+fn lock(shared: &Shared) -> MutexGuard<'_, State> {
+    // A panic on the loading thread cannot leave the ring half-updated
+    // (each change is one push or clear), so a poisoned lock is still usable.
+    shared
+        .0
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// Frames of a package loaded ahead on a thread.
+#[derive(Debug)]
+pub struct FrameStream {
+    shared: Shared,
+    count: u32,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl FrameStream {
+    /// Opens `path` (checking header, footer and manifest), reads the mesh
+    /// and starts loading from frame 0.
+    pub fn open(path: &Path, params: &StreamParams) -> Result<(PackageInfo, Self), StreamError> {
+        let mut package = Package::open(path)?;
+        let manifest = package.manifest().clone();
+        if !manifest.modes.layered {
+            return Err(StreamError::Unsupported(format!(
+                "{} holds no layered mode",
+                path.display()
+            )));
+        }
+        let mut formats = manifest
+            .chunks
+            .iter()
+            .filter(|c| c.kind == ChunkKind::LayerTexture)
+            .filter_map(|c| c.texture.map(|t| t.format));
+        let format = formats.next().ok_or_else(|| {
+            StreamError::Unsupported(format!("{} holds no layer textures", path.display()))
+        })?;
+        if formats.any(|f| f != format) {
+            return Err(StreamError::Unsupported(
+                "layers in more than one colour format".into(),
+            ));
+        }
+        let mesh = package.read_mesh()?;
+        let info = PackageInfo {
+            manifest,
+            mesh,
+            format,
+        };
+        let shared: Shared = Arc::new((
+            Mutex::new(State {
+                ring: VecDeque::new(),
+                next: 0,
+                loading: None,
+                generation: 0,
+                stop: false,
+                error: None,
+            }),
+            Condvar::new(),
+        ));
+        let count = info.manifest.frame_count;
+        let ring = params.ring.max(1);
+        let upload = params.upload;
+        let thread_shared = Arc::clone(&shared);
+        let thread = std::thread::Builder::new()
+            .name("fvv-stream".into())
+            .spawn(move || load_loop(package, &thread_shared, ring, count, upload))
+            .map_err(|e| StreamError::Package(format!("starting the loading thread: {e}")))?;
+        Ok((
+            info,
+            Self {
+                shared,
+                count,
+                thread: Some(thread),
+            },
+        ))
+    }
+
+    /// Frames in the package.
+    #[must_use]
+    pub fn frame_count(&self) -> u32 {
+        self.count
+    }
+
+    /// Frames loaded and waiting in the ring.
+    #[must_use]
+    pub fn resident(&self) -> usize {
+        lock(&self.shared).ring.len()
+    }
+
+    /// Bytes the ring holds.
+    #[must_use]
+    pub fn resident_bytes(&self) -> usize {
+        lock(&self.shared)
+            .ring
+            .iter()
+            .map(|f| f.resident_bytes())
+            .sum()
+    }
+
+    /// Frame `frame`, waiting at most `wait` for it to load. Frames before
+    /// it in the ring are dropped (playback has passed them); where the
+    /// ring does not hold it and the loader is not reading it, loading
+    /// restarts there. Returns None when it is not loaded in time.
+    pub fn get(&self, frame: u32, wait: Duration) -> Result<Option<Arc<LoadedFrame>>, StreamError> {
+        if frame >= self.count {
+            return Err(StreamError::NoSuchFrame {
+                frame,
+                count: self.count,
+            });
+        }
+        let deadline = Instant::now() + wait;
+        let mut s = lock(&self.shared);
+        if s.ring.iter().any(|f| f.index == frame) {
+            while s.ring.front().is_some_and(|f| f.index != frame) {
+                s.ring.pop_front();
+            }
+        } else if s.loading != Some(frame) {
+            s.ring.clear();
+            s.next = frame;
+            s.generation += 1;
+        } else {
+            s.ring.clear();
+        }
+        self.shared.1.notify_all();
+        loop {
+            if let Some(f) = s.ring.front().filter(|f| f.index == frame) {
+                return Ok(Some(Arc::clone(f)));
+            }
+            if let Some(e) = &s.error {
+                return Err(e.clone());
+            }
+            if s.stop {
+                return Err(StreamError::Stopped);
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return Ok(None);
+            }
+            s = self
+                .shared
+                .1
+                .wait_timeout(s, deadline - now)
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .0;
+        }
+    }
+}
+
+impl Drop for FrameStream {
+    fn drop(&mut self) {
+        lock(&self.shared).stop = true;
+        self.shared.1.notify_all();
+        if let Some(t) = self.thread.take() {
+            // The loader exits at its next check; a panic there is already reported.
+            let _ = t.join();
+        }
+    }
+}
+
+fn load_loop(
+    mut package: Package<BufReader<File>>,
+    shared: &Shared,
+    ring: usize,
+    count: u32,
+    upload: Upload,
+) {
+    loop {
+        let (frame, generation) = {
+            let mut s = lock(shared);
+            while !s.stop && (s.ring.len() >= ring || s.error.is_some()) {
+                s = shared
+                    .1
+                    .wait(s)
+                    .unwrap_or_else(std::sync::PoisonError::into_inner);
+            }
+            if s.stop {
+                return;
+            }
+            let f = s.next;
+            s.loading = Some(f);
+            // Playback loops: after the last frame comes the first.
+            s.next = (f + 1) % count;
+            (f, s.generation)
+        };
+        let loaded = read_frame(&mut package, frame, upload);
+        let mut s = lock(shared);
+        s.loading = None;
+        if s.generation == generation {
+            match loaded {
+                Ok(f) => s.ring.push_back(Arc::new(f)),
+                Err(e) => s.error = Some(e),
+            }
+        }
+        shared.1.notify_all();
+    }
+}
+
+/// Reads, checks and decodes package frame `frame`.
+pub fn read_frame(
+    package: &mut Package<BufReader<File>>,
+    frame: u32,
+    upload: Upload,
+) -> Result<LoadedFrame, StreamError> {
+    let start = Instant::now();
+    let mut bytes_read: u64 = package
+        .frame_chunks(frame)
+        .map(|i| package.manifest().chunks[i].size)
+        .sum();
+    let positions = package.read_positions(frame)?;
+    let normals = package.read_normals(frame)?;
+    let m = package.manifest();
+    let size = m.texture_size;
+    let layer_count = m.layers;
+    let mut layers = Vec::with_capacity(layer_count as usize);
+    for l in 0..layer_count {
+        let missing = |kind| PackageError::MissingChunk {
+            kind,
+            frame: Some(frame),
+            layer: Some(l),
+        };
+        let ti = package
+            .lookup(ChunkKind::LayerTexture, frame, Some(l))
+            .ok_or_else(|| missing(ChunkKind::LayerTexture))?;
+        let mi = package
+            .lookup(ChunkKind::CameraMapDeflate, frame, Some(l))
+            .ok_or_else(|| missing(ChunkKind::CameraMapDeflate))?;
+        if package.manifest().chunks[ti].frame.is_none() {
+            bytes_read += package.manifest().chunks[ti].size;
+        }
+        let tex = package.read_texture(ti)?;
+        if (tex.width, tex.height) != (size, size) {
+            return Err(StreamError::Package(format!(
+                "layer {l} of frame {frame} is {}x{}, the package's atlas {size}²",
+                tex.width, tex.height
+            )));
+        }
+        let level = tex
+            .level(0)
+            .ok_or_else(|| missing(ChunkKind::LayerTexture))?;
+        let colour = match upload {
+            Upload::Native(_) => level.to_vec(),
+            Upload::Decoded => {
+                decode_rgba8(tex.format, level, size, size).map_err(StreamError::Package)?
+            }
+        };
+        let map = package.read_camera_map(mi)?;
+        layers.push(LoadedLayer {
+            colour,
+            camera_map: map.values,
+        });
+    }
+    Ok(LoadedFrame {
+        index: frame,
+        positions,
+        normals,
+        layers,
+        bytes_read,
+        load_ms: start.elapsed().as_secs_f64() * 1e3,
+    })
+}

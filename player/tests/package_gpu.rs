@@ -1,0 +1,186 @@
+//! A layered package played by the GPU player against the CPU reference
+//! renderer on what the package holds (decoded layers, quantised
+//! positions), on the built-in sample's held-out cameras, on every
+//! backend here (lavapipe samples the package's ASTC only after the
+//! player decodes it; llvmpipe's GL samples it natively), and the stream's
+//! ring and seeks.
+
+mod support;
+
+use std::time::Duration;
+
+use fvv_core::color::encode_u8;
+use fvv_core::progress::Progress;
+use fvv_core::render::{RenderParams, render};
+use fvv_core::sequence::{Sequence, SequenceParams};
+use fvv_export::{LayeredParams, LayeredReadback, export_layered};
+use fvv_package::TextureFormat;
+use fvv_player::formats::Upload;
+use fvv_player::{FrameStream, LAYERED_TARGET_FORMAT, Player, StreamParams, relight};
+
+const UV: u32 = 256;
+
+fn sample_package(
+    dir: &std::path::Path,
+    frames: usize,
+    format: TextureFormat,
+) -> (Sequence, std::path::PathBuf) {
+    let params = fvv_samples::SampleParams {
+        frames,
+        image_size: 160,
+        uv_size: UV,
+        ..Default::default()
+    };
+    fvv_samples::write_sample(&dir.join("scene"), &params, &|_, _| {}).expect("sample");
+    let seq = Sequence::open(&dir.join("scene"), SequenceParams::default()).expect("sequence");
+    let out = dir.join("sample.fvvpkg");
+    let p = LayeredParams {
+        uv_size: UV,
+        layers: 3,
+        format,
+        ..LayeredParams::default()
+    };
+    export_layered(&seq, &out, &p, &Progress::new())
+        .expect("export")
+        .expect("not cancelled");
+    (seq, out)
+}
+
+fn gpu_view(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    player: &mut Player,
+    cam: &fvv_core::camera::Camera,
+) -> Vec<u8> {
+    let target = device.create_texture(&wgpu::TextureDescriptor {
+        label: None,
+        size: wgpu::Extent3d {
+            width: cam.width,
+            height: cam.height,
+            depth_or_array_layers: 1,
+        },
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format: LAYERED_TARGET_FORMAT,
+        usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
+        view_formats: &[],
+    });
+    let view = target.create_view(&wgpu::TextureViewDescriptor::default());
+    let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+    player.encode(queue, &mut enc, cam, &view).expect("encode");
+    queue.submit([enc.finish()]);
+    relight::read_rgba8(device, queue, &target).expect("read back")
+}
+
+#[test]
+fn the_player_renders_a_package_as_the_cpu_reference_does() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (seq, pkg) = sample_package(dir.path(), 2, TextureFormat::Astc8x8Srgb);
+    let scene = seq.scene();
+    let mut readback = LayeredReadback::open(&pkg, &seq).expect("readback");
+    let mut checked = 0;
+    let mut paths = Vec::new();
+    for (device, queue, adapter) in support::devices() {
+        let mut player = Player::open(&device, &pkg, 2).expect("player");
+        let native = device
+            .features()
+            .contains(wgpu::Features::TEXTURE_COMPRESSION_ASTC);
+        assert_eq!(
+            matches!(player.upload(), Upload::Native(_)),
+            native,
+            "{adapter}: the upload path follows the device's features"
+        );
+        paths.push(player.upload());
+        let cameras = player.cameras().to_vec();
+        assert_eq!(cameras.len(), seq.cameras().len());
+        // The manifest's cameras are the capture's.
+        for (a, b) in cameras.iter().zip(seq.cameras()) {
+            assert!(a.centre().distance(b.centre()) < 1e-5);
+            let p = b.centre() + glam::Vec3::new(0.1, 0.2, 0.0);
+            let (pa, pb) = (a.project(p), b.project(p));
+            assert_eq!(pa.is_some(), pb.is_some());
+        }
+        for frame in [1u32, 0] {
+            player
+                .show(&queue, frame, Duration::from_secs(60))
+                .expect("show")
+                .expect("loaded in time");
+            let base = seq.positions(frame as usize).expect("positions");
+            let (positions, stack) = readback.frame(frame, base).expect("package frame");
+            let rp = RenderParams {
+                layers: 3,
+                ..player.params.clone()
+            };
+            for &h in &scene.heldout {
+                let cam = &scene.cameras[h];
+                let gpu = gpu_view(&device, &queue, &mut player, cam);
+                let cpu = render(cam, &scene.topology, &positions, &stack, seq.cameras(), &rp)
+                    .expect("cpu render");
+                let (mut both, mut either, mut sum, mut max) = (0usize, 0usize, 0u64, 0u8);
+                for (i, px) in cpu.data.iter().enumerate() {
+                    let g = &gpu[4 * i..4 * i + 4];
+                    let (gc, cc) = (g[3] > 0, px.w > 0.0);
+                    either += usize::from(gc || cc);
+                    if gc && cc {
+                        both += 1;
+                        for k in 0..3 {
+                            let d = g[k].abs_diff(encode_u8(px[k]));
+                            sum += u64::from(d);
+                            max = max.max(d);
+                        }
+                    }
+                }
+                let mean = sum as f64 / (3 * both.max(1)) as f64;
+                let iou = both as f64 / either.max(1) as f64;
+                eprintln!(
+                    "{adapter} {:?} frame {frame} {}: player vs CPU on the package over {both} px: mean {mean:.3}/255, max {max}/255, IoU {iou:.4}",
+                    player.upload(),
+                    cam.name
+                );
+                assert!(both > 1000, "{}: the figure covers the view", cam.name);
+                assert!(iou > 0.98, "{}: coverage IoU {iou}", cam.name);
+                assert!(mean <= 2.0, "{}: mean difference {mean}/255", cam.name);
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked >= 4, "views compared: {checked}");
+    eprintln!("upload paths exercised: {paths:?}");
+}
+
+#[test]
+fn the_stream_holds_a_bounded_ring_and_seeks() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (_seq, pkg) = sample_package(dir.path(), 6, TextureFormat::Rgba8Srgb);
+    let params = StreamParams {
+        ring: 2,
+        upload: Upload::Decoded,
+    };
+    let (info, stream) = FrameStream::open(&pkg, &params).expect("stream");
+    assert_eq!(stream.frame_count(), 6);
+    assert_eq!(info.format, TextureFormat::Rgba8Srgb);
+    let wait = Duration::from_secs(60);
+    let first = stream.get(0, wait).expect("get").expect("frame 0");
+    assert_eq!(first.index, 0);
+    assert_eq!(first.layers.len(), 3);
+    assert_eq!(first.layers[0].colour.len(), (UV * UV * 4) as usize);
+    // The loader fills the ring and stops there.
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(
+        stream.resident() <= 2,
+        "ring of 2 holds {}",
+        stream.resident()
+    );
+    // Play order, then a seek back, then past the end (looping).
+    for f in [1u32, 2, 3, 1, 5, 0] {
+        let got = stream.get(f, wait).expect("get").expect("loaded");
+        assert_eq!(got.index, f);
+        assert!(stream.resident() <= 2);
+    }
+    assert!(stream.get(6, wait).is_err());
+    // The same frame as the layers the export wrote, texel for texel.
+    let again = stream.get(0, wait).expect("get").expect("frame 0");
+    assert_eq!(again.layers, first.layers);
+    assert!(again.bytes_read > 0);
+}
