@@ -3,7 +3,9 @@
 // viewer, each fragment blending the k capture cameras nearest the viewer
 // from the λ texture layers (colour in an sRGB format, plain or
 // block-compressed, so reads return linear light) and their camera maps
-// (R8Uint: 1-based camera index, 0 = no data).
+// (1-based camera index, 0 = no data), packed four layers to a texel of an
+// Rgba8Uint array: slice s holds layers 4s..4s+3 in x, y, z, w. Each tap
+// loads its ids once for every camera blended.
 //
 // R(x) = Σ_c I_c(x)·(N·D_c)·exp(−angle(c)²/γ²) / α, with I_c found by
 // searching the camera maps at each bilinear tap (one lookup per layer),
@@ -31,6 +33,9 @@ struct View {
 @group(0) @binding(0) var<uniform> view: View;
 @group(0) @binding(1) var layers: texture_2d_array<f32>;
 @group(0) @binding(2) var maps: texture_2d_array<u32>;
+
+// A slice index meaning "no layer".
+const NONE: u32 = 0xFFFFFFFFu;
 
 struct VertexIn {
     @location(0) position: vec3<f32>,
@@ -90,8 +95,21 @@ fn taps(p: vec2<f32>, size: u32) -> Taps {
     return t;
 }
 
-fn camera_id(xy: vec2<i32>, l: u32) -> u32 {
-    return textureLoad(maps, xy, i32(l), 0).x;
+// The camera ids of layers 4s..4s+3 at texel `xy`, those beyond λ zeroed.
+fn slice_ids(xy: vec2<i32>, s: u32) -> vec4<u32> {
+    let ids = textureLoad(maps, xy, i32(s), 0);
+    let layer = vec4<u32>(4u * s) + vec4<u32>(0u, 1u, 2u, 3u);
+    return select(vec4<u32>(0u), ids, layer < vec4<u32>(view.counts.y));
+}
+
+// Which of the four ids is `cam` first (0..3), or NONE.
+fn first_of(ids: vec4<u32>, cam: u32) -> u32 {
+    var l = NONE;
+    if (ids.w == cam) { l = 3u; }
+    if (ids.z == cam) { l = 2u; }
+    if (ids.y == cam) { l = 1u; }
+    if (ids.x == cam) { l = 0u; }
+    return l;
 }
 
 struct Sample {
@@ -99,25 +117,39 @@ struct Sample {
     rgb: vec3<f32>,
 };
 
-// The first of the λ layers at texel `xy` whose camera map names `cam`:
-// its colour, alpha 1; or zero.
-fn tap_view(xy: vec2<i32>, cam: u32) -> vec4<f32> {
-    for (var l = 0u; l < view.counts.y; l++) {
-        if (camera_id(xy, l) == cam) {
-            return vec4<f32>(textureLoad(layers, xy, i32(l), 0).rgb, 1.0);
+// The first of the λ layers at texel `xy` whose camera map names `cam`
+// (`ids`: layers 0..3 there, loaded once): its colour, alpha 1; or zero.
+fn tap_view(xy: vec2<i32>, ids: vec4<u32>, cam: u32) -> vec4<f32> {
+    var l = first_of(ids, cam);
+    // Layers 4..7, where λ > 4.
+    if (l == NONE && view.counts.y > 4u) {
+        let m = first_of(slice_ids(xy, 1u), cam);
+        if (m != NONE) {
+            l = 4u + m;
         }
     }
-    return vec4<f32>(0.0);
+    if (l == NONE) {
+        return vec4<f32>(0.0);
+    }
+    return vec4<f32>(textureLoad(layers, xy, i32(l), 0).rgb, 1.0);
 }
+
+// The ids of layers 0..3 at the four taps.
+struct TapIds {
+    a: vec4<u32>,
+    b: vec4<u32>,
+    c: vec4<u32>,
+    d: vec4<u32>,
+};
 
 // Camera `cam`'s view at `t`: at each tap, the first of the λ layers whose
 // camera map names it (the four taps written out, so nothing is indexed
 // at run time).
-fn camera_view(t: Taps, cam: u32) -> Sample {
-    let a = tap_view(t.xy[0], cam) * t.w.x;
-    let b = tap_view(t.xy[1], cam) * t.w.y;
-    let c = tap_view(t.xy[2], cam) * t.w.z;
-    let d = tap_view(t.xy[3], cam) * t.w.w;
+fn camera_view(t: Taps, ids: TapIds, cam: u32) -> Sample {
+    let a = tap_view(t.xy[0], ids.a, cam) * t.w.x;
+    let b = tap_view(t.xy[1], ids.b, cam) * t.w.y;
+    let c = tap_view(t.xy[2], ids.c, cam) * t.w.z;
+    let d = tap_view(t.xy[3], ids.d, cam) * t.w.w;
     let sum = a + b + c + d;
     var s: Sample;
     s.ok = sum.a >= 0.5;
@@ -125,18 +157,19 @@ fn camera_view(t: Taps, cam: u32) -> Sample {
     return s;
 }
 
-fn top_layer(t: Taps) -> Sample {
-    var acc = vec3<f32>(0.0);
-    var w = 0.0;
-    for (var i = 0u; i < 4u; i++) {
-        if (camera_id(t.xy[i], 0u) != 0u) {
-            acc += textureLoad(layers, t.xy[i], 0, 0).rgb * t.w[i];
-            w += t.w[i];
-        }
+fn top_tap(xy: vec2<i32>, id: u32, w: f32) -> vec4<f32> {
+    if (id == 0u) {
+        return vec4<f32>(0.0);
     }
+    return vec4<f32>(textureLoad(layers, xy, 0, 0).rgb, 1.0) * w;
+}
+
+fn top_layer(t: Taps, ids: TapIds) -> Sample {
+    let sum = top_tap(t.xy[0], ids.a.x, t.w.x) + top_tap(t.xy[1], ids.b.x, t.w.y)
+        + top_tap(t.xy[2], ids.c.x, t.w.z) + top_tap(t.xy[3], ids.d.x, t.w.w);
     var s: Sample;
-    s.ok = w > 0.0;
-    s.rgb = acc / max(w, 1.0e-20);
+    s.ok = sum.a > 0.0;
+    s.rgb = sum.rgb / max(sum.a, 1.0e-20);
     return s;
 }
 
@@ -157,6 +190,11 @@ fn fs_main(f: VertexOut) -> @location(0) vec4<f32> {
     if (dot(n, view.eye.xyz - p) < 0.0) {
         n = -n;
     }
+    var ids: TapIds;
+    ids.a = slice_ids(t.xy[0], 0u);
+    ids.b = slice_ids(t.xy[1], 0u);
+    ids.c = slice_ids(t.xy[2], 0u);
+    ids.d = slice_ids(t.xy[3], 0u);
     if (view.counts.w == 0u) {
         // Σ_j w_j·I_j and α = Σ_j w_j in one pass (no per-camera arrays,
         // which software rasterisers keep in memory).
@@ -169,7 +207,7 @@ fn fs_main(f: VertexOut) -> @location(0) vec4<f32> {
             if (cos > 0.0) {
                 let wj = cos * c.w;
                 if (wj > 0.0 && wj < 3.0e38) {
-                    let s = camera_view(t, view.near_ids[j / 4u][j % 4u]);
+                    let s = camera_view(t, ids, view.near_ids[j / 4u][j % 4u]);
                     if (s.ok) {
                         sum += s.rgb * wj;
                         alpha += wj;
@@ -181,7 +219,7 @@ fn fs_main(f: VertexOut) -> @location(0) vec4<f32> {
             return vec4<f32>(sum / alpha, 1.0);
         }
     }
-    let s = top_layer(t);
+    let s = top_layer(t, ids);
     if (!s.ok) {
         return vec4<f32>(0.0);
     }

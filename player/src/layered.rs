@@ -22,6 +22,8 @@ pub const LAYERED_TARGET_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba
 const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 /// Layers the shader searches at most (the texture array's depth).
 pub const MAX_LAYERS: u32 = 8;
+/// Slices of the packed camera-map array (four layers each).
+const MAP_SLICES: u32 = MAX_LAYERS / 4;
 
 /// Why a [`LayeredPass`] call was refused.
 #[derive(Debug, Error, PartialEq)]
@@ -149,7 +151,8 @@ pub struct LayeredPass {
     /// Colour of the λ layers, in `colour_format` (sRGB, decoded on read).
     colour: wgpu::Texture,
     colour_format: wgpu::TextureFormat,
-    /// The λ camera maps, one byte per texel (R8Uint).
+    /// The λ camera maps, four layers per texel (Rgba8Uint, slice s holds
+    /// layers 4s..4s+3).
     maps: wgpu::Texture,
     group: wgpu::BindGroup,
     vertices: Option<(wgpu::Buffer, u32)>,
@@ -277,13 +280,13 @@ impl LayeredPass {
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let array = |label, format| {
+        let array = |label, format, depth| {
             device.create_texture(&wgpu::TextureDescriptor {
                 label: Some(label),
                 size: wgpu::Extent3d {
                     width: size,
                     height: size,
-                    depth_or_array_layers: MAX_LAYERS,
+                    depth_or_array_layers: depth,
                 },
                 mip_level_count: 1,
                 sample_count: 1,
@@ -294,9 +297,10 @@ impl LayeredPass {
             })
         };
         // Colour in an sRGB format, so reads decode it to linear light; the
-        // camera maps apart, lossless, whatever the colour's compression.
-        let colour = array("layered_colour", colour_format);
-        let maps = array("layered_maps", wgpu::TextureFormat::R8Uint);
+        // camera maps apart, lossless whatever the colour's compression, four
+        // layers to a texel so a tap reads all its ids at once.
+        let colour = array("layered_colour", colour_format, MAX_LAYERS);
+        let maps = array("layered_maps", wgpu::TextureFormat::Rgba8Uint, MAP_SLICES);
         let view_of = |t: &wgpu::Texture| {
             t.create_view(&wgpu::TextureViewDescriptor {
                 dimension: Some(wgpu::TextureViewDimension::D2Array),
@@ -432,15 +436,37 @@ impl LayeredPass {
                 },
                 extent,
             );
+        }
+        // The maps interleaved four layers to a texel, layers past λ zero.
+        for (slice, group) in layers.chunks(4).enumerate() {
+            let mut packed = vec![0u8; texels * 4];
+            for (j, layer) in group.iter().enumerate() {
+                for (px, &id) in packed.chunks_exact_mut(4).zip(layer.camera_map) {
+                    px[j] = id;
+                }
+            }
             queue.write_texture(
-                at(&self.maps),
-                layer.camera_map,
+                wgpu::TexelCopyTextureInfo {
+                    texture: &self.maps,
+                    mip_level: 0,
+                    origin: wgpu::Origin3d {
+                        x: 0,
+                        y: 0,
+                        z: slice as u32,
+                    },
+                    aspect: wgpu::TextureAspect::All,
+                },
+                &packed,
                 wgpu::TexelCopyBufferLayout {
                     offset: 0,
-                    bytes_per_row: Some(self.size),
+                    bytes_per_row: Some(self.size * 4),
                     rows_per_image: Some(self.size),
                 },
-                extent,
+                wgpu::Extent3d {
+                    width: self.size,
+                    height: self.size,
+                    depth_or_array_layers: 1,
+                },
             );
         }
         self.layer_count = n as u32;

@@ -55,30 +55,33 @@ fn the_gpu_layered_render_matches_the_cpu_reference() {
     let seq = Sequence::open(dir.path(), SequenceParams::default()).expect("sequence");
     let scene = seq.scene();
     let stack = seq.layer_stack(0, 256, 3).expect("layers");
+    // λ = 6 also reads the second slice of the packed camera maps.
+    let deep = seq.layer_stack(0, 256, 6).expect("layers");
     let positions = seq.positions(0).expect("positions");
     let cameras = seq.cameras().to_vec();
     let mut checked = 0;
     for (device, queue, adapter) in support::devices() {
         let mut pass = LayeredPass::new(&device, 256).expect("pass");
-        pass.set_layers(&queue, &stack).expect("layers");
         pass.set_mesh(&queue, &scene.topology, &positions)
             .expect("mesh");
-        // k = 3 shares the loads of up to four cameras; k = 6 also takes
-        // the per-camera path for cameras 5 and 6.
-        for (mode, k) in [
-            (BlendMode::Blend, 3),
-            (BlendMode::BestCamera, 3),
-            (BlendMode::Blend, 6),
+        for (mode, k, layers) in [
+            (BlendMode::Blend, 3, 3),
+            (BlendMode::BestCamera, 3, 3),
+            (BlendMode::Blend, 6, 3),
+            (BlendMode::Blend, 6, 6),
         ] {
+            let stack = if layers == 6 { &deep } else { &stack };
+            pass.set_layers(&queue, stack).expect("layers");
             let rp = RenderParams {
                 mode,
                 k,
+                layers,
                 ..RenderParams::default()
             };
             for &h in &scene.heldout {
                 let cam = &scene.cameras[h];
                 let gpu = gpu_view(&device, &queue, &mut pass, cam, &cameras, &rp);
-                let cpu = render(cam, &scene.topology, &positions, &stack, &cameras, &rp)
+                let cpu = render(cam, &scene.topology, &positions, stack, &cameras, &rp)
                     .expect("cpu render");
                 let (mut both, mut either, mut sum, mut max) = (0usize, 0usize, 0u64, 0u8);
                 for (i, px) in cpu.data.iter().enumerate() {
@@ -99,7 +102,7 @@ fn the_gpu_layered_render_matches_the_cpu_reference() {
                 let mean = sum as f64 / (3 * both.max(1)) as f64;
                 let iou = both as f64 / either.max(1) as f64;
                 eprintln!(
-                    "{adapter} {mode:?} k {k} {}: GPU vs CPU over {both} px: mean {mean:.3}/255, max {max}/255, coverage IoU {iou:.4}",
+                    "{adapter} {mode:?} k {k} λ {layers} {}: GPU vs CPU over {both} px: mean {mean:.3}/255, max {max}/255, coverage IoU {iou:.4}",
                     cam.name
                 );
                 assert!(
