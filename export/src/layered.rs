@@ -23,7 +23,8 @@ use fvv_package::codec::mesh::encode_mesh;
 use fvv_package::codec::normals::encode_normals;
 use fvv_package::codec::positions::{QuantBounds, encode_positions};
 use fvv_package::ktx2::Supercompression;
-use fvv_package::manifest::{BlendParams, DefaultLights, Geometry, Modes, RuntimeCamera};
+use fvv_package::format::max_mip_count;
+use fvv_package::manifest::{BlendParams, DefaultLights, Geometry, Modes, RuntimeCamera, Skipped};
 use fvv_package::{ChunkKind, Manifest, PackageFile, TextureFormat};
 
 use crate::camera::{fill_unread, split_layer};
@@ -92,6 +93,12 @@ pub struct ExportReport {
     /// Share of the layers' texels no camera map names (colour nobody
     /// reads), over all exported layers.
     pub unread_texel_share: f64,
+    /// What the export left out and the bytes that saved (also in the
+    /// package's manifest).
+    pub skipped: Vec<Skipped>,
+    /// Capture cameras no texel of any exported layer names (kept in the
+    /// manifest, which gives the camera-map order).
+    pub unused_cameras: Vec<String>,
     /// Vertices after splitting at UV seams, and of the capture's mesh.
     pub vertices: (usize, usize),
     /// Largest position error per axis the quantisation allows.
@@ -153,6 +160,53 @@ fn runtime_camera(c: &fvv_core::camera::Camera) -> RuntimeCamera {
     }
 }
 
+/// What a layered export leaves out: the layers beyond λ and the mips the
+/// shader never reads (their block data, exact for fixed-rate formats),
+/// and what supercompression removed from the layer chunks
+/// (`plain_bytes`: those chunks without it), mostly unread texels' blocks.
+fn skipped_parts(
+    params: &LayeredParams,
+    cameras: usize,
+    frames: u64,
+    by_kind: &HashMap<&'static str, u64>,
+    plain_bytes: u64,
+) -> Vec<Skipped> {
+    let size = params.uv_size;
+    let base = params.format.level_bytes(size, size, 0);
+    let mut out = Vec::new();
+    let beyond = cameras.saturating_sub(params.layers) as u64;
+    if beyond > 0 {
+        out.push(Skipped {
+            kind: format!("layers {}..{cameras}", params.layers),
+            reason: format!(
+                "beyond λ = {}: each holds a worse-scored camera per texel",
+                params.layers
+            ),
+            bytes: beyond * frames * base,
+        });
+    }
+    if !params.encode.mips {
+        let chain: u64 = (1..max_mip_count(size, size))
+            .map(|l| params.format.level_bytes(size, size, l))
+            .sum();
+        out.push(Skipped {
+            kind: "layer mips".into(),
+            reason: "the layered shader reads the base level only (texel loads at the atlas's resolution)"
+                .into(),
+            bytes: chain * frames * params.layers as u64,
+        });
+    }
+    let stored = by_kind.get("layers").copied().unwrap_or(0);
+    if params.supercompression != Supercompression::None && plain_bytes > stored {
+        out.push(Skipped {
+            kind: "unread texel blocks".into(),
+            reason: "no camera map names their texels: one colour per block, then zlib".into(),
+            bytes: plain_bytes - stored,
+        });
+    }
+    out
+}
+
 /// Writes `seq`'s frames as a layered package at `out` (through a
 /// `.partial` file renamed when complete, so an interrupted export never
 /// leaves a package that looks whole). Returns None when cancelled.
@@ -193,6 +247,10 @@ pub fn export_layered(
     progress.advance();
     let size = params.uv_size;
     let (mut uncompressed, mut block_bytes, mut unread, mut texels) = (0u64, 0u64, 0u64, 0u64);
+    // Camera ids any layer names (index 0 is "none").
+    let mut named = vec![false; cameras.len() + 1];
+    // The layer chunks' bytes had they not been supercompressed.
+    let mut plain_bytes = 0u64;
     let topo = &seq.scene().topology;
     for (j, f) in frames.clone().enumerate() {
         if progress.is_cancelled() {
@@ -216,6 +274,9 @@ pub fn export_layered(
             let mut split = split_layer(layer.as_raw(), ncams)?;
             uncompressed += layer.as_raw().len() as u64;
             unread += split.camera_map.iter().filter(|&&c| c == 0).count() as u64;
+            for &c in &split.camera_map {
+                named[c as usize] = true;
+            }
             texels += split.camera_map.len() as u64;
             if params.supercompression != Supercompression::None {
                 fill_unread(
@@ -229,6 +290,10 @@ pub fn export_layered(
             let tex = encode_rgba(&split.color, size, size, params.format, &params.encode)?;
             block_bytes += tex.payload_bytes() as u64;
             let ktx = tex.to_ktx2_with(params.supercompression)?;
+            plain_bytes += match params.supercompression {
+                Supercompression::None => ktx.len(),
+                _ => tex.to_ktx2()?.len(),
+            } as u64;
             add("layers", ktx.len());
             file.add_texture(ChunkKind::LayerTexture, Some(frame), Some(l as u32), &ktx)?;
             let map = encode_camera_map(&split.camera_map, size, size, ncams)?;
@@ -237,6 +302,13 @@ pub fn export_layered(
         }
         progress.advance();
     }
+    let skipped = skipped_parts(params, cameras.len(), frames.len() as u64, &by_kind, plain_bytes);
+    let unused_cameras: Vec<String> = cameras
+        .iter()
+        .zip(&named[1..])
+        .filter(|(_, n)| !**n)
+        .map(|(c, _)| c.name.clone())
+        .collect();
     let manifest = Manifest {
         format_version: 0,
         frame_rate: params.frame_rate,
@@ -257,7 +329,7 @@ pub fn export_layered(
         },
         texture_size: size,
         chunks: Vec::new(),
-        skipped: Vec::new(),
+        skipped: skipped.clone(),
     };
     let path = file.finish(manifest)?;
     let bytes = std::fs::metadata(&path)
@@ -279,6 +351,8 @@ pub fn export_layered(
         uncompressed_layer_bytes: uncompressed,
         block_layer_bytes: block_bytes,
         unread_texel_share: unread as f64 / texels.max(1) as f64,
+        skipped,
+        unused_cameras,
         vertices: (mesh.source.len(), topo.vertex_count),
         position_error: bounds.max_error().to_array(),
         seconds: start.elapsed().as_secs_f64(),

@@ -46,6 +46,38 @@ fn a_layered_export_reads_back() {
     let m = pkg.manifest().clone();
     assert_eq!(m.cameras.len(), seq.cameras().len());
     assert_eq!(m.texture_size, UV);
+    // What was left out: layers beyond λ = 2 and the mips, at the fixed
+    // rate of ASTC 8x8 (16 bytes per 8×8 block), and the unread blocks
+    // zlib removed (the layer chunks as stored against the same KTX2
+    // files without supercompression).
+    assert_eq!(m.skipped, report.skipped);
+    let kinds: Vec<&str> = m.skipped.iter().map(|s| s.kind.as_str()).collect();
+    let beyond = (seq.cameras().len() - 2) as u64;
+    assert_eq!(m.skipped[0].kind, format!("layers 2..{}", seq.cameras().len()));
+    assert_eq!(m.skipped[0].bytes, beyond * 2 * (UV as u64 / 8).pow(2) * 16);
+    // 64² at 8x8: mips 32², 16², 8², 4², 2², 1² take 16, 4, 1, 1, 1, 1 blocks.
+    assert_eq!(m.skipped[1].kind, "layer mips");
+    assert_eq!(m.skipped[1].bytes, (16 + 4 + 1 + 1 + 1 + 1) * 16 * 2 * 2);
+    let layer_bytes = report
+        .bytes_by_kind
+        .iter()
+        .find(|(k, _)| k == "layers")
+        .map(|(_, b)| *b)
+        .expect("layers");
+    let plain: u64 = (0..2u32)
+        .flat_map(|f| (0..2u32).map(move |l| (f, l)))
+        .map(|(f, l)| {
+            let i = pkg.lookup(ChunkKind::LayerTexture, f, Some(l)).expect("layer");
+            let tex = pkg.read_texture(i).expect("texture");
+            let level = tex.level(0).expect("base");
+            fvv_package::ktx2::write_ktx2(tex.format, UV, UV, &[level])
+                .expect("plain")
+                .len() as u64
+        })
+        .sum();
+    assert_eq!(kinds[2], "unread texel blocks");
+    assert_eq!(m.skipped[2].bytes, plain - layer_bytes);
+    assert!(report.unused_cameras.len() < seq.cameras().len());
     for f in 0..2u32 {
         let stack = seq.layer_stack(f as usize, UV, 2).expect("layers");
         let positions = pkg.read_positions(f).expect("positions");

@@ -166,6 +166,20 @@ pub(super) fn run(a: &ExportArgs) -> Result<()> {
             r.block_layer_bytes as f64 / 1e6,
             r.unread_texel_share * 100.0
         );
+        for sk in &r.skipped {
+            println!(
+                "  skipped {}: {:.1} MB ({})",
+                sk.kind,
+                sk.bytes as f64 / 1e6,
+                sk.reason
+            );
+        }
+        if !r.unused_cameras.is_empty() {
+            println!(
+                "  cameras no texel names: {}",
+                r.unused_cameras.join(", ")
+            );
+        }
         println!(
             "  uncompressed layers {:.1} MB; positions within {:?} m; {} vertices ({} in the capture, split at UV seams)",
             r.uncompressed_layer_bytes as f64 / 1e6,
