@@ -459,3 +459,36 @@ fn a_damaged_autosave_restores_its_intact_frames() {
         app.message()
     );
 }
+
+#[test]
+fn export_writes_a_package_in_the_background_and_cancel_leaves_nothing() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let proj = setup(tmp.path(), true);
+    let mut app = StudioApp::headless(Some(&proj));
+    until(&mut app, "open", |a| a.document().is_some());
+    // No extension: the package's is added.
+    let out = tmp.path().join("take");
+    app.push(AppCommand::Export(out.clone()));
+    app.process();
+    assert!(app.exporting());
+    until(&mut app, "export", |a| !a.exporting());
+    let pkg_path = out.with_extension("fvvpkg");
+    let message = app.message().unwrap_or_default().to_string();
+    assert!(message.starts_with("Exported"), "{message}");
+    let mut pkg = fvv_package::Package::open(&pkg_path).expect("a complete package");
+    assert_eq!(pkg.manifest().frame_count, 4);
+    assert_eq!(pkg.manifest().texture_size, UV);
+    pkg.verify().expect("every chunk verifies");
+
+    // Cancelled at once: the job stops at its next frame and removes its
+    // partial file; no package appears.
+    let other = tmp.path().join("cancelled.fvvpkg");
+    app.push(AppCommand::Export(other.clone()));
+    app.push(AppCommand::CancelExport);
+    app.process();
+    until(&mut app, "cancel", |a| !a.exporting());
+    let message = app.message().unwrap_or_default().to_string();
+    assert!(message.contains("cancelled"), "{message}");
+    assert!(!other.exists());
+    assert!(!fvv_package::container::partial_path(&other).exists());
+}

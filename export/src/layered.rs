@@ -22,8 +22,8 @@ use fvv_package::codec::camera_map::encode_camera_map;
 use fvv_package::codec::mesh::encode_mesh;
 use fvv_package::codec::normals::encode_normals;
 use fvv_package::codec::positions::{QuantBounds, encode_positions};
-use fvv_package::ktx2::Supercompression;
 use fvv_package::format::max_mip_count;
+use fvv_package::ktx2::Supercompression;
 use fvv_package::manifest::{BlendParams, DefaultLights, Geometry, Modes, RuntimeCamera, Skipped};
 use fvv_package::{ChunkKind, Manifest, PackageFile, TextureFormat};
 
@@ -302,7 +302,13 @@ pub fn export_layered(
         }
         progress.advance();
     }
-    let skipped = skipped_parts(params, cameras.len(), frames.len() as u64, &by_kind, plain_bytes);
+    let skipped = skipped_parts(
+        params,
+        cameras.len(),
+        frames.len() as u64,
+        &by_kind,
+        plain_bytes,
+    );
     let unused_cameras: Vec<String> = cameras
         .iter()
         .zip(&named[1..])

@@ -53,7 +53,10 @@ fn a_layered_export_reads_back() {
     assert_eq!(m.skipped, report.skipped);
     let kinds: Vec<&str> = m.skipped.iter().map(|s| s.kind.as_str()).collect();
     let beyond = (seq.cameras().len() - 2) as u64;
-    assert_eq!(m.skipped[0].kind, format!("layers 2..{}", seq.cameras().len()));
+    assert_eq!(
+        m.skipped[0].kind,
+        format!("layers 2..{}", seq.cameras().len())
+    );
     assert_eq!(m.skipped[0].bytes, beyond * 2 * (UV as u64 / 8).pow(2) * 16);
     // 64² at 8x8: mips 32², 16², 8², 4², 2², 1² take 16, 4, 1, 1, 1, 1 blocks.
     assert_eq!(m.skipped[1].kind, "layer mips");
@@ -67,7 +70,9 @@ fn a_layered_export_reads_back() {
     let plain: u64 = (0..2u32)
         .flat_map(|f| (0..2u32).map(move |l| (f, l)))
         .map(|(f, l)| {
-            let i = pkg.lookup(ChunkKind::LayerTexture, f, Some(l)).expect("layer");
+            let i = pkg
+                .lookup(ChunkKind::LayerTexture, f, Some(l))
+                .expect("layer");
             let tex = pkg.read_texture(i).expect("texture");
             let level = tex.level(0).expect("base");
             fvv_package::ktx2::write_ktx2(tex.format, UV, UV, &[level])

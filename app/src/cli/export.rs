@@ -175,10 +175,7 @@ pub(super) fn run(a: &ExportArgs) -> Result<()> {
             );
         }
         if !r.unused_cameras.is_empty() {
-            println!(
-                "  cameras no texel names: {}",
-                r.unused_cameras.join(", ")
-            );
+            println!("  cameras no texel names: {}", r.unused_cameras.join(", "));
         }
         println!(
             "  uncompressed layers {:.1} MB; positions within {:?} m; {} vertices ({} in the capture, split at UV seams)",

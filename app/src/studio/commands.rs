@@ -43,6 +43,13 @@ pub enum AppCommand {
     Estimate,
     /// Stop the estimate; the document stays as it is.
     CancelEstimate,
+    /// Show the file dialog to export a package.
+    ExportDialog,
+    /// Export the sequence as a layered package to this file (a job; the
+    /// file appears only when complete).
+    Export(std::path::PathBuf),
+    /// Stop the export; nothing is left at the package's path.
+    CancelExport,
 }
 
 impl From<Command> for AppCommand {
@@ -86,6 +93,13 @@ impl StudioApp {
             AppCommand::Open(path) => self.open_other(&path),
             AppCommand::Estimate => self.start_estimate(false),
             AppCommand::CancelEstimate => self.cancel_estimate(),
+            AppCommand::ExportDialog => self.start_dialog(jobs::Pick::Export),
+            AppCommand::Export(path) => self.start_export(path),
+            AppCommand::CancelExport => {
+                if let Some((_, job)) = &self.export {
+                    job.cancel();
+                }
+            }
             AppCommand::SaveAs(dir) => self.save_as(dir),
             AppCommand::Relocate(scene) => {
                 if let Some((project, _)) = self.relocate.clone() {
@@ -141,6 +155,35 @@ impl StudioApp {
         match jobs::pick_folder(pick, start, self.wake.clone()) {
             Ok(job) => self.dialog = Some((pick, job)),
             Err(e) => self.message = Some(format!("Could not show the folder dialog: {e}")),
+        }
+    }
+
+    /// Starts exporting the open sequence as a layered package at `path`
+    /// at the project's UV size with the exporter's other defaults (λ 4,
+    /// ASTC 8x8, zlib).
+    fn start_export(&mut self, path: std::path::PathBuf) {
+        let Some(o) = &self.open else {
+            return;
+        };
+        if self.export.is_some() {
+            self.message = Some("An export is running; wait for it or cancel it.".into());
+            return;
+        }
+        let path = if path.extension().is_none() {
+            path.with_extension("fvvpkg")
+        } else {
+            path
+        };
+        let params = fvv_export::LayeredParams {
+            uv_size: o.doc.data.uv_size.min(fvv_package::MAX_TEXTURE_SIZE),
+            ..fvv_export::LayeredParams::default()
+        };
+        match jobs::export(o.seq.clone(), path.clone(), params, self.wake.clone()) {
+            Ok(job) => {
+                self.message = Some(format!("Exporting {}…", path.display()));
+                self.export = Some((path, job));
+            }
+            Err(e) => self.message = Some(format!("Could not start the export: {e}")),
         }
     }
 
@@ -251,7 +294,30 @@ impl StudioApp {
                 self.queue.push(match pick {
                     jobs::Pick::Open => AppCommand::Open(picked),
                     jobs::Pick::SaveAs => AppCommand::SaveAs(picked),
+                    jobs::Pick::Export => AppCommand::Export(picked),
                 });
+            }
+        }
+        if let Some((path, job)) = &self.export {
+            let (msgs, ended) = job.poll();
+            for result in msgs {
+                self.message = Some(match result {
+                    Ok(Some(r)) => format!(
+                        "Exported {}: {} frames, {:.1} MB ({:.1} MB per 10 s)",
+                        r.path.display(),
+                        r.frames,
+                        r.bytes as f64 / 1e6,
+                        r.bytes_per_10s / 1e6
+                    ),
+                    Ok(None) => format!(
+                        "Export cancelled; nothing was written at {}",
+                        path.display()
+                    ),
+                    Err(e) => format!("Export failed, nothing was written: {e}"),
+                });
+            }
+            if ended {
+                self.export = None;
             }
         }
         let Some(o) = &mut self.open else {

@@ -430,6 +430,8 @@ pub enum Pick {
     Open,
     /// A new project folder to save into.
     SaveAs,
+    /// A package file to export to.
+    Export,
 }
 
 /// Shows the system's folder dialog on its own thread (it blocks until the
@@ -443,11 +445,38 @@ pub fn pick_folder(
         let mut dialog = rfd::FileDialog::new().set_title(match pick {
             Pick::Open => "Open a scene or project folder",
             Pick::SaveAs => "Save the project as (a new folder)",
+            Pick::Export => "Export a package for the player",
         });
         if let Some(dir) = start {
             dialog = dialog.set_directory(dir);
         }
-        out.send(dialog.pick_folder());
+        out.send(match pick {
+            Pick::Export => dialog
+                .add_filter("fvv package", &["fvvpkg"])
+                .set_file_name("take.fvvpkg")
+                .save_file(),
+            _ => dialog.pick_folder(),
+        });
+    })
+}
+
+/// What an export job hands back: the report, None when cancelled, or why
+/// it failed.
+pub type Exported = Result<Option<fvv_export::ExportReport>, String>;
+
+/// Exports `seq` as a layered package at `path`; progress per frame,
+/// cancellable (an interrupted export leaves nothing: its `.partial` file
+/// is removed).
+pub fn export(
+    seq: Arc<Sequence>,
+    path: PathBuf,
+    params: fvv_export::LayeredParams,
+    wake: Wake,
+) -> std::io::Result<Job<Exported>> {
+    Job::start("fvv-export", wake, move |progress, out| {
+        let r =
+            fvv_export::export_layered(&seq, &path, &params, progress).map_err(|e| e.to_string());
+        out.send(r);
     })
 }
 

@@ -114,6 +114,8 @@ pub struct StudioApp {
     relocate: Option<(PathBuf, String)>,
     /// The folder dialog being shown, and what for.
     dialog: Option<(jobs::Pick, Job<Option<PathBuf>>)>,
+    /// A package export running, and where it writes.
+    export: Option<(PathBuf, Job<jobs::Exported>)>,
     queue: Vec<AppCommand>,
     /// Propagation speed against accuracy.
     preset: Preset,
@@ -215,6 +217,7 @@ impl StudioApp {
             recovery: None,
             confirm_close: false,
             save: None,
+            export: None,
             save_again: false,
             close_after_save: false,
             autosave: None,
@@ -274,6 +277,12 @@ impl StudioApp {
     #[must_use]
     pub fn saving(&self) -> bool {
         self.save.is_some()
+    }
+
+    /// A package export is running or its result has not landed yet.
+    #[must_use]
+    pub fn exporting(&self) -> bool {
+        self.export.is_some()
     }
 
     /// The UV canvas transform of the last frame.

@@ -65,6 +65,24 @@ impl StudioApp {
                         cmds.push(AppCommand::CancelEstimate);
                     }
                 }
+                if let Some((path, job)) = &self.export {
+                    let p = job.progress();
+                    ui.label(format!(
+                        "Exporting {}",
+                        path.file_name().map_or_else(
+                            || path.display().to_string(),
+                            |n| n.to_string_lossy().into_owned()
+                        )
+                    ));
+                    ui.add(
+                        egui::ProgressBar::new(p.fraction())
+                            .desired_width(120.0)
+                            .text(format!("{}/{}", p.done(), p.total())),
+                    );
+                    if ui.button("Cancel").clicked() {
+                        cmds.push(AppCommand::CancelExport);
+                    }
+                }
                 if let Some(note) = self.relight_note() {
                     ui.label(note);
                 }

@@ -26,6 +26,11 @@ impl StudioApp {
         if save_as {
             self.push(AppCommand::SaveAsDialog);
         }
+        let export = ui
+            .input_mut(|i| i.consume_shortcut(&KeyboardShortcut::new(Modifiers::COMMAND, Key::E)));
+        if export && self.open.is_some() && !self.exporting() {
+            self.push(AppCommand::ExportDialog);
+        }
         let (undo, redo, redo_y, save, grow, shrink, esc, enter) = ui.input_mut(|i| {
             let save = i.consume_shortcut(&KeyboardShortcut::new(Modifiers::COMMAND, Key::S));
             if typing {
@@ -100,6 +105,13 @@ impl StudioApp {
                 .clicked()
             {
                 self.push(AppCommand::Save);
+            }
+            if ui
+                .add_enabled(has_doc && !self.exporting(), egui::Button::new("Export…"))
+                .on_hover_text("Write a layered package for the player: λ 4 at the project's UV size, ASTC 8x8 (Ctrl+E)")
+                .clicked()
+            {
+                self.push(AppCommand::ExportDialog);
             }
             let (can_undo, can_redo) = self
                 .open
