@@ -18,6 +18,35 @@
 
 use crate::error::ExportError;
 
+/// Texels a renderer of the layers can read: those within `radius` texels
+/// (8-connected) of a covered texel (`covered[i]`: texel `i`'s centre lies
+/// in a triangle). Eq. 1 and the best-camera fallback read the four
+/// bilinear taps around a point inside a triangle, so a radius of 1 holds
+/// every tap of a covered region; 2 also those of slivers that cover no
+/// texel centre. The gutter beyond (filled for filtering and mips in the
+/// studio) is never read by the base-level player.
+#[must_use]
+pub fn readable_texels(covered: &[bool], size: u32, radius: u32) -> Vec<bool> {
+    let (n, r) = (size as usize, radius as usize);
+    // Separable dilation: rows, then columns.
+    let mut rows = vec![false; covered.len()];
+    for y in 0..n {
+        let row = &covered[y * n..(y + 1) * n];
+        for x in 0..n {
+            rows[y * n + x] = row[x.saturating_sub(r)..(x + r + 1).min(n)]
+                .iter()
+                .any(|&c| c);
+        }
+    }
+    let mut out = vec![false; covered.len()];
+    for y in 0..n {
+        for x in 0..n {
+            out[y * n + x] = (y.saturating_sub(r)..(y + r + 1).min(n)).any(|yy| rows[yy * n + x]);
+        }
+    }
+    out
+}
+
 /// Gives the colour of texels no renderer reads (camera map 0: no camera,
 /// a gutter or a texel this layer has no camera for; Eq. 1 and the
 /// best-camera fallback read colour only where the map names a camera) a
@@ -238,5 +267,22 @@ mod tests {
         // Alpha is left alone.
         assert!(color.chunks_exact(4).all(|p| p[3] == 255));
         assert!(fill_unread(&mut color, &map[..7], 4, 2, (2, 2)).is_err());
+    }
+
+    #[test]
+    fn readable_texels_dilate_coverage_by_the_radius() {
+        // One covered texel in the middle of 7×7.
+        let mut covered = vec![false; 49];
+        covered[3 * 7 + 3] = true;
+        let r1 = readable_texels(&covered, 7, 1);
+        let r2 = readable_texels(&covered, 7, 2);
+        for y in 0..7i32 {
+            for x in 0..7i32 {
+                let d = (x - 3).abs().max((y - 3).abs());
+                assert_eq!(r1[(y * 7 + x) as usize], d <= 1, "({x}, {y})");
+                assert_eq!(r2[(y * 7 + x) as usize], d <= 2, "({x}, {y})");
+            }
+        }
+        assert_eq!(readable_texels(&covered, 7, 0), covered);
     }
 }

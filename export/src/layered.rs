@@ -17,6 +17,7 @@ use serde::Serialize;
 
 use fvv_core::mesh::vertex_normals;
 use fvv_core::progress::Progress;
+use fvv_core::raster::NO_TRI;
 use fvv_core::sequence::Sequence;
 use fvv_package::codec::camera_map::encode_camera_map;
 use fvv_package::codec::mesh::encode_mesh;
@@ -27,8 +28,12 @@ use fvv_package::ktx2::Supercompression;
 use fvv_package::manifest::{BlendParams, DefaultLights, Geometry, Modes, RuntimeCamera, Skipped};
 use fvv_package::{ChunkKind, Manifest, PackageFile, TextureFormat};
 
-use crate::camera::{fill_unread, split_layer};
+use crate::camera::{fill_unread, readable_texels, split_layer};
 use crate::{EncodeParams, ExportError, encode_rgba};
+
+/// Texels of the gutter kept around the charts (see
+/// [`readable_texels`]): every tap of Eq. 1 at the base level.
+pub const READ_RADIUS: u32 = 2;
 
 /// What [`export_layered`] writes.
 #[derive(Debug, Clone, PartialEq)]
@@ -247,6 +252,11 @@ pub fn export_layered(
     progress.advance();
     let size = params.uv_size;
     let (mut uncompressed, mut block_bytes, mut unread, mut texels) = (0u64, 0u64, 0u64, 0u64);
+    let atlas = seq
+        .atlas(size)
+        .map_err(|e| ExportError::Input(e.to_string()))?;
+    let covered: Vec<bool> = atlas.texels.tri.iter().map(|&t| t != NO_TRI).collect();
+    let readable = readable_texels(&covered, size, READ_RADIUS);
     // Camera ids any layer names (index 0 is "none").
     let mut named = vec![false; cameras.len() + 1];
     // The layer chunks' bytes had they not been supercompressed.
@@ -272,6 +282,13 @@ pub fn export_layered(
             .map_err(|e| ExportError::Input(e.to_string()))?;
         for (l, layer) in stack.layers.iter().enumerate() {
             let mut split = split_layer(layer.as_raw(), ncams)?;
+            // The gutter beyond the taps' reach names no camera: the
+            // player never reads it, and a zero map costs nothing.
+            for (c, &r) in split.camera_map.iter_mut().zip(&readable) {
+                if !r {
+                    *c = 0;
+                }
+            }
             uncompressed += layer.as_raw().len() as u64;
             unread += split.camera_map.iter().filter(|&&c| c == 0).count() as u64;
             for &c in &split.camera_map {

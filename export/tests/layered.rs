@@ -5,6 +5,8 @@
 
 use fvv_core::progress::Progress;
 use fvv_core::sequence::{Sequence, SequenceParams};
+use fvv_export::camera::readable_texels;
+use fvv_export::layered::READ_RADIUS;
 use fvv_export::{LayeredParams, decode_level, export_layered};
 use fvv_package::{ChunkKind, Package, TextureFormat};
 
@@ -83,6 +85,9 @@ fn a_layered_export_reads_back() {
     assert_eq!(kinds[2], "unread texel blocks");
     assert_eq!(m.skipped[2].bytes, plain - layer_bytes);
     assert!(report.unused_cameras.len() < seq.cameras().len());
+    let atlas = seq.atlas(UV).expect("atlas");
+    let covered: Vec<bool> = atlas.texels.tri.iter().map(|&t| t != u32::MAX).collect();
+    let readable = readable_texels(&covered, UV, READ_RADIUS);
     for f in 0..2u32 {
         let stack = seq.layer_stack(f as usize, UV, 2).expect("layers");
         let positions = pkg.read_positions(f).expect("positions");
@@ -104,7 +109,13 @@ fn a_layered_export_reads_back() {
                 .lookup(ChunkKind::CameraMapDeflate, f, Some(l))
                 .expect("camera map");
             let map = pkg.read_camera_map(i).expect("decodes");
-            let alpha: Vec<u8> = layer.as_raw().chunks_exact(4).map(|p| p[3]).collect();
+            // Exact where a renderer can read it; the far gutter names none.
+            let alpha: Vec<u8> = layer
+                .as_raw()
+                .chunks_exact(4)
+                .zip(&readable)
+                .map(|(p, &r)| if r { p[3] } else { 0 })
+                .collect();
             assert_eq!(
                 map.values, alpha,
                 "frame {f} layer {l}: the camera map is exact"
@@ -141,4 +152,50 @@ fn a_cancelled_export_leaves_no_package() {
         !fvv_package::container::partial_path(&out).exists(),
         "no partial file"
     );
+}
+
+/// The gutter the export drops is never read: every held-out and capture
+/// view renders the same from the layers with and without it.
+#[test]
+fn the_dropped_gutter_is_never_read() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let seq = sample(&tmp.path().join("scene"));
+    let scene = seq.scene();
+    let atlas = seq.atlas(UV).expect("atlas");
+    let covered: Vec<bool> = atlas.texels.tri.iter().map(|&t| t != u32::MAX).collect();
+    let readable = readable_texels(&covered, UV, READ_RADIUS);
+    let stack = seq.layer_stack(0, UV, 3).expect("layers");
+    let mut trimmed = stack.clone();
+    let mut dropped = 0;
+    for layer in &mut trimmed.layers {
+        for (p, &r) in layer.chunks_exact_mut(4).zip(&readable) {
+            if !r && p[3] != 0 {
+                // Colour too, so a read would show.
+                p.copy_from_slice(&[255, 0, 255, 0]);
+                dropped += 1;
+            }
+        }
+    }
+    assert!(
+        dropped > 0,
+        "the sample's gutter is wider than the taps reach"
+    );
+    let positions = seq.positions(0).expect("positions");
+    let rp = fvv_core::render::RenderParams::default();
+    for c in scene.capture.iter().chain(&scene.heldout) {
+        let cam = &scene.cameras[*c];
+        let a =
+            fvv_core::render::render(cam, &scene.topology, &positions, &stack, seq.cameras(), &rp)
+                .expect("render");
+        let b = fvv_core::render::render(
+            cam,
+            &scene.topology,
+            &positions,
+            &trimmed,
+            seq.cameras(),
+            &rp,
+        )
+        .expect("render");
+        assert!(a.data == b.data, "{}: a dropped texel was read", cam.name);
+    }
 }
