@@ -89,9 +89,22 @@ pub struct Player {
 
 impl Player {
     /// Opens `path` for `device`: picks the upload path from the device's
-    /// features ([`upload_format`]) and starts loading a ring of `ring`
-    /// frames.
+    /// features ([`upload_format`]: the package's format where the device
+    /// samples it, else decoded) and starts loading a ring of `ring` frames.
     pub fn open(device: &wgpu::Device, path: &Path, ring: usize) -> Result<Self, PlayerError> {
+        Self::open_with(device, path, ring, None)
+    }
+
+    /// [`Player::open`] with the upload path forced (`None`: chosen), e.g.
+    /// decoded RGBA8 on a software rasteriser, which decodes a compressed
+    /// texture again at every fetch; a native path is refused where the
+    /// device cannot take it.
+    pub fn open_with(
+        device: &wgpu::Device,
+        path: &Path,
+        ring: usize,
+        upload: Option<Upload>,
+    ) -> Result<Self, PlayerError> {
         // The format is known only from the manifest: open once to read it.
         let probe = fvv_package::Package::open(path).map_err(StreamError::from)?;
         let m = probe.manifest();
@@ -100,8 +113,13 @@ impl Player {
             .iter()
             .find_map(|c| c.texture.map(|t| t.format))
             .ok_or_else(|| StreamError::Unsupported("no layer textures".into()))?;
-        let upload = upload_format(format, m.texture_size, device.features())
-            .ok_or(PlayerError::Format(format))?;
+        let upload = match upload {
+            None => upload_format(format, m.texture_size, device.features()),
+            Some(Upload::Native(_)) => upload_format(format, m.texture_size, device.features())
+                .filter(|u| matches!(u, Upload::Native(_))),
+            Some(Upload::Decoded) => Some(Upload::Decoded),
+        }
+        .ok_or(PlayerError::Format(format))?;
         drop(probe);
         let (info, stream) = FrameStream::open(path, &StreamParams { ring, upload })?;
         let cameras = info

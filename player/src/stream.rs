@@ -147,6 +147,7 @@ fn lock(shared: &Shared) -> MutexGuard<'_, State> {
 pub struct FrameStream {
     shared: Shared,
     count: u32,
+    ring: usize,
     thread: Option<JoinHandle<()>>,
 }
 
@@ -205,6 +206,7 @@ impl FrameStream {
             Self {
                 shared,
                 count,
+                ring,
                 thread: Some(thread),
             },
         ))
@@ -234,8 +236,8 @@ impl FrameStream {
 
     /// Frame `frame`, waiting at most `wait` for it to load. Frames before
     /// it in the ring are dropped (playback has passed them); where the
-    /// ring does not hold it and the loader is not reading it, loading
-    /// restarts there. Returns None when it is not loaded in time.
+    /// loader will not reach it within a ring's worth of frames (a seek),
+    /// loading restarts there. Returns None when it is not loaded in time.
     pub fn get(&self, frame: u32, wait: Duration) -> Result<Option<Arc<LoadedFrame>>, StreamError> {
         if frame >= self.count {
             return Err(StreamError::NoSuchFrame {
@@ -245,21 +247,27 @@ impl FrameStream {
         }
         let deadline = Instant::now() + wait;
         let mut s = lock(&self.shared);
-        if s.ring.iter().any(|f| f.index == frame) {
-            while s.ring.front().is_some_and(|f| f.index != frame) {
-                s.ring.pop_front();
-            }
-        } else if s.loading != Some(frame) {
+        // How far the loader's reading order is from `frame`: the frame in
+        // flight (else the next it takes) is 0, the one after it 1, …
+        let from = s.loading.unwrap_or(s.next);
+        let ahead = (frame + self.count - from) % self.count;
+        if !s.ring.iter().any(|f| f.index == frame) && ahead as usize >= self.ring {
+            // A seek: the loader would not reach it within a ring's worth
+            // of frames.
             s.ring.clear();
             s.next = frame;
             s.generation += 1;
-        } else {
-            s.ring.clear();
+            self.shared.1.notify_all();
         }
-        self.shared.1.notify_all();
         loop {
-            if let Some(f) = s.ring.front().filter(|f| f.index == frame) {
-                return Ok(Some(Arc::clone(f)));
+            // The ring holds frames in loading order up to `frame`: any
+            // before it are behind playback (and hold the loader back).
+            while let Some(f) = s.ring.front() {
+                if f.index == frame {
+                    return Ok(Some(Arc::clone(f)));
+                }
+                s.ring.pop_front();
+                self.shared.1.notify_all();
             }
             if let Some(e) = &s.error {
                 return Err(e.clone());
@@ -346,7 +354,7 @@ pub fn read_frame(
     let m = package.manifest();
     let size = m.texture_size;
     let layer_count = m.layers;
-    let mut layers = Vec::with_capacity(layer_count as usize);
+    let mut read = Vec::with_capacity(layer_count as usize);
     for l in 0..layer_count {
         let missing = |kind| PackageError::MissingChunk {
             kind,
@@ -369,21 +377,44 @@ pub fn read_frame(
                 tex.width, tex.height
             )));
         }
-        let level = tex
-            .level(0)
-            .ok_or_else(|| missing(ChunkKind::LayerTexture))?;
+        if tex.level(0).is_none() {
+            return Err(missing(ChunkKind::LayerTexture).into());
+        }
+        let map = package.read_camera_map(mi)?;
+        read.push((tex, map.values));
+    }
+    let decode = |(tex, camera_map): (fvv_package::Texture, Vec<u8>)| {
+        let level = tex.level(0).unwrap_or_default();
         let colour = match upload {
             Upload::Native(_) => level.to_vec(),
             Upload::Decoded => {
                 decode_rgba8(tex.format, level, size, size).map_err(StreamError::Package)?
             }
         };
-        let map = package.read_camera_map(mi)?;
-        layers.push(LoadedLayer {
-            colour,
-            camera_map: map.values,
-        });
-    }
+        Ok(LoadedLayer { colour, camera_map })
+    };
+    // Decoding runs a layer per thread: the frame's reads are done, and a
+    // layer is what the decoders take.
+    let layers: Vec<LoadedLayer> = match upload {
+        Upload::Native(_) => read
+            .into_iter()
+            .map(decode)
+            .collect::<Result<_, StreamError>>()?,
+        Upload::Decoded => std::thread::scope(|s| {
+            let handles: Vec<_> = read
+                .into_iter()
+                .map(|r| s.spawn(move || decode(r)))
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join().unwrap_or_else(|_| {
+                        Err(StreamError::Package("a decoding thread panicked".into()))
+                    })
+                })
+                .collect::<Result<_, StreamError>>()
+        })?,
+    };
     Ok(LoadedFrame {
         index: frame,
         positions,

@@ -82,66 +82,87 @@ fn the_player_renders_a_package_as_the_cpu_reference_does() {
     let mut checked = 0;
     let mut paths = Vec::new();
     for (device, queue, adapter) in support::devices() {
-        let mut player = Player::open(&device, &pkg, 2).expect("player");
         let native = device
             .features()
             .contains(wgpu::Features::TEXTURE_COMPRESSION_ASTC);
-        assert_eq!(
-            matches!(player.upload(), Upload::Native(_)),
-            native,
-            "{adapter}: the upload path follows the device's features"
-        );
-        paths.push(player.upload());
-        let cameras = player.cameras().to_vec();
-        assert_eq!(cameras.len(), seq.cameras().len());
-        // The manifest's cameras are the capture's.
-        for (a, b) in cameras.iter().zip(seq.cameras()) {
-            assert!(a.centre().distance(b.centre()) < 1e-5);
-            let p = b.centre() + glam::Vec3::new(0.1, 0.2, 0.0);
-            let (pa, pb) = (a.project(p), b.project(p));
-            assert_eq!(pa.is_some(), pb.is_some());
+        // The chosen path (native where the device samples ASTC), and the
+        // decoded one forced where it does.
+        let mut choices = vec![None];
+        if native {
+            choices.push(Some(Upload::Decoded));
+        } else {
+            assert!(
+                Player::open_with(
+                    &device,
+                    &pkg,
+                    2,
+                    Some(Upload::Native(wgpu::TextureFormat::Bc7RgbaUnormSrgb))
+                )
+                .is_err(),
+                "{adapter}: no ASTC, no native path"
+            );
         }
-        for frame in [1u32, 0] {
-            player
-                .show(&queue, frame, Duration::from_secs(60))
-                .expect("show")
-                .expect("loaded in time");
-            let base = seq.positions(frame as usize).expect("positions");
-            let (positions, stack) = readback.frame(frame, base).expect("package frame");
-            let rp = RenderParams {
-                layers: 3,
-                ..player.params.clone()
-            };
-            for &h in &scene.heldout {
-                let cam = &scene.cameras[h];
-                let gpu = gpu_view(&device, &queue, &mut player, cam);
-                let cpu = render(cam, &scene.topology, &positions, &stack, seq.cameras(), &rp)
-                    .expect("cpu render");
-                let (mut both, mut either, mut sum, mut max) = (0usize, 0usize, 0u64, 0u8);
-                for (i, px) in cpu.data.iter().enumerate() {
-                    let g = &gpu[4 * i..4 * i + 4];
-                    let (gc, cc) = (g[3] > 0, px.w > 0.0);
-                    either += usize::from(gc || cc);
-                    if gc && cc {
-                        both += 1;
-                        for k in 0..3 {
-                            let d = g[k].abs_diff(encode_u8(px[k]));
-                            sum += u64::from(d);
-                            max = max.max(d);
+        for choice in choices {
+            let mut player = Player::open_with(&device, &pkg, 2, choice).expect("player");
+            if choice.is_none() {
+                assert_eq!(
+                    matches!(player.upload(), Upload::Native(_)),
+                    native,
+                    "{adapter}: the upload path follows the device's features"
+                );
+            }
+            paths.push(player.upload());
+            let cameras = player.cameras().to_vec();
+            assert_eq!(cameras.len(), seq.cameras().len());
+            // The manifest's cameras are the capture's.
+            for (a, b) in cameras.iter().zip(seq.cameras()) {
+                assert!(a.centre().distance(b.centre()) < 1e-5);
+                let p = b.centre() + glam::Vec3::new(0.1, 0.2, 0.0);
+                let (pa, pb) = (a.project(p), b.project(p));
+                assert_eq!(pa.is_some(), pb.is_some());
+            }
+            for frame in [1u32, 0] {
+                player
+                    .show(&queue, frame, Duration::from_secs(60))
+                    .expect("show")
+                    .expect("loaded in time");
+                let base = seq.positions(frame as usize).expect("positions");
+                let (positions, stack) = readback.frame(frame, base).expect("package frame");
+                let rp = RenderParams {
+                    layers: 3,
+                    ..player.params.clone()
+                };
+                for &h in &scene.heldout {
+                    let cam = &scene.cameras[h];
+                    let gpu = gpu_view(&device, &queue, &mut player, cam);
+                    let cpu = render(cam, &scene.topology, &positions, &stack, seq.cameras(), &rp)
+                        .expect("cpu render");
+                    let (mut both, mut either, mut sum, mut max) = (0usize, 0usize, 0u64, 0u8);
+                    for (i, px) in cpu.data.iter().enumerate() {
+                        let g = &gpu[4 * i..4 * i + 4];
+                        let (gc, cc) = (g[3] > 0, px.w > 0.0);
+                        either += usize::from(gc || cc);
+                        if gc && cc {
+                            both += 1;
+                            for k in 0..3 {
+                                let d = g[k].abs_diff(encode_u8(px[k]));
+                                sum += u64::from(d);
+                                max = max.max(d);
+                            }
                         }
                     }
+                    let mean = sum as f64 / (3 * both.max(1)) as f64;
+                    let iou = both as f64 / either.max(1) as f64;
+                    eprintln!(
+                        "{adapter} {:?} frame {frame} {}: player vs CPU on the package over {both} px: mean {mean:.3}/255, max {max}/255, IoU {iou:.4}",
+                        player.upload(),
+                        cam.name
+                    );
+                    assert!(both > 1000, "{}: the figure covers the view", cam.name);
+                    assert!(iou > 0.98, "{}: coverage IoU {iou}", cam.name);
+                    assert!(mean <= 2.0, "{}: mean difference {mean}/255", cam.name);
+                    checked += 1;
                 }
-                let mean = sum as f64 / (3 * both.max(1)) as f64;
-                let iou = both as f64 / either.max(1) as f64;
-                eprintln!(
-                    "{adapter} {:?} frame {frame} {}: player vs CPU on the package over {both} px: mean {mean:.3}/255, max {max}/255, IoU {iou:.4}",
-                    player.upload(),
-                    cam.name
-                );
-                assert!(both > 1000, "{}: the figure covers the view", cam.name);
-                assert!(iou > 0.98, "{}: coverage IoU {iou}", cam.name);
-                assert!(mean <= 2.0, "{}: mean difference {mean}/255", cam.name);
-                checked += 1;
             }
         }
     }

@@ -27,6 +27,30 @@ pub enum BackendArg {
     Gl,
 }
 
+/// How `fvv play` uploads layers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum UploadArg {
+    /// Native where the device samples the package's format, else decoded.
+    Auto,
+    /// The package's format as stored (refused where the device lacks it).
+    Native,
+    /// RGBA8 decoded on the loading thread.
+    Decoded,
+}
+
+impl UploadArg {
+    /// The player's choice for this flag.
+    pub(super) fn upload(self) -> Option<fvv_player::formats::Upload> {
+        use fvv_player::formats::Upload;
+        match self {
+            Self::Auto => None,
+            // The format is filled in by the player from the package.
+            Self::Native => Some(Upload::Native(wgpu::TextureFormat::Rgba8UnormSrgb)),
+            Self::Decoded => Some(Upload::Decoded),
+        }
+    }
+}
+
 /// `fvv play`.
 #[derive(Debug, Args)]
 pub struct PlayArgs {
@@ -64,6 +88,12 @@ pub struct PlayArgs {
     /// The wgpu backend.
     #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
     pub backend: BackendArg,
+    /// How the layers reach the GPU: the package's format where the
+    /// device samples it (auto), always that (native), or RGBA8 decoded on
+    /// the loading thread (decoded; often faster on software rasterisers,
+    /// which decode compressed textures at every fetch).
+    #[arg(long, value_enum, default_value_t = UploadArg::Auto)]
+    pub upload: UploadArg,
     /// Print one JSON object (headless).
     #[arg(long)]
     pub json: bool,
@@ -209,7 +239,7 @@ pub(super) fn run(a: &PlayArgs) -> Result<()> {
         return super::play_window::run(a);
     }
     let (device, queue, adapter) = headless_device(a.backend)?;
-    let mut player = Player::open(&device, &a.package, a.ring)
+    let mut player = Player::open_with(&device, &a.package, a.ring, a.upload.upload())
         .with_context(|| format!("opening {}", a.package.display()))?;
     let count = player.info().manifest.frame_count as usize;
     let frames = a

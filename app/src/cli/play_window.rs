@@ -137,14 +137,16 @@ impl eframe::App for PlayApp {
         if ctx.input(|i| i.key_pressed(egui::Key::Space)) {
             self.playing = !self.playing;
         }
-        if self.playing {
+        // Playback moves on only once the frame asked for is on screen, so
+        // a loader slower than the frame rate slows playback (as a video
+        // player buffers) instead of being asked for ever newer frames.
+        if self.playing && self.player.shown() == Some(self.frame) {
             self.clock = (self.clock + dt * fps) % f64::from(count.max(1));
             self.frame = self.clock as u32;
         }
         // Never block the window: a frame not yet loaded keeps the last one.
-        match self.player.show(&self.queue, self.frame, Duration::ZERO) {
-            Ok(Some(_)) | Ok(None) => {}
-            Err(e) => self.status = e.to_string(),
+        if let Err(e) = self.player.show(&self.queue, self.frame, Duration::ZERO) {
+            self.status = e.to_string();
         }
         egui::Panel::bottom("transport").show(ui, |ui| {
             ui.horizontal(|ui| {
@@ -207,7 +209,10 @@ impl eframe::App for PlayApp {
                 );
             }
         });
-        if self.playing || self.player.shown() != Some(self.frame) {
+        if self.player.shown() != Some(self.frame) {
+            // Waiting for the loader: look again soon without spinning.
+            ctx.request_repaint_after(Duration::from_millis(15));
+        } else if self.playing {
             ctx.request_repaint();
         }
     }
@@ -222,6 +227,7 @@ pub(super) fn run(a: &PlayArgs) -> Result<()> {
     };
     let path = a.package.clone();
     let ring = a.ring;
+    let upload = a.upload.upload();
     // The starting view: what `--camera` names, or the novel default.
     let start = PlayArgs {
         package: a.package.clone(),
@@ -235,6 +241,7 @@ pub(super) fn run(a: &PlayArgs) -> Result<()> {
         ring: a.ring,
         loops: 1,
         backend: a.backend,
+        upload: a.upload,
         json: false,
     };
     eframe::run_native(
@@ -245,7 +252,7 @@ pub(super) fn run(a: &PlayArgs) -> Result<()> {
                 .wgpu_render_state
                 .as_ref()
                 .context("fvv play needs eframe's wgpu renderer")?;
-            let player = Player::open(&rs.device, &path, ring)
+            let player = Player::open_with(&rs.device, &path, ring, upload)
                 .with_context(|| format!("opening {}", path.display()))?;
             let b = player.info().manifest.geometry.bounds;
             let target = (b.min + b.max) * 0.5;
