@@ -387,7 +387,8 @@ fn export_writes_a_package_and_reports_its_bytes() {
     let bytes = v["bytes"].as_u64().expect("bytes");
     assert_eq!(bytes, std::fs::metadata(&out).expect("package").len());
     assert!(v["bytes_per_10s"].as_f64().expect("rate") > bytes as f64);
-    // ETC2 RGB at 4 bits per texel: the layers are an eighth of RGBA8.
+    // ETC2 RGB at 4 bits per texel: the block data is an eighth of RGBA8,
+    // and zlib takes the unread blocks out of the stored layers.
     let layers = v["bytes_by_kind"]
         .as_array()
         .expect("kinds")
@@ -396,7 +397,17 @@ fn export_writes_a_package_and_reports_its_bytes() {
         .and_then(|k| k[1].as_u64())
         .expect("layer bytes");
     let raw = v["uncompressed_layer_bytes"].as_u64().expect("raw");
-    assert!(layers * 7 < raw && layers * 9 > raw, "{layers} of {raw}");
+    let blocks = v["block_layer_bytes"].as_u64().expect("block bytes");
+    assert_eq!(blocks * 8, raw);
+    assert!(layers < blocks, "{layers} stored of {blocks}");
+    let skipped: Vec<&str> = v["skipped"]
+        .as_array()
+        .expect("skipped")
+        .iter()
+        .filter_map(|s| s["kind"].as_str())
+        .collect();
+    assert!(skipped.contains(&"unread texel blocks"), "{skipped:?}");
+    assert!(skipped.contains(&"layer mips"), "{skipped:?}");
     fvv_package::Package::open(&out)
         .expect("opens")
         .verify()
@@ -411,4 +422,79 @@ fn export_writes_a_package_and_reports_its_bytes() {
         "relit",
     ]);
     assert!(!ok && err.contains("only the layered"), "{err}");
+}
+
+#[test]
+fn eval_and_play_a_package() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let scene = tmp.path().join("scene");
+    sample(&scene, &[]);
+    let out = tmp.path().join("take.fvvpkg");
+    let s = scene.to_str().expect("utf8");
+    let p = out.to_str().expect("utf8");
+    let (ok, _, err) = fvv(&["export", s, "--out", p, "--uv-size", "128", "--layers", "3"]);
+    assert!(ok, "export failed: {err}");
+
+    // The package scored against the uncompressed layers on its frames.
+    let (ok, stdout, err) = fvv(&["eval", s, "--package", p, "--json"]);
+    assert!(ok, "eval --package failed: {err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("json");
+    let pkg = &v["package"];
+    assert_eq!(
+        pkg["bytes"].as_u64(),
+        Some(std::fs::metadata(&out).expect("file").len())
+    );
+    assert!(pkg["bytes_per_10s"].as_f64().expect("rate") > 0.0);
+    assert_eq!(pkg["layers"], 3);
+    assert_eq!(v["uv_size"], 128);
+    assert_eq!(v["frames"].as_array().map(Vec::len), Some(3));
+    let loss = pkg["psnr_loss_db"].as_f64().expect("loss");
+    let heldout = v["heldout"]["psnr_avg"].as_f64().expect("package psnr");
+    let base = pkg["uncompressed"]["heldout"]["psnr_avg"]
+        .as_f64()
+        .expect("uncompressed psnr");
+    assert!(
+        (base - heldout - loss).abs() < 1e-9,
+        "{base} - {heldout} != {loss}"
+    );
+    // Compression costs something, and not much at ASTC 8x8.
+    assert!(loss > -0.5 && loss < 3.0, "loss {loss} dB");
+
+    // Headless playback of a held-out camera of the scene: one PNG a frame.
+    let pngs = tmp.path().join("pngs");
+    let (ok, stdout, err) = fvv(&[
+        "play",
+        p,
+        "--headless",
+        "--scene",
+        s,
+        "--camera",
+        "nov_01",
+        "--frames",
+        "1..3",
+        "--out",
+        pngs.to_str().expect("utf8"),
+        "--json",
+    ]);
+    assert!(ok, "play failed: {err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("json");
+    assert_eq!(v["frames_rendered"], 2);
+    assert_eq!(v["pngs"], 2);
+    for key in ["render_ms", "load_ms", "upload_ms", "wait_ms"] {
+        assert!(v[key]["p50"].as_f64().is_some(), "{key}");
+    }
+    for f in [1, 2] {
+        let img = image::open(pngs.join(format!("nov_01_{f:04}.png")))
+            .expect("png")
+            .to_rgba8();
+        assert_eq!(img.dimensions(), (160, 160));
+        let covered = img.pixels().filter(|p| p[3] > 0).count();
+        assert!(
+            covered > 1000,
+            "frame {f}: the figure is drawn ({covered} px)"
+        );
+    }
+    // A camera that is nowhere is named as such.
+    let (ok, _, err) = fvv(&["play", p, "--headless", "--camera", "nobody"]);
+    assert!(!ok && err.contains("no camera nobody"), "{err}");
 }
