@@ -25,17 +25,22 @@
 //! that start is exact. The kernel's scale is irrelevant, since the mask
 //! normalisation divides it out.
 //!
-//! Layout: per material, a vertical pass over strips of [`LANES`] columns
+//! Layout: per material, a vertical pass over chunks of [`CHUNK`] columns
 //! of its bounding box (the columns run in lockstep, so the recursion's
-//! latency is hidden), then a horizontal pass over groups of as many rows
+//! latency is hidden), then a horizontal pass over groups of [`ROWS`] rows
 //! that writes the base colour of the material's texels. Both passes are
 //! parallel (rayon) and carry `(I·M, M)` as one `Vec4`.
 
 use glam::{Vec3, Vec4, Vec4Swizzles};
 use rayon::prelude::*;
 
-/// Columns filtered in lockstep by the vertical pass.
-const LANES: usize = 8;
+/// Columns filtered in lockstep by the vertical pass: wide enough that each
+/// row piece it reads spans most of a 4 KiB page (a narrow strip swept down
+/// a 2048² map misses the TLB on every row).
+const CHUNK: usize = 128;
+/// Rows filtered in lockstep by the horizontal pass: few enough that a
+/// 2048-wide group and its causal half stay in a 512 KiB L2 cache.
+const ROWS: usize = 4;
 
 /// Deriche's fit: (cos weight A, sin weight B, decay λ, frequency ω) of
 /// each term `(A cos ωt + B sin ωt) e^(−λt)`.
@@ -74,36 +79,63 @@ const REST: State = State {
     y: [[Vec4::ZERO; 2]; 2],
 };
 
-/// The full kernel `Σ_m h(|m|) x[n−m]` over `L` independent signals in
-/// lockstep: `x(n)` gives sample n of each, `out[n]` receives the result.
-/// Zero is assumed before sample 0 and after the last.
+/// Scratch of one [`recurse`] call: per lane its state and its input.
+#[derive(Debug, Default)]
+struct Scratch {
+    state: Vec<State>,
+    x: Vec<Vec4>,
+}
+
+/// The full kernel `Σ_m h(|m|) x[n−m]` over `lanes` independent signals in
+/// lockstep: `x(n, buf)` fills sample n of each, and `out[n·stride + l]`
+/// receives lane l's result. Zero is assumed before sample 0 and after the
+/// last, and the input is zero outside samples `span.0..=span.1`, so the
+/// causal half starts at `span.0` and the anti-causal half at `span.1`;
+/// `out` must hold zeros before `span.0`.
 #[inline(always)]
-fn recurse<const L: usize>(k: &Coeffs, x: impl Fn(usize) -> [Vec4; L], out: &mut [[Vec4; L]]) {
+fn recurse(
+    k: &Coeffs,
+    lanes: usize,
+    mut x: impl FnMut(usize, &mut [Vec4]),
+    span: (usize, usize),
+    (out, stride): (&mut [Vec4], usize),
+    scratch: &mut Scratch,
+) {
     let [p, q] = k.0;
-    let mut s = [REST; L];
-    for (n, o) in out.iter_mut().enumerate() {
-        let xn = x(n);
-        for (st, (&x0, ol)) in s.iter_mut().zip(xn.iter().zip(o.iter_mut())) {
+    let len = out.len() / stride.max(1);
+    let (first, last) = (span.0, span.1.min(len.saturating_sub(1)));
+    if first > last || lanes == 0 {
+        return;
+    }
+    scratch.state.clear();
+    scratch.state.resize(lanes, REST);
+    scratch.x.clear();
+    scratch.x.resize(lanes, Vec4::ZERO);
+    let Scratch { state, x: xn } = scratch;
+    for (n, o) in out.chunks_exact_mut(stride).enumerate().skip(first) {
+        x(n, xn);
+        for ((st, &x0), ol) in state.iter_mut().zip(xn.iter()).zip(o.iter_mut()) {
             let u = x0 * p[0] + st.x1 * p[1] - st.y[0][0] * p[4] - st.y[0][1] * p[5];
             let v = x0 * q[0] + st.x1 * q[1] - st.y[1][0] * q[4] - st.y[1][1] * q[5];
-            *st = State {
-                x1: x0,
-                x2: Vec4::ZERO,
-                y: [[u, st.y[0][0]], [v, st.y[1][0]]],
-            };
+            st.x1 = x0;
+            st.y = [[u, st.y[0][0]], [v, st.y[1][0]]];
             *ol = u + v;
         }
     }
-    let mut s = [REST; L];
-    for (n, o) in out.iter_mut().enumerate().rev() {
-        for (st, ol) in s.iter_mut().zip(o.iter_mut()) {
+    state.fill(REST);
+    for (n, o) in out[..(last + 1) * stride]
+        .chunks_exact_mut(stride)
+        .enumerate()
+        .rev()
+    {
+        for (st, ol) in state.iter_mut().zip(o.iter_mut()) {
             let u = st.x1 * p[2] + st.x2 * p[3] - st.y[0][0] * p[4] - st.y[0][1] * p[5];
             let v = st.x1 * q[2] + st.x2 * q[3] - st.y[1][0] * q[4] - st.y[1][1] * q[5];
             st.y = [[u, st.y[0][0]], [v, st.y[1][0]]];
             *ol += u + v;
         }
-        let xn = x(n);
-        for (st, &x0) in s.iter_mut().zip(&xn) {
+        x(n, xn);
+        for (st, &x0) in state.iter_mut().zip(xn.iter()) {
             st.x2 = st.x1;
             st.x1 = x0;
         }
@@ -121,92 +153,100 @@ pub(super) fn masked_gaussian(
 ) -> Vec<Vec3> {
     let k = Coeffs::new(sigma);
     let mut base = vec![Vec3::ZERO; w * h];
-    let mut vert: Vec<[Vec4; LANES]> = Vec::new();
+    let mut vert: Vec<Vec4> = Vec::new();
     for (m, [x0, y0, x1, y1]) in super::label_boxes(labels, w) {
-        let bh = y1 - y0;
-        // Strips are padded with rows of zeros to whole groups of rows.
-        let ph = bh.div_ceil(LANES) * LANES;
-        let strips = (x1 - x0).div_ceil(LANES);
+        let (bw, bh) = (x1 - x0, y1 - y0);
+        // Chunks are padded with rows of zeros to whole groups of rows.
+        let ph = bh.div_ceil(ROWS) * ROWS;
+        let chunks = bw.div_ceil(CHUNK);
         vert.clear();
-        vert.resize(strips * ph, [Vec4::ZERO; LANES]);
-        // Vertical pass: strip s holds columns x0 + s·LANES + l, row-major.
-        vert.par_chunks_mut(ph).enumerate().for_each(|(s, strip)| {
-            let cx = x0 + s * LANES;
-            let lanes = LANES.min(x1 - cx);
-            let texel = |i: usize| image[i].extend(1.0) * f32::from(labels[i] == m);
-            let strip = &mut strip[..bh];
-            if lanes == LANES {
-                recurse::<LANES>(
-                    &k,
-                    |n| {
-                        let row = (y0 + n) * w + cx;
-                        std::array::from_fn(|l| texel(row + l))
-                    },
-                    strip,
-                );
-            } else {
-                recurse::<LANES>(
-                    &k,
-                    |n| {
-                        let row = (y0 + n) * w + cx;
-                        std::array::from_fn(|l| {
-                            if l < lanes {
-                                texel(row + l)
-                            } else {
-                                Vec4::ZERO
-                            }
-                        })
-                    },
-                    strip,
-                );
-            }
-        });
-        // Horizontal pass over groups of LANES rows (a LANES × LANES block
-        // of a strip is contiguous), writing the material's texels.
-        let vert = &vert;
-        let bw = x1 - x0;
-        base[y0 * w..y1 * w]
-            .par_chunks_mut(LANES * w)
-            .enumerate()
-            .for_each_init(Vec::new, |tmp: &mut Vec<[Vec4; LANES]>, (g, rows)| {
-                let ry = g * LANES;
-                let nrows = rows.len() / w;
-                let lab = &labels[(y0 + ry) * w..(y0 + ry + nrows) * w];
-                if !lab.contains(&m) {
+        vert.resize(chunks * ph * CHUNK, Vec4::ZERO);
+        // Vertical pass: chunk c holds columns x0 + c·CHUNK + l, row-major,
+        // swept row by row so the image is read a row piece at a time.
+        vert.par_chunks_mut(ph * CHUNK).enumerate().for_each_init(
+            Scratch::default,
+            |scratch, (c, chunk)| {
+                let cx = x0 + c * CHUNK;
+                let lanes = CHUNK.min(x1 - cx);
+                // Rows that hold the material: the input is zero elsewhere.
+                let has = |n: usize| {
+                    let row = (y0 + n) * w + cx;
+                    labels[row..row + lanes].contains(&m)
+                };
+                let Some(first) = (0..bh).find(|&n| has(n)) else {
                     return;
-                }
-                tmp.clear();
-                tmp.resize(bw, [Vec4::ZERO; LANES]);
-                recurse::<LANES>(
+                };
+                let last = (0..bh).rev().find(|&n| has(n)).unwrap_or(first);
+                recurse(
                     &k,
-                    |n| {
-                        let (s, l) = (n / LANES, n % LANES);
-                        let block = &vert[s * ph + ry..s * ph + ry + LANES];
-                        std::array::from_fn(|r| block[r][l])
+                    lanes,
+                    |n, buf| {
+                        let row = (y0 + n) * w + cx;
+                        let (img, lab) = (&image[row..row + lanes], &labels[row..row + lanes]);
+                        for ((b, &i), &l) in buf.iter_mut().zip(img).zip(lab) {
+                            *b = i.extend(1.0) * f32::from(l == m);
+                        }
                     },
-                    tmp,
+                    (first, last),
+                    (&mut chunk[..bh * CHUNK], CHUNK),
+                    scratch,
                 );
-                let img = &image[(y0 + ry) * w..(y0 + ry + nrows) * w];
-                for r in 0..nrows {
-                    let row = r * w + x0;
-                    let (out, lab, img) = (
-                        &mut rows[row..row + bw],
-                        &lab[row..row + bw],
-                        &img[row..row + bw],
+            },
+        );
+        // Horizontal pass over groups of ROWS rows, writing the material's
+        // texels.
+        let vert = &vert;
+        base[y0 * w..y1 * w]
+            .par_chunks_mut(ROWS * w)
+            .enumerate()
+            .for_each_init(
+                || (Vec::new(), Scratch::default()),
+                |(tmp, scratch): &mut (Vec<Vec4>, Scratch), (g, rows)| {
+                    let ry = g * ROWS;
+                    let nrows = rows.len() / w;
+                    let lab = &labels[(y0 + ry) * w..(y0 + ry + nrows) * w];
+                    if !lab.contains(&m) {
+                        return;
+                    }
+                    tmp.clear();
+                    tmp.resize(bw * ROWS, Vec4::ZERO);
+                    recurse(
+                        &k,
+                        ROWS,
+                        |n, buf| {
+                            let (c, l) = (n / CHUNK, n % CHUNK);
+                            for (r, b) in buf.iter_mut().enumerate() {
+                                *b = vert[(c * ph + ry + r) * CHUNK + l];
+                            }
+                        },
+                        (0, bw),
+                        (tmp, ROWS),
+                        scratch,
                     );
-                    for (((o, &l), t), &i) in out.iter_mut().zip(lab).zip(tmp.iter()).zip(img) {
-                        if l == m {
-                            let v = t[r];
-                            // At a texel of the material the weight is at least h(0)² > 0.
-                            *o = if v.w > 1e-12 {
-                                v.xyz() * (1.0 / v.w)
-                            } else {
-                                i
-                            };
+                    let img = &image[(y0 + ry) * w..(y0 + ry + nrows) * w];
+                    for r in 0..nrows {
+                        let row = r * w + x0;
+                        let (out, lab, img) = (
+                            &mut rows[row..row + bw],
+                            &lab[row..row + bw],
+                            &img[row..row + bw],
+                        );
+                        for (((o, &l), t), &i) in
+                            out.iter_mut().zip(lab).zip(tmp.chunks_exact(ROWS)).zip(img)
+                        {
+                            if l == m {
+                                let v = t[r];
+                                // At a texel of the material the weight is at least h(0)² > 0.
+                                *o = if v.w > 1e-12 {
+                                    v.xyz() * (1.0 / v.w)
+                                } else {
+                                    i
+                                };
+                            }
                         }
                     }
-                }
-            });
+                },
+            );
     }
     base
 }
@@ -216,11 +256,14 @@ pub(super) fn masked_gaussian(
 #[cfg(test)]
 pub(super) fn impulse_response(sigma: f32, len: usize, centre: usize) -> Vec<f32> {
     let k = Coeffs::new(sigma);
-    let mut out = vec![[Vec4::ZERO; 1]; len];
-    recurse::<1>(
+    let mut out = vec![Vec4::ZERO; len];
+    recurse(
         &k,
-        |n| [if n == centre { Vec4::ONE } else { Vec4::ZERO }],
-        &mut out,
+        1,
+        |n, buf| buf[0] = if n == centre { Vec4::ONE } else { Vec4::ZERO },
+        (centre, centre),
+        (&mut out, 1),
+        &mut Scratch::default(),
     );
-    out.iter().map(|v| v[0].x).collect()
+    out.iter().map(|v| v.x).collect()
 }
