@@ -81,10 +81,13 @@ pub fn upload_format(format: TextureFormat, size: u32, features: wgpu::Features)
             return Some(Upload::Native(w));
         }
     }
-    (format.is_srgb() && decodable(format)).then_some(Upload::Decoded)
+    decodable(format).then_some(Upload::Decoded)
 }
 
-fn decodable(format: TextureFormat) -> bool {
+/// Whether [`decode_rgba8`] turns `format` into what the layered pass
+/// samples (sRGB colour).
+#[must_use]
+pub fn decodable(format: TextureFormat) -> bool {
     use TextureFormat as F;
     matches!(
         format,

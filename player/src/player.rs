@@ -14,7 +14,7 @@ use fvv_core::camera::Camera;
 use fvv_core::render::RenderParams;
 use fvv_package::manifest::RuntimeCamera;
 
-use crate::formats::{Upload, upload_format};
+use crate::formats::{Upload, decodable, upload_format};
 use crate::layered::{IndexedMesh, LayerData, LayeredPass, LayeredPassError};
 use crate::stream::{FrameStream, LoadedFrame, PackageInfo, StreamError, StreamParams};
 
@@ -111,13 +111,14 @@ impl Player {
         let format = m
             .chunks
             .iter()
+            .filter(|c| c.kind == fvv_package::ChunkKind::LayerTexture)
             .find_map(|c| c.texture.map(|t| t.format))
             .ok_or_else(|| StreamError::Unsupported("no layer textures".into()))?;
         let upload = match upload {
             None => upload_format(format, m.texture_size, device.features()),
             Some(Upload::Native(_)) => upload_format(format, m.texture_size, device.features())
                 .filter(|u| matches!(u, Upload::Native(_))),
-            Some(Upload::Decoded) => Some(Upload::Decoded),
+            Some(Upload::Decoded) => decodable(format).then_some(Upload::Decoded),
         }
         .ok_or(PlayerError::Format(format))?;
         drop(probe);

@@ -2,8 +2,9 @@
 //! loading thread reads frames ahead of playback into a ring of a few
 //! frames (reading, checking and inflating chunks, and decoding the layer
 //! colour where the device cannot sample its format), and the player takes
-//! them in play order. A request for a frame the ring does not hold (a
-//! seek, or playback outrunning the loader) restarts loading there.
+//! them in play order, dropping what playback has passed. A request for a
+//! frame the loader reaches within a ring's worth of frames waits for it;
+//! any other (a seek) restarts loading there.
 
 use std::collections::VecDeque;
 use std::fs::File;
