@@ -104,6 +104,9 @@ pub struct ExportReport {
     /// Capture cameras no texel of any exported layer names (kept in the
     /// manifest, which gives the camera-map order).
     pub unused_cameras: Vec<String>,
+    /// Relit: share of the detail texels read whose `k_D` lay beyond the
+    /// package's `detail_range` and was clipped (0 for layered).
+    pub detail_clipped_share: f64,
     /// Vertices after splitting at UV seams, and of the capture's mesh.
     pub vertices: (usize, usize),
     /// Largest position error per axis the quantisation allows.
@@ -149,7 +152,7 @@ pub fn split_at_seams(seq: &Sequence) -> SplitMesh {
     }
 }
 
-fn runtime_camera(c: &fvv_core::camera::Camera) -> RuntimeCamera {
+pub(crate) fn runtime_camera(c: &fvv_core::camera::Camera) -> RuntimeCamera {
     let m = c.camera_to_world();
     RuntimeCamera {
         name: c.name.clone(),
@@ -345,6 +348,7 @@ pub fn export_layered(
         },
         materials: Vec::new(),
         lights: DefaultLights::default(),
+        detail_range: 0.0,
         geometry: Geometry {
             vertex_count: mesh.source.len() as u32,
             triangle_count: (mesh.indices.len() / 3) as u32,
@@ -376,6 +380,7 @@ pub fn export_layered(
         unread_texel_share: unread as f64 / texels.max(1) as f64,
         skipped,
         unused_cameras,
+        detail_clipped_share: 0.0,
         vertices: (mesh.source.len(), topo.vertex_count),
         position_error: bounds.max_error().to_array(),
         seconds: start.elapsed().as_secs_f64(),

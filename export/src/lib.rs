@@ -18,6 +18,8 @@
 //!   and the rate of texels that name the wrong camera.
 //! - [`metrics`]: PSNR over a mask.
 //! - [`layered`]: [`export_layered`] writes a sequence as a layered package.
+//! - [`relit`]: [`export_relit`] writes a sequence as a relit package
+//!   (material and detail maps, the estimated materials).
 //! - [`readback`]: [`LayeredReadback`] reads one back onto its capture as
 //!   the CPU renderer's layer stacks (what `fvv eval --package` scores).
 
@@ -29,9 +31,11 @@ pub mod layered;
 pub mod metrics;
 pub mod mips;
 pub mod readback;
+pub mod relit;
 
 pub use decode::decode_level;
 pub use encode::{Effort, EncodeParams, EncodedTexture, encode_level, encode_rgba};
 pub use error::ExportError;
 pub use layered::{ExportReport, LayeredParams, export_layered};
 pub use readback::LayeredReadback;
+pub use relit::{RelitParams, export_relit};

@@ -62,6 +62,11 @@ pub struct Manifest {
     /// The lighting a relit package starts with.
     #[serde(default)]
     pub lights: DefaultLights,
+    /// Detail maps in a unorm format store `k_D` per channel as
+    /// `(k_D / detail_range + 1) / 2`: the largest `|k_D|` they hold.
+    /// 0 when the package has none.
+    #[serde(default)]
+    pub detail_range: f32,
     /// Mesh counts and the quantisation box of the positions.
     pub geometry: Geometry,
     /// Side of the UV atlas the textures were made at, in texels
@@ -459,6 +464,7 @@ impl Manifest {
                 "a relit package needs at least one material",
             ));
         }
+        non_negative("detail_range", self.detail_range)?;
         non_negative("lights.ambient", self.lights.ambient)?;
         non_negative("lights.diffuse", self.lights.diffuse)?;
         if self.lights.lights.len() > MAX_LIGHTS {

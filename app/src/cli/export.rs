@@ -6,7 +6,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 
-use fvv_export::{LayeredParams, export_layered};
+use fvv_core::relight::LabelSource;
+use fvv_export::{LayeredParams, RelitParams, export_layered, export_relit};
 use fvv_package::TextureFormat;
 use fvv_package::ktx2::Supercompression;
 use fvv_package::manifest::BlendParams;
@@ -19,9 +20,9 @@ use crate::console::bar;
 pub enum ExportMode {
     /// The λ texture layers with their camera maps (Eq. 1).
     Layered,
-    /// Material map, detail map and materials (Eq. 2): not written yet.
+    /// Material map, detail map and materials (Eq. 2).
     Relit,
-    /// Both.
+    /// Both in one package: not written yet.
     Both,
 }
 
@@ -83,6 +84,10 @@ pub struct ExportArgs {
     /// k and γ the player blends with (stored in the manifest).
     #[command(flatten)]
     pub blend: BlendArgs,
+    /// Relit: label maps per frame (`frame_NNNN.png`, as `fvv propagate`
+    /// writes); the scene's own `labels_uv` if absent.
+    #[arg(long)]
+    pub labels: Option<PathBuf>,
     /// Store the layers' block data as it is, without zlib
     /// supercompression (and without making unread texels constant).
     #[arg(long)]
@@ -114,14 +119,32 @@ pub(super) fn frame_range(s: &str) -> Result<std::ops::Range<usize>> {
 }
 
 pub(super) fn run(a: &ExportArgs) -> Result<()> {
-    if a.mode != ExportMode::Layered {
+    if a.mode == ExportMode::Both {
         bail!(
-            "--mode {:?}: only the layered package is written so far",
-            a.mode
+            "--mode both: one package of both modes is not written yet; export layered and relit packages apart"
         );
     }
     let scene = scene_of(&a.input)?;
     let seq = open_sequence(&scene)?;
+    if a.mode == ExportMode::Relit {
+        let params = RelitParams {
+            uv_size: a.uv_size,
+            labels: match &a.labels {
+                Some(dir) => LabelSource::Folder(dir.clone()),
+                None => LabelSource::Scene,
+            },
+            frames: a.frames.as_deref().map(frame_range).transpose()?,
+            frame_rate: a.fps,
+            ..RelitParams::default()
+        };
+        let (pb, progress) = bar("export relit");
+        let report = export_relit(&seq, &a.out, &params, &progress)?;
+        pb.finish_and_clear();
+        let Some(r) = report else {
+            bail!("export cancelled; nothing was written");
+        };
+        return print_report(a, &r);
+    }
     let params = LayeredParams {
         uv_size: a.uv_size,
         layers: a.layers,
@@ -145,6 +168,10 @@ pub(super) fn run(a: &ExportArgs) -> Result<()> {
     let Some(r) = report else {
         bail!("export cancelled; nothing was written");
     };
+    print_report(a, &r)
+}
+
+fn print_report(a: &ExportArgs, r: &fvv_export::ExportReport) -> Result<()> {
     if a.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
     } else {

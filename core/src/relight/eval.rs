@@ -385,7 +385,8 @@ pub fn labels_on_atlas(map: &LabelMap, atlas: &UvAtlas) -> Vec<u8> {
     ids
 }
 
-fn load_labels(
+/// Frame `frame`'s label map from `source`.
+pub fn load_labels(
     seq: &Sequence,
     source: &LabelSource,
     frame: usize,

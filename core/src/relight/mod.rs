@@ -27,7 +27,7 @@ pub use estimate::{
 };
 pub use eval::{
     CameraScores, FrameScores, LabelSource, RelightEvalError, RelightEvalParams, RelightEvalReport,
-    RelightFrame, RelightScores, labels_on_atlas, relight_eval, texture_view,
+    RelightFrame, RelightScores, labels_on_atlas, load_labels, relight_eval, texture_view,
 };
 
 use glam::Vec3;

@@ -127,6 +127,7 @@ pub fn manifest() -> Manifest {
             },
         ],
         lights: DefaultLights::default(),
+        detail_range: 0.0,
         geometry: Geometry {
             vertex_count: 4,
             triangle_count: 2,
