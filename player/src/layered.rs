@@ -437,11 +437,86 @@ impl LayeredPass {
                 extent,
             );
         }
-        // The maps interleaved four layers to a texel, layers past λ zero.
-        for (slice, group) in layers.chunks(4).enumerate() {
+        let maps: Vec<&[u8]> = layers.iter().map(|l| l.camera_map).collect();
+        self.write_maps(queue, &maps);
+        self.layer_count = n as u32;
+        self.stack_cameras = cameras;
+        Ok(())
+    }
+
+    /// Sends camera maps alone (one byte per texel each, `0..=cameras`),
+    /// keeping the colour: for colour drawn on the GPU and copied in with
+    /// [`LayeredPass::copy_colour_layer`].
+    pub fn set_camera_maps(
+        &mut self,
+        queue: &wgpu::Queue,
+        maps: &[&[u8]],
+        cameras: usize,
+    ) -> Result<(), LayeredPassError> {
+        let n = maps.len();
+        if n == 0 || n > MAX_LAYERS as usize {
+            return Err(LayeredPassError::Layers(n));
+        }
+        let texels = (self.size * self.size) as usize;
+        if let Some((l, m)) = maps.iter().enumerate().find(|(_, m)| m.len() != texels) {
+            return Err(LayeredPassError::LayerBytes {
+                layer: l,
+                colour: 0,
+                map: m.len(),
+                want: (0, texels),
+            });
+        }
+        self.write_maps(queue, maps);
+        self.layer_count = n as u32;
+        self.stack_cameras = cameras;
+        Ok(())
+    }
+
+    /// Records a copy of `source` (a `size`² texture of the pass's colour
+    /// format with `COPY_SRC`) into colour layer `layer`.
+    pub fn copy_colour_layer(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        source: &wgpu::Texture,
+        layer: u32,
+    ) -> Result<(), LayeredPassError> {
+        if source.format() != self.colour_format {
+            return Err(LayeredPassError::ColourFormat(source.format()));
+        }
+        if source.width() != self.size || source.height() != self.size || layer >= MAX_LAYERS {
+            return Err(LayeredPassError::StackSize {
+                got: source.width(),
+                want: self.size,
+            });
+        }
+        encoder.copy_texture_to_texture(
+            source.as_image_copy(),
+            wgpu::TexelCopyTextureInfo {
+                texture: &self.colour,
+                mip_level: 0,
+                origin: wgpu::Origin3d {
+                    x: 0,
+                    y: 0,
+                    z: layer,
+                },
+                aspect: wgpu::TextureAspect::All,
+            },
+            wgpu::Extent3d {
+                width: self.size,
+                height: self.size,
+                depth_or_array_layers: 1,
+            },
+        );
+        Ok(())
+    }
+
+    /// The maps interleaved four layers to a texel, layers past λ zero.
+    fn write_maps(&self, queue: &wgpu::Queue, maps: &[&[u8]]) {
+        let texels = (self.size * self.size) as usize;
+        for (slice, group) in maps.chunks(4).enumerate() {
             let mut packed = vec![0u8; texels * 4];
-            for (j, layer) in group.iter().enumerate() {
-                for (px, &id) in packed.chunks_exact_mut(4).zip(layer.camera_map) {
+            for (j, map) in group.iter().enumerate() {
+                for (px, &id) in packed.chunks_exact_mut(4).zip(map.iter()) {
                     px[j] = id;
                 }
             }
@@ -469,9 +544,6 @@ impl LayeredPass {
                 },
             );
         }
-        self.layer_count = n as u32;
-        self.stack_cameras = cameras;
-        Ok(())
     }
 
     /// Sends a frame's mesh: positions on `topo` (same topology every frame),

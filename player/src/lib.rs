@@ -16,7 +16,10 @@
 //!   loading frames ahead on a thread into a small ring, uploaded in the
 //!   colour format the device samples ([`formats`]: the package's own
 //!   block-compressed format, or RGBA8 decoded in software), drawn by the
-//!   [`LayeredPass`] for any camera pose.
+//!   [`LayeredPass`] for any camera pose. A [`RelitPlayer`] plays a relit
+//!   package: the loader prepares each frame's surface and shadow maps, the
+//!   [`RelightPass`] relights the atlas and the layered pass textures the
+//!   mesh with it.
 //!
 //! Rule: the player depends on `fvv-core` (its data types and CPU
 //! references), the package reader (`fvv-package`) and the shaders, never
@@ -27,9 +30,11 @@ mod half;
 pub mod layered;
 pub mod player;
 pub mod relight;
+pub mod relit_player;
 pub mod stream;
 
 pub use layered::{IndexedMesh, LAYERED_TARGET_FORMAT, LayerData, LayeredPass, LayeredPassError};
 pub use player::{Player, PlayerError, ShowStats};
 pub use relight::{RelightPass, RelightPassError, RelitTarget};
+pub use relit_player::RelitPlayer;
 pub use stream::{FrameStream, StreamError, StreamParams};

@@ -27,6 +27,9 @@ pub enum PlayerError {
     /// The GPU pass refused something.
     #[error(transparent)]
     Pass(#[from] LayeredPassError),
+    /// The relighting pass refused something.
+    #[error(transparent)]
+    Relight(#[from] crate::relight::RelightPassError),
     /// The layers' format can neither be sampled nor decoded here.
     #[error("{0:?} layers can be neither sampled by this device nor decoded by the player")]
     Format(fvv_package::TextureFormat),
@@ -122,7 +125,14 @@ impl Player {
         }
         .ok_or(PlayerError::Format(format))?;
         drop(probe);
-        let (info, stream) = FrameStream::open(path, &StreamParams { ring, upload })?;
+        let (info, stream) = FrameStream::open(
+            path,
+            &StreamParams {
+                ring,
+                upload,
+                relit: false,
+            },
+        )?;
         let cameras = info
             .manifest
             .cameras

@@ -21,6 +21,7 @@ use fvv_package::codec::mesh::MeshTopology;
 use fvv_package::{ChunkKind, Manifest, Package, PackageError, TextureFormat};
 
 use crate::formats::{Upload, decode_rgba8};
+use crate::relit_player::{RelitContext, RelitData, read_relit};
 
 /// Why a stream could not open or a frame could not be read.
 #[derive(Debug, Error, Clone)]
@@ -58,6 +59,9 @@ pub struct StreamParams {
     pub ring: usize,
     /// How layer colour reaches the GPU (see [`crate::formats`]).
     pub upload: Upload,
+    /// Load the relit mode's maps (and prepare the surface and shadows)
+    /// instead of the layers.
+    pub relit: bool,
 }
 
 impl Default for StreamParams {
@@ -65,6 +69,7 @@ impl Default for StreamParams {
         Self {
             ring: 4,
             upload: Upload::Decoded,
+            relit: false,
         }
     }
 }
@@ -79,7 +84,7 @@ pub struct LoadedLayer {
 }
 
 /// A frame read (and decoded where needed) by the loading thread.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct LoadedFrame {
     /// Package frame index.
     pub index: u32,
@@ -87,8 +92,10 @@ pub struct LoadedFrame {
     pub positions: Vec<Vec3>,
     /// Decoded normal per package vertex.
     pub normals: Vec<Vec3>,
-    /// The λ layers.
+    /// The λ layers (none when streaming the relit mode).
     pub layers: Vec<LoadedLayer>,
+    /// The relit mode's maps, surface and shadows (when streaming it).
+    pub relit: Option<RelitData>,
     /// Bytes read from the file for this frame.
     pub bytes_read: u64,
     /// Milliseconds the loading thread spent reading and decoding it.
@@ -109,14 +116,17 @@ impl LoadedFrame {
 }
 
 /// What a package holds once, read when the stream opens.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct PackageInfo {
     /// The manifest.
     pub manifest: Manifest,
     /// Topology and UVs.
     pub mesh: MeshTopology,
-    /// Colour format of the layers as stored.
+    /// Colour format of the layers as stored (of the detail map, or
+    /// `R8Uint`, for a relit stream).
     pub format: TextureFormat,
+    /// What relighting needs once (a relit stream).
+    pub relit: Option<Arc<RelitContext>>,
 }
 
 #[derive(Debug)]
@@ -158,30 +168,51 @@ impl FrameStream {
     pub fn open(path: &Path, params: &StreamParams) -> Result<(PackageInfo, Self), StreamError> {
         let mut package = Package::open(path)?;
         let manifest = package.manifest().clone();
-        if !manifest.modes.layered {
+        let (mode, kind) = if params.relit {
+            (manifest.modes.relit, ChunkKind::DetailMap)
+        } else {
+            (manifest.modes.layered, ChunkKind::LayerTexture)
+        };
+        if !mode {
             return Err(StreamError::Unsupported(format!(
-                "{} holds no layered mode",
-                path.display()
+                "{} holds no {} mode",
+                path.display(),
+                if params.relit { "relit" } else { "layered" }
             )));
         }
         let mut formats = manifest
             .chunks
             .iter()
-            .filter(|c| c.kind == ChunkKind::LayerTexture)
+            .filter(|c| c.kind == kind)
             .filter_map(|c| c.texture.map(|t| t.format));
-        let format = formats.next().ok_or_else(|| {
-            StreamError::Unsupported(format!("{} holds no layer textures", path.display()))
-        })?;
+        let format = match formats.next() {
+            Some(f) => f,
+            // A relit package whose materials all have ρ = 0 has no detail maps.
+            None if params.relit => TextureFormat::R8Uint,
+            None => {
+                return Err(StreamError::Unsupported(format!(
+                    "{} holds no layer textures",
+                    path.display()
+                )));
+            }
+        };
         if formats.any(|f| f != format) {
             return Err(StreamError::Unsupported(
-                "layers in more than one colour format".into(),
+                "textures in more than one colour format".into(),
             ));
         }
         let mesh = package.read_mesh()?;
+        let relit = if params.relit {
+            let first = package.read_positions(0)?;
+            Some(Arc::new(RelitContext::new(&manifest, &mesh, &first)?))
+        } else {
+            None
+        };
         let info = PackageInfo {
             manifest,
             mesh,
             format,
+            relit,
         };
         let shared: Shared = Arc::new((
             Mutex::new(State {
@@ -198,9 +229,10 @@ impl FrameStream {
         let ring = params.ring.max(1);
         let upload = params.upload;
         let thread_shared = Arc::clone(&shared);
+        let ctx = info.relit.clone();
         let thread = std::thread::Builder::new()
             .name("fvv-stream".into())
-            .spawn(move || load_loop(package, &thread_shared, ring, count, upload))
+            .spawn(move || load_loop(package, &thread_shared, ring, count, upload, ctx.as_deref()))
             .map_err(|e| StreamError::Package(format!("starting the loading thread: {e}")))?;
         Ok((
             info,
@@ -307,6 +339,7 @@ fn load_loop(
     ring: usize,
     count: u32,
     upload: Upload,
+    relit: Option<&RelitContext>,
 ) {
     loop {
         let (frame, generation) = {
@@ -326,7 +359,10 @@ fn load_loop(
             s.next = (f + 1) % count;
             (f, s.generation)
         };
-        let loaded = read_frame(&mut package, frame, upload);
+        let loaded = match relit {
+            None => read_frame(&mut package, frame, upload),
+            Some(ctx) => read_relit_frame(&mut package, frame, ctx),
+        };
         let mut s = lock(shared);
         s.loading = None;
         if s.generation == generation {
@@ -337,6 +373,32 @@ fn load_loop(
         }
         shared.1.notify_all();
     }
+}
+
+/// Reads package frame `frame` of a relit stream: geometry, maps, the
+/// surface over the atlas and a shadow map per light.
+pub fn read_relit_frame(
+    package: &mut Package<BufReader<File>>,
+    frame: u32,
+    ctx: &RelitContext,
+) -> Result<LoadedFrame, StreamError> {
+    let start = Instant::now();
+    let bytes_read: u64 = package
+        .frame_chunks(frame)
+        .map(|i| package.manifest().chunks[i].size)
+        .sum();
+    let positions = package.read_positions(frame)?;
+    let normals = package.read_normals(frame)?;
+    let relit = read_relit(package, frame, &positions, ctx)?;
+    Ok(LoadedFrame {
+        index: frame,
+        positions,
+        normals,
+        layers: Vec::new(),
+        relit: Some(relit),
+        bytes_read,
+        load_ms: start.elapsed().as_secs_f64() * 1e3,
+    })
 }
 
 /// Reads, checks and decodes package frame `frame`.
@@ -421,6 +483,7 @@ pub fn read_frame(
         positions,
         normals,
         layers,
+        relit: None,
         bytes_read,
         load_ms: start.elapsed().as_secs_f64() * 1e3,
     })

@@ -16,7 +16,7 @@ use fvv_core::sequence::{Sequence, SequenceParams};
 use fvv_export::{LayeredParams, LayeredReadback, export_layered};
 use fvv_package::TextureFormat;
 use fvv_player::formats::Upload;
-use fvv_player::{FrameStream, LAYERED_TARGET_FORMAT, Player, StreamParams, relight};
+use fvv_player::{FrameStream, LAYERED_TARGET_FORMAT, Player, RelitPlayer, StreamParams, relight};
 
 const UV: u32 = 256;
 
@@ -44,6 +44,47 @@ fn sample_package(
         .expect("export")
         .expect("not cancelled");
     (seq, out)
+}
+
+fn target(device: &wgpu::Device, cam: &fvv_core::camera::Camera) -> wgpu::Texture {
+    device.create_texture(&wgpu::TextureDescriptor {
+        label: None,
+        size: wgpu::Extent3d {
+            width: cam.width,
+            height: cam.height,
+            depth_or_array_layers: 1,
+        },
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format: LAYERED_TARGET_FORMAT,
+        usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
+        view_formats: &[],
+    })
+}
+
+/// Mean and max difference over pixels both cover, and the coverage IoU.
+fn compare(gpu: &[u8], cpu: &fvv_core::texture::LinearImage) -> (f64, u8, f64, usize) {
+    let (mut both, mut either, mut sum, mut max) = (0usize, 0usize, 0u64, 0u8);
+    for (i, px) in cpu.data.iter().enumerate() {
+        let g = &gpu[4 * i..4 * i + 4];
+        let (gc, cc) = (g[3] > 0, px.w > 0.0);
+        either += usize::from(gc || cc);
+        if gc && cc {
+            both += 1;
+            for k in 0..3 {
+                let d = g[k].abs_diff(encode_u8(px[k]));
+                sum += u64::from(d);
+                max = max.max(d);
+            }
+        }
+    }
+    (
+        sum as f64 / (3 * both.max(1)) as f64,
+        max,
+        both as f64 / either.max(1) as f64,
+        both,
+    )
 }
 
 fn gpu_view(
@@ -177,6 +218,7 @@ fn the_stream_holds_a_bounded_ring_and_seeks() {
     let params = StreamParams {
         ring: 2,
         upload: Upload::Decoded,
+        relit: false,
     };
     let (info, stream) = FrameStream::open(&pkg, &params).expect("stream");
     assert_eq!(stream.frame_count(), 6);
@@ -204,4 +246,78 @@ fn the_stream_holds_a_bounded_ring_and_seeks() {
     let again = stream.get(0, wait).expect("get").expect("frame 0");
     assert_eq!(again.layers, first.layers);
     assert!(again.bytes_read > 0);
+}
+
+/// The relit player (the loader's surface and shadows, the WGSL relight
+/// pass, the mesh textured with its atlas) against the CPU reference
+/// (`relight_texels`, `texture_view`) on the same frame's inputs, on every
+/// held-out camera, on each backend.
+#[test]
+fn the_relit_player_renders_a_package_as_the_cpu_reference_does() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let params = fvv_samples::SampleParams {
+        frames: 2,
+        image_size: 160,
+        uv_size: UV,
+        ..Default::default()
+    };
+    fvv_samples::write_sample(&dir.path().join("scene"), &params, &|_, _| {}).expect("sample");
+    let seq =
+        Sequence::open(&dir.path().join("scene"), SequenceParams::default()).expect("sequence");
+    let pkg = dir.path().join("relit.fvvpkg");
+    let mut rp = fvv_export::RelitParams {
+        uv_size: UV,
+        ..fvv_export::RelitParams::default()
+    };
+    rp.estimate.detail.sigma = fvv_core::relight::default_sigma(UV);
+    fvv_export::export_relit(&seq, &pkg, &rp, &Progress::new())
+        .expect("export")
+        .expect("not cancelled");
+    let scene = seq.scene();
+    let mut checked = 0;
+    for (device, queue, adapter) in support::devices() {
+        let mut player = RelitPlayer::open(&device, &pkg, 2).expect("relit player");
+        for frame in [1u32, 0] {
+            player
+                .show(&queue, frame, Duration::from_secs(60))
+                .expect("show")
+                .expect("loaded in time");
+            let f = player.shown_frame().expect("shown");
+            let r = f.relit.as_ref().expect("relit data");
+            let ctx = player.context();
+            for &h in &scene.heldout {
+                let cam = &scene.cameras[h];
+                let tex = target(&device, cam);
+                let view = tex.create_view(&wgpu::TextureViewDescriptor::default());
+                let mut enc =
+                    device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+                player.encode(&queue, &mut enc, cam, &view).expect("encode");
+                queue.submit([enc.finish()]);
+                let gpu = relight::read_rgba8(&device, &queue, &tex).expect("read back");
+                let texels = fvv_core::relight::relight_texels(&fvv_core::relight::RelightInput {
+                    surface: &r.surface,
+                    labels: &r.labels,
+                    detail: &r.detail,
+                    materials: &ctx.materials,
+                    lighting: &ctx.lighting,
+                    shadows: &r.shadows,
+                    eye: cam.centre(),
+                })
+                .expect("cpu relight");
+                let geom = fvv_core::render::ViewGeometry::new(cam, &ctx.topology, &r.positions)
+                    .expect("geometry");
+                let cpu = fvv_core::relight::texture_view(&geom, &texels, UV);
+                let (mean, max, iou, both) = compare(&gpu, &cpu);
+                eprintln!(
+                    "{adapter} relit frame {frame} {}: player vs CPU over {both} px: mean {mean:.3}/255, max {max}/255, IoU {iou:.4}",
+                    cam.name
+                );
+                assert!(both > 1000, "{}: the figure covers the view", cam.name);
+                assert!(iou > 0.98, "{}: coverage IoU {iou}", cam.name);
+                assert!(mean <= 2.0, "{}: mean difference {mean}/255", cam.name);
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked >= 4, "views compared: {checked}");
 }
