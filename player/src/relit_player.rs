@@ -212,6 +212,11 @@ pub struct RelitPlayer {
     cameras: Vec<Camera>,
     uvs: Vec<Vec2>,
     shown: Option<Arc<LoadedFrame>>,
+    /// The lights drawn with: the package's defaults until changed.
+    lighting: Lighting,
+    /// Shadow maps for `lighting` when it is not the defaults the loader
+    /// prepares them for.
+    own_shadows: Option<Vec<ShadowMap>>,
 }
 
 impl RelitPlayer {
@@ -237,6 +242,7 @@ impl RelitPlayer {
             .iter()
             .map(runtime_camera)
             .collect::<Result<Vec<_>, _>>()?;
+        let ctx_lighting = ctx.lighting.clone();
         Ok(Self {
             uvs: info.mesh.uvs.clone(),
             stream,
@@ -247,7 +253,59 @@ impl RelitPlayer {
             view,
             cameras,
             shown: None,
+            lighting: ctx_lighting,
+            own_shadows: None,
         })
+    }
+
+    /// The lights drawn with.
+    #[must_use]
+    pub fn lighting(&self) -> &Lighting {
+        &self.lighting
+    }
+
+    /// Draws with `lighting` from now on (as many lights as the package's
+    /// defaults, at most `MAX_LIGHTS`): the shown frame's shadow maps are
+    /// rasterised again here, and each later frame's too while the lights
+    /// differ from the defaults the loader prepares.
+    pub fn set_lighting(
+        &mut self,
+        queue: &wgpu::Queue,
+        lighting: Lighting,
+    ) -> Result<(), PlayerError> {
+        self.lighting = lighting;
+        if let Some(f) = self.shown.clone() {
+            self.send_lighting(queue, &f)?;
+        }
+        Ok(())
+    }
+
+    fn send_lighting(&mut self, queue: &wgpu::Queue, f: &LoadedFrame) -> Result<(), PlayerError> {
+        let Some(r) = f.relit.as_ref() else {
+            return Err(StreamError::Unsupported("frame without relit data".into()).into());
+        };
+        if self.lighting == self.ctx.lighting {
+            self.own_shadows = None;
+            self.relight
+                .set_lighting(queue, &self.lighting, &r.shadows)?;
+        } else {
+            let maps: Vec<ShadowMap> = self
+                .lighting
+                .lights
+                .iter()
+                .map(|l| {
+                    ShadowMap::new(
+                        &r.positions,
+                        &self.ctx.topology.tris,
+                        l.direction,
+                        self.ctx.shadow,
+                    )
+                })
+                .collect();
+            self.relight.set_lighting(queue, &self.lighting, &maps)?;
+            self.own_shadows = Some(maps);
+        }
+        Ok(())
     }
 
     /// What the package holds.
@@ -266,6 +324,18 @@ impl RelitPlayer {
     #[must_use]
     pub fn cameras(&self) -> &[Camera] {
         &self.cameras
+    }
+
+    /// The stream (ring occupancy, frame count).
+    #[must_use]
+    pub fn stream(&self) -> &FrameStream {
+        &self.stream
+    }
+
+    /// The frame on the GPU now.
+    #[must_use]
+    pub fn shown(&self) -> Option<u32> {
+        self.shown.as_ref().map(|f| f.index)
     }
 
     /// The frame shown, as loaded.
@@ -298,8 +368,7 @@ impl RelitPlayer {
         self.relight.set_surface(queue, &r.surface)?;
         self.relight.set_labels(queue, &r.labels)?;
         self.relight.set_detail(queue, &r.detail)?;
-        self.relight
-            .set_lighting(queue, &self.ctx.lighting, &r.shadows)?;
+        self.send_lighting(queue, &f)?;
         let covered: Vec<u8> = r
             .surface
             .kind

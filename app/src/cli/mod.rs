@@ -33,7 +33,7 @@ pub use demo::DemoArgs;
 pub use eval::EvalArgs;
 pub use export::ExportArgs;
 pub use layers::{LayerCount, LayersArgs};
-pub use play::{BackendArg, PlayArgs, UploadArg};
+pub use play::{BackendArg, PlayArgs, PlayMode, UploadArg};
 pub use propagate::PropagateArgs;
 pub use relight_eval::RelightEvalArgs;
 pub use render::RenderArgs;

@@ -12,7 +12,10 @@ use clap::{Args, ValueEnum};
 use serde::Serialize;
 
 use fvv_core::camera::Camera;
-use fvv_player::{LAYERED_TARGET_FORMAT, Player, relight::read_rgba8};
+use fvv_player::stream::{FrameStream, PackageInfo};
+use fvv_player::{
+    LAYERED_TARGET_FORMAT, Player, PlayerError, RelitPlayer, ShowStats, relight::read_rgba8,
+};
 
 use super::export::frame_range;
 
@@ -25,6 +28,117 @@ pub enum BackendArg {
     Vulkan,
     /// GL / GLES (llvmpipe where there is no GPU), the phones' API.
     Gl,
+}
+
+/// Which of a package's modes `fvv play` draws.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PlayMode {
+    /// Layered where the package has it, else relit.
+    Auto,
+    /// View-dependent layers (Eq. 1).
+    Layered,
+    /// Relit under the package's lights (Eq. 2).
+    Relit,
+}
+
+/// The player of the mode drawn.
+pub(super) enum AnyPlayer {
+    /// Eq. 1 from the layers.
+    Layered(Box<Player>),
+    /// Eq. 2 from the material and detail maps.
+    Relit(Box<RelitPlayer>),
+}
+
+impl AnyPlayer {
+    pub(super) fn open(
+        device: &wgpu::Device,
+        path: &Path,
+        ring: usize,
+        mode: PlayMode,
+        upload: UploadArg,
+    ) -> Result<Self> {
+        let relit = match mode {
+            PlayMode::Layered => false,
+            PlayMode::Relit => true,
+            PlayMode::Auto => {
+                let p = fvv_package::Package::open(path)
+                    .with_context(|| format!("opening {}", path.display()))?;
+                !p.manifest().modes.layered
+            }
+        };
+        Ok(if relit {
+            Self::Relit(Box::new(
+                RelitPlayer::open(device, path, ring)
+                    .with_context(|| format!("opening {}", path.display()))?,
+            ))
+        } else {
+            Self::Layered(Box::new(
+                Player::open_with(device, path, ring, upload.upload())
+                    .with_context(|| format!("opening {}", path.display()))?,
+            ))
+        })
+    }
+
+    pub(super) fn info(&self) -> &PackageInfo {
+        match self {
+            Self::Layered(p) => p.info(),
+            Self::Relit(p) => p.info(),
+        }
+    }
+
+    pub(super) fn cameras(&self) -> &[Camera] {
+        match self {
+            Self::Layered(p) => p.cameras(),
+            Self::Relit(p) => p.cameras(),
+        }
+    }
+
+    pub(super) fn stream(&self) -> &FrameStream {
+        match self {
+            Self::Layered(p) => p.stream(),
+            Self::Relit(p) => p.stream(),
+        }
+    }
+
+    pub(super) fn shown(&self) -> Option<u32> {
+        match self {
+            Self::Layered(p) => p.shown(),
+            Self::Relit(p) => p.shown(),
+        }
+    }
+
+    /// What is drawn and how the textures reach the GPU.
+    pub(super) fn describe(&self) -> String {
+        match self {
+            Self::Layered(p) => format!("layered, {:?}", p.upload()),
+            Self::Relit(_) => "relit".into(),
+        }
+    }
+
+    pub(super) fn show(
+        &mut self,
+        queue: &wgpu::Queue,
+        frame: u32,
+        wait: Duration,
+    ) -> Result<Option<ShowStats>, PlayerError> {
+        match self {
+            Self::Layered(p) => p.show(queue, frame, wait),
+            Self::Relit(p) => p.show(queue, frame, wait),
+        }
+    }
+
+    pub(super) fn encode(
+        &mut self,
+        queue: &wgpu::Queue,
+        encoder: &mut wgpu::CommandEncoder,
+        viewer: &Camera,
+        target: &wgpu::TextureView,
+    ) -> Result<(), PlayerError> {
+        match self {
+            Self::Layered(p) => p.encode(queue, encoder, viewer, target),
+            Self::Relit(p) => p.encode(queue, encoder, viewer, target),
+        }
+    }
 }
 
 /// How `fvv play` uploads layers.
@@ -88,6 +202,9 @@ pub struct PlayArgs {
     /// The wgpu backend.
     #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
     pub backend: BackendArg,
+    /// Which of the package's modes to draw.
+    #[arg(long, value_enum, default_value_t = PlayMode::Auto)]
+    pub mode: PlayMode,
     /// How the layers reach the GPU: the package's format where the
     /// device samples it (auto), always that (native), or RGBA8 decoded on
     /// the loading thread (decoded; often faster on software rasterisers,
@@ -194,7 +311,7 @@ fn headless_device(backend: BackendArg) -> Result<(wgpu::Device, wgpu::Queue, St
 
 /// The viewer: a named camera, or a novel view between the first two
 /// capture cameras, aimed at the figure's quantisation box centre.
-pub(super) fn viewer(player: &Player, a: &PlayArgs) -> Result<Camera> {
+pub(super) fn viewer(player: &AnyPlayer, a: &PlayArgs) -> Result<Camera> {
     if let Some(name) = &a.camera {
         if let Some(c) = player.cameras().iter().find(|c| &c.name == name) {
             return Ok(c.clone());
@@ -239,8 +356,7 @@ pub(super) fn run(a: &PlayArgs) -> Result<()> {
         return super::play_window::run(a);
     }
     let (device, queue, adapter) = headless_device(a.backend)?;
-    let mut player = Player::open_with(&device, &a.package, a.ring, a.upload.upload())
-        .with_context(|| format!("opening {}", a.package.display()))?;
+    let mut player = AnyPlayer::open(&device, &a.package, a.ring, a.mode, a.upload)?;
     let count = player.info().manifest.frame_count as usize;
     let frames = a
         .frames
@@ -302,7 +418,7 @@ pub(super) fn run(a: &PlayArgs) -> Result<()> {
     let report = PlayReport {
         package: a.package.display().to_string(),
         adapter,
-        upload: format!("{:?}", player.upload()),
+        upload: player.describe(),
         camera: cam.name.clone(),
         width: cam.width,
         height: cam.height,

@@ -1,7 +1,8 @@
 //! `fvv play <pkg>` in a window: the embedded player on eframe's wgpu
 //! device, drawing into a texture the window shows. Drag to orbit, scroll
-//! to zoom, Space to play or pause, the scrub bar to seek, and a camera
-//! list to jump to a capture camera's view.
+//! to zoom, right-drag to turn the light (relit), Space to play or pause,
+//! the scrub bar to seek, and a camera list to jump to a capture camera's
+//! view.
 
 use std::time::{Duration, Instant};
 
@@ -9,9 +10,9 @@ use anyhow::{Context, Result};
 use glam::Vec3;
 
 use fvv_core::camera::Camera;
-use fvv_player::{LAYERED_TARGET_FORMAT, Player};
+use fvv_player::LAYERED_TARGET_FORMAT;
 
-use super::play::{PlayArgs, viewer};
+use super::play::{AnyPlayer, PlayArgs, viewer};
 
 /// Orbit around a target: yaw and pitch in radians, distance in metres.
 #[derive(Debug, Clone, Copy)]
@@ -53,7 +54,7 @@ impl Orbit {
 }
 
 struct PlayApp {
-    player: Player,
+    player: AnyPlayer,
     device: wgpu::Device,
     queue: wgpu::Queue,
     renderer: std::sync::Arc<egui::mutex::RwLock<egui_wgpu::Renderer>>,
@@ -175,8 +176,8 @@ impl eframe::App for PlayApp {
                     .shown()
                     .map_or("loading".into(), |s| format!("frame {s}"));
                 ui.label(format!(
-                    "{shown} · {:?} · ring {} · {}",
-                    self.player.upload(),
+                    "{shown} · {} · ring {} · {}",
+                    self.player.describe(),
                     self.player.stream().resident(),
                     self.status
                 ));
@@ -185,10 +186,26 @@ impl eframe::App for PlayApp {
         egui::CentralPanel::default().show(ui, |ui| {
             let rect = ui.available_rect_before_wrap();
             let resp = ui.allocate_rect(rect, egui::Sense::drag());
-            if resp.dragged() {
+            if resp.dragged_by(egui::PointerButton::Primary) {
                 let d = resp.drag_delta();
                 self.orbit.yaw -= d.x * 0.01;
                 self.orbit.pitch = (self.orbit.pitch + d.y * 0.01).clamp(-1.5, 1.5);
+            }
+            // Relit: a right-drag turns the first light about the figure.
+            if resp.dragged_by(egui::PointerButton::Secondary)
+                && let AnyPlayer::Relit(p) = &mut self.player
+            {
+                let d = resp.drag_delta();
+                let mut lighting = p.lighting().clone();
+                if let Some(l) = lighting.lights.first_mut() {
+                    let yaw = glam::Quat::from_rotation_y(d.x * 0.01);
+                    let right = Vec3::Y.cross(l.direction).normalize_or(Vec3::X);
+                    let pitch = glam::Quat::from_axis_angle(right, -d.y * 0.01);
+                    l.direction = (yaw * pitch * l.direction).normalize_or(Vec3::Y);
+                }
+                if let Err(e) = p.set_lighting(&self.queue, lighting) {
+                    self.status = e.to_string();
+                }
             }
             if resp.hovered() {
                 let scroll = ctx.input(|i| i.smooth_scroll_delta.y);
@@ -227,7 +244,7 @@ pub(super) fn run(a: &PlayArgs) -> Result<()> {
     };
     let path = a.package.clone();
     let ring = a.ring;
-    let upload = a.upload.upload();
+    let (upload, mode) = (a.upload, a.mode);
     // The starting view: what `--camera` names, or the novel default.
     let start = PlayArgs {
         package: a.package.clone(),
@@ -242,6 +259,7 @@ pub(super) fn run(a: &PlayArgs) -> Result<()> {
         loops: 1,
         backend: a.backend,
         upload: a.upload,
+        mode: a.mode,
         json: false,
     };
     eframe::run_native(
@@ -252,8 +270,7 @@ pub(super) fn run(a: &PlayArgs) -> Result<()> {
                 .wgpu_render_state
                 .as_ref()
                 .context("fvv play needs eframe's wgpu renderer")?;
-            let player = Player::open_with(&rs.device, &path, ring, upload)
-                .with_context(|| format!("opening {}", path.display()))?;
+            let player = AnyPlayer::open(&rs.device, &path, ring, mode, upload)?;
             let b = player.info().manifest.geometry.bounds;
             let target = (b.min + b.max) * 0.5;
             let cam = viewer(&player, &start)?;
