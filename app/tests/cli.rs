@@ -419,9 +419,52 @@ fn export_writes_a_package_and_reports_its_bytes() {
         "--out",
         out.to_str().expect("utf8"),
         "--mode",
-        "relit",
+        "both",
     ]);
-    assert!(!ok && err.contains("only the layered"), "{err}");
+    assert!(!ok && err.contains("not written yet"), "{err}");
+
+    // The relit package, and the player drawing it headless.
+    let relit = tmp.path().join("relit.fvvpkg");
+    let (ok, stdout, err) = fvv(&[
+        "export",
+        scene.to_str().expect("utf8"),
+        "--out",
+        relit.to_str().expect("utf8"),
+        "--mode",
+        "relit",
+        "--uv-size",
+        "128",
+        "--json",
+    ]);
+    assert!(ok, "relit export failed: {err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("json");
+    let kinds: Vec<&str> = v["bytes_by_kind"]
+        .as_array()
+        .expect("kinds")
+        .iter()
+        .filter_map(|k| k[0].as_str())
+        .collect();
+    assert!(
+        kinds.contains(&"material maps") && kinds.contains(&"detail maps"),
+        "{kinds:?}"
+    );
+    let clipped = v["detail_clipped_share"].as_f64().expect("clipped");
+    assert!((0.0..0.05).contains(&clipped), "{clipped}");
+    let m = fvv_package::Package::open(&relit)
+        .expect("opens")
+        .manifest()
+        .clone();
+    assert!(m.modes.relit && !m.materials.is_empty() && m.detail_range > 0.0);
+    let (ok, stdout, err) = fvv(&[
+        "play",
+        relit.to_str().expect("utf8"),
+        "--headless",
+        "--json",
+    ]);
+    assert!(ok, "relit play failed: {err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("json");
+    assert_eq!(v["upload"], "relit");
+    assert_eq!(v["frames_rendered"], 3);
 }
 
 #[test]
