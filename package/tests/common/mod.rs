@@ -78,6 +78,20 @@ pub fn ktx2(format: TextureFormat, w: u32, h: u32, mips: u32, seed: u8) -> Vec<u
     write_ktx2(format, w, h, &refs).expect("valid texture")
 }
 
+/// [`ktx2`] with zlib supercompression (the exporter's layer textures).
+pub fn ktx2_zlib(format: TextureFormat, w: u32, h: u32, mips: u32, seed: u8) -> Vec<u8> {
+    let lv = levels(format, w, h, mips, seed);
+    let refs: Vec<&[u8]> = lv.iter().map(Vec::as_slice).collect();
+    fvv_package::ktx2::write_ktx2_with(
+        format,
+        w,
+        h,
+        &refs,
+        fvv_package::ktx2::Supercompression::Zlib,
+    )
+    .expect("valid texture")
+}
+
 fn camera(name: &str, x: f32) -> RuntimeCamera {
     RuntimeCamera {
         name: name.into(),
@@ -180,11 +194,14 @@ pub fn sample_package() -> Vec<u8> {
         )
         .expect("normals chunk");
         for l in 0..LAYERS {
+            // Layer 1 supercompressed, as the exporter writes layers, so
+            // the mutations reach the inflating reader too.
+            let make = if l == 1 { ktx2_zlib } else { ktx2 };
             w.add_texture(
                 ChunkKind::LayerTexture,
                 Some(f),
                 Some(l),
-                &ktx2(TextureFormat::Rgba8Srgb, 8, 8, 4, (10 * f + l) as u8),
+                &make(TextureFormat::Rgba8Srgb, 8, 8, 4, (10 * f + l) as u8),
             )
             .expect("layer");
             w.add_texture(
