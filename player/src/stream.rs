@@ -106,12 +106,23 @@ impl LoadedFrame {
     /// Bytes this frame holds in memory.
     #[must_use]
     pub fn resident_bytes(&self) -> usize {
-        let v = std::mem::size_of::<Vec3>() * (self.positions.len() + self.normals.len());
-        v + self
-            .layers
-            .iter()
-            .map(|l| l.colour.len() + l.camera_map.len())
-            .sum::<usize>()
+        let vec3 = std::mem::size_of::<Vec3>();
+        let v = vec3 * (self.positions.len() + self.normals.len());
+        let relit = self.relit.as_ref().map_or(0, |r| {
+            r.labels.len()
+                + vec3 * (r.detail.len() + r.positions.len())
+                + (2 * vec3 + 1) * r.surface.len()
+                + r.shadows
+                    .iter()
+                    .map(|m| std::mem::size_of_val(m.heights()))
+                    .sum::<usize>()
+        });
+        v + relit
+            + self
+                .layers
+                .iter()
+                .map(|l| l.colour.len() + l.camera_map.len())
+                .sum::<usize>()
     }
 }
 
