@@ -221,3 +221,77 @@ fn fs_main(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
     // `encode_u8` clamps to [0, 1]; the UNORM store would too.
     return vec4<f32>(clamp(c, vec3<f32>(0.0), vec3<f32>(1.0)), 1.0);
 }
+
+// The CG backdrop around a relit figure (the method's Fig. 7): a sky and a
+// floor under the figure that takes its shadow from the same shadow maps
+// and is lit by the same `shade` (a material without specular or detail).
+struct SceneBlock {
+    clip_from_world: mat4x4<f32>,
+    world_from_clip: mat4x4<f32>,
+    // x: floor height; y, z: floor centre (x, z); w: half its side.
+    floor: vec4<f32>,
+    // rgb: floor albedo, linear.
+    floor_albedo: vec4<f32>,
+    sky_zenith: vec4<f32>,
+    sky_horizon: vec4<f32>,
+    // xy: target size in pixels.
+    viewport: vec4<f32>,
+};
+
+@group(0) @binding(8) var<uniform> scene: SceneBlock;
+
+// Linear sky colour along a unit view direction: the horizon colour
+// blending to the zenith's with height, darker below the horizon.
+fn sky_colour(dir: vec3<f32>) -> vec3<f32> {
+    let up = clamp(dir.y, 0.0, 1.0);
+    let down = clamp(-dir.y * 4.0, 0.0, 1.0);
+    let c = mix(scene.sky_horizon.rgb, scene.sky_zenith.rgb, sqrt(up));
+    return mix(c, scene.sky_horizon.rgb * 0.5, down);
+}
+
+@fragment
+fn fs_sky(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
+    let ndc = vec2<f32>(frag.x / scene.viewport.x * 2.0 - 1.0, 1.0 - frag.y / scene.viewport.y * 2.0);
+    let near = scene.world_from_clip * vec4<f32>(ndc, 0.0, 1.0);
+    let far = scene.world_from_clip * vec4<f32>(ndc, 1.0, 1.0);
+    let dir = normalize_or_zero(far.xyz / far.w - near.xyz / near.w);
+    return vec4<f32>(sky_colour(dir), 1.0);
+}
+
+struct FloorOut {
+    @builtin(position) clip: vec4<f32>,
+    @location(0) world: vec3<f32>,
+};
+
+@vertex
+fn vs_floor(@builtin(vertex_index) i: u32) -> FloorOut {
+    // Two triangles over the square: corner signs per vertex.
+    let sx = select(-1.0, 1.0, i == 1u || i == 2u || i == 4u);
+    let sz = select(-1.0, 1.0, i == 2u || i == 4u || i == 5u);
+    let p = vec3<f32>(
+        scene.floor.y + sx * scene.floor.w,
+        scene.floor.x,
+        scene.floor.z + sz * scene.floor.w,
+    );
+    var o: FloorOut;
+    o.clip = scene.clip_from_world * vec4<f32>(p, 1.0);
+    o.world = p;
+    return o;
+}
+
+@fragment
+fn fs_floor(f: FloorOut) -> @location(0) vec4<f32> {
+    let p = f.world;
+    let n = vec3<f32>(0.0, 1.0, 0.0);
+    var lit = vec4<f32>(1.0);
+    let count = min(lighting.count, MAX_LIGHTS);
+    for (var j = 0u; j < count; j++) {
+        lit[j] = shadow_lit(j, p, n);
+    }
+    var m: Material;
+    m.kd = scene.floor_albedo.rgb;
+    m.specular = 0.0;
+    m.rho = 0.0;
+    let c = shade(m, vec3<f32>(0.0), n, p, frame.eye, lit);
+    return vec4<f32>(clamp(c, vec3<f32>(0.0), vec3<f32>(1.0)), 1.0);
+}

@@ -147,6 +147,7 @@ pub struct LayeredPass {
     /// Cameras the sent stack's camera maps name.
     stack_cameras: usize,
     pipeline: wgpu::RenderPipeline,
+    pipeline_over: wgpu::RenderPipeline,
     uniform: wgpu::Buffer,
     /// Colour of the λ layers, in `colour_format` (sRGB, decoded on read).
     colour: wgpu::Texture,
@@ -238,7 +239,8 @@ impl LayeredPass {
             bind_group_layouts: &[Some(&layout)],
             immediate_size: 0,
         });
-        let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+        let make = |blend: Option<wgpu::BlendState>| {
+            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
             label: Some("layered"),
             layout: Some(&pipeline_layout),
             vertex: wgpu::VertexState {
@@ -267,13 +269,17 @@ impl LayeredPass {
                 compilation_options: wgpu::PipelineCompilationOptions::default(),
                 targets: &[Some(wgpu::ColorTargetState {
                     format: LAYERED_TARGET_FORMAT,
-                    blend: None,
+                    blend,
                     write_mask: wgpu::ColorWrites::ALL,
                 })],
             }),
             multiview_mask: None,
             cache: None,
-        });
+        })
+        };
+        let pipeline = make(None);
+        // Over a backdrop: fragments without data (alpha 0) keep it.
+        let pipeline_over = make(Some(wgpu::BlendState::ALPHA_BLENDING));
         let uniform = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("layered_view"),
             size: std::mem::size_of::<ViewBlock>() as u64,
@@ -332,6 +338,7 @@ impl LayeredPass {
             layer_count: 0,
             stack_cameras: 0,
             pipeline,
+            pipeline_over,
             uniform,
             colour,
             colour_format,
@@ -691,6 +698,37 @@ impl LayeredPass {
         params: &RenderParams,
         target: &wgpu::TextureView,
     ) -> Result<(), LayeredPassError> {
+        self.encode_with(queue, encoder, viewer, cameras, params, target, true)
+    }
+
+    /// [`LayeredPass::encode`] over what `target` holds (a backdrop drawn
+    /// first): pixels the figure does not cover keep it.
+    pub fn encode_over(
+        &mut self,
+        queue: &wgpu::Queue,
+        encoder: &mut wgpu::CommandEncoder,
+        viewer: &Camera,
+        cameras: &[Camera],
+        params: &RenderParams,
+        target: &wgpu::TextureView,
+    ) -> Result<(), LayeredPassError> {
+        self.encode_with(queue, encoder, viewer, cameras, params, target, false)
+    }
+
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "encode and encode_over with whether to clear"
+    )]
+    fn encode_with(
+        &mut self,
+        queue: &wgpu::Queue,
+        encoder: &mut wgpu::CommandEncoder,
+        viewer: &Camera,
+        cameras: &[Camera],
+        params: &RenderParams,
+        target: &wgpu::TextureView,
+        clear: bool,
+    ) -> Result<(), LayeredPassError> {
         if self.stack_cameras != cameras.len() {
             return Err(LayeredPassError::CameraCount {
                 stack: self.stack_cameras,
@@ -738,7 +776,11 @@ impl LayeredPass {
                 view: target,
                 resolve_target: None,
                 ops: wgpu::Operations {
-                    load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
+                    load: if clear {
+                        wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT)
+                    } else {
+                        wgpu::LoadOp::Load
+                    },
                     store: wgpu::StoreOp::Store,
                 },
                 depth_slice: None,
@@ -755,7 +797,11 @@ impl LayeredPass {
             timestamp_writes: None,
             multiview_mask: None,
         });
-        pass.set_pipeline(&self.pipeline);
+        pass.set_pipeline(if clear {
+            &self.pipeline
+        } else {
+            &self.pipeline_over
+        });
         pass.set_bind_group(0, &self.group, &[]);
         pass.set_vertex_buffer(0, vertices.slice(..));
         pass.draw(0..*count, 0..1);

@@ -109,6 +109,55 @@ pub struct FrameBlock {
     _pad: f32,
 }
 
+/// Mirrors `SceneBlock`: the backdrop's camera, floor and sky.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
+pub struct SceneBlock {
+    clip_from_world: [[f32; 4]; 4],
+    world_from_clip: [[f32; 4]; 4],
+    floor: [f32; 4],
+    floor_albedo: [f32; 4],
+    sky_zenith: [f32; 4],
+    sky_horizon: [f32; 4],
+    viewport: [f32; 4],
+}
+
+/// The CG backdrop of a relit figure: a sky and a square floor that takes
+/// the figure's shadow (the method's Fig. 7).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Backdrop {
+    /// Height of the floor (world y).
+    pub floor_y: f32,
+    /// Centre of the floor square (world x, z).
+    pub centre: glam::Vec2,
+    /// Half the side of the floor square.
+    pub half_side: f32,
+    /// Floor albedo, linear RGB.
+    pub floor_albedo: Vec3,
+    /// Sky colour overhead, linear RGB.
+    pub sky_zenith: Vec3,
+    /// Sky colour at the horizon, linear RGB.
+    pub sky_horizon: Vec3,
+}
+
+impl Backdrop {
+    /// A floor under the lowest point of the box `min..max` (e.g. the
+    /// package's quantisation box), twice its widest horizontal extent
+    /// on each side, mid grey, under a pale blue sky.
+    #[must_use]
+    pub fn under(min: Vec3, max: Vec3) -> Self {
+        let half = 0.5 * (max - min);
+        Self {
+            floor_y: min.y,
+            centre: glam::Vec2::new(0.5 * (min.x + max.x), 0.5 * (min.z + max.z)),
+            half_side: 2.0 * half.x.max(half.z).max(1e-3),
+            floor_albedo: Vec3::splat(0.45),
+            sky_zenith: Vec3::new(0.18, 0.32, 0.62),
+            sky_horizon: Vec3::new(0.72, 0.8, 0.9),
+        }
+    }
+}
+
 /// Mirrors `LightBlock`: one light and its shadow map's frame.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
@@ -324,6 +373,9 @@ pub struct RelightPass {
     device: wgpu::Device,
     size: u32,
     pipeline: wgpu::RenderPipeline,
+    sky_pipeline: wgpu::RenderPipeline,
+    floor_pipeline: wgpu::RenderPipeline,
+    scene: wgpu::Buffer,
     layout: wgpu::BindGroupLayout,
     frame: wgpu::Buffer,
     lighting: wgpu::Buffer,
@@ -480,6 +532,16 @@ impl RelightPass {
                 texture_entry(5, wgpu::TextureSampleType::Uint, d2),
                 texture_entry(6, float, d2),
                 texture_entry(7, float, wgpu::TextureViewDimension::D2Array),
+                wgpu::BindGroupLayoutEntry {
+                    binding: 8,
+                    visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: NonZeroU64::new(std::mem::size_of::<SceneBlock>() as u64),
+                    },
+                    count: None,
+                },
             ],
         });
         let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
@@ -512,6 +574,36 @@ impl RelightPass {
             multiview_mask: None,
             cache: None,
         });
+        let backdrop_pipeline = |vs: &str, fs: &str| {
+            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+                label: Some(fs),
+                layout: Some(&pipeline_layout),
+                vertex: wgpu::VertexState {
+                    module: &module,
+                    entry_point: Some(vs),
+                    compilation_options: wgpu::PipelineCompilationOptions::default(),
+                    buffers: &[],
+                },
+                primitive: wgpu::PrimitiveState::default(),
+                depth_stencil: None,
+                multisample: wgpu::MultisampleState::default(),
+                fragment: Some(wgpu::FragmentState {
+                    module: &module,
+                    entry_point: Some(fs),
+                    compilation_options: wgpu::PipelineCompilationOptions::default(),
+                    targets: &[Some(wgpu::ColorTargetState {
+                        format: TARGET_FORMAT,
+                        blend: None,
+                        write_mask: wgpu::ColorWrites::ALL,
+                    })],
+                }),
+                multiview_mask: None,
+                cache: None,
+            })
+        };
+        let sky_pipeline = backdrop_pipeline("vs_main", "fs_sky");
+        let floor_pipeline = backdrop_pipeline("vs_floor", "fs_floor");
+        let scene = uniform_buffer::<SceneBlock>(device, "relight_scene");
         let frame = uniform_buffer::<FrameBlock>(device, "relight_frame");
         let lighting = uniform_buffer::<LightingBlock>(device, "relight_lighting");
         let materials = uniform_buffer::<MaterialBlock>(device, "relight_materials");
@@ -523,7 +615,7 @@ impl RelightPass {
         let group = Self::bind_group(
             device,
             &layout,
-            [&frame, &lighting, &materials],
+            [&frame, &lighting, &materials, &scene],
             [&position_kind, &normals, &labels, &detail],
             &shadows,
         );
@@ -531,6 +623,9 @@ impl RelightPass {
             device: device.clone(),
             size,
             pipeline,
+            sky_pipeline,
+            floor_pipeline,
+            scene,
             layout,
             frame,
             lighting,
@@ -560,7 +655,7 @@ impl RelightPass {
     fn bind_group(
         device: &wgpu::Device,
         layout: &wgpu::BindGroupLayout,
-        buffers: [&wgpu::Buffer; 3],
+        buffers: [&wgpu::Buffer; 4],
         textures: [&wgpu::Texture; 4],
         shadows: &wgpu::Texture,
     ) -> wgpu::BindGroup {
@@ -572,11 +667,12 @@ impl RelightPass {
             dimension: Some(wgpu::TextureViewDimension::D2Array),
             ..Default::default()
         });
+        // Frame, lighting and materials at 0..=2; the backdrop's scene at 8.
         let mut entries: Vec<wgpu::BindGroupEntry<'_>> = buffers
             .iter()
-            .enumerate()
-            .map(|(i, b)| wgpu::BindGroupEntry {
-                binding: i as u32,
+            .zip([0u32, 1, 2, 8])
+            .map(|(b, binding)| wgpu::BindGroupEntry {
+                binding,
                 resource: b.as_entire_binding(),
             })
             .collect();
@@ -737,7 +833,7 @@ impl RelightPass {
             self.group = Self::bind_group(
                 &self.device,
                 &self.layout,
-                [&self.frame, &self.lighting, &self.materials],
+                [&self.frame, &self.lighting, &self.materials, &self.scene],
                 [
                     &self.position_kind,
                     &self.normals,
@@ -796,6 +892,81 @@ impl RelightPass {
         }
         self.lighting_block.set_strengths(lighting);
         queue.write_buffer(&self.lighting, 0, bytemuck::bytes_of(&self.lighting_block));
+        Ok(())
+    }
+
+    /// Records the backdrop seen from `viewer` into `target` (a
+    /// [`TARGET_FORMAT`] texture of any size, cleared first): the sky, then
+    /// the floor lit by the lights and shadowed by the shadow maps sent
+    /// last, as `fvv_core::relight::shade` would light a material with
+    /// `k_d` the floor's albedo and no specular term. The figure is drawn
+    /// over it afterwards. Like [`RelightPass::encode`] it writes the eye
+    /// through `queue`: record one view per submit.
+    pub fn encode_backdrop(
+        &self,
+        queue: &wgpu::Queue,
+        encoder: &mut wgpu::CommandEncoder,
+        viewer: &fvv_core::camera::Camera,
+        backdrop: &Backdrop,
+        target: &wgpu::TextureView,
+    ) -> Result<(), RelightPassError> {
+        let t = target.texture();
+        if t.format() != TARGET_FORMAT {
+            return Err(RelightPassError::Target {
+                width: t.width(),
+                height: t.height(),
+                format: t.format(),
+                size: self.size,
+            });
+        }
+        // Depth range of the floor square and the figure above it.
+        let eye = viewer.centre();
+        let c = Vec3::new(backdrop.centre.x, backdrop.floor_y, backdrop.centre.y);
+        let reach = eye.distance(c) + 2.0 * backdrop.half_side;
+        let clip = viewer.clip_from_world((reach * 1e-4).max(1e-3), reach);
+        let block = SceneBlock {
+            clip_from_world: clip.to_cols_array_2d(),
+            world_from_clip: clip.inverse().to_cols_array_2d(),
+            floor: [
+                backdrop.floor_y,
+                backdrop.centre.x,
+                backdrop.centre.y,
+                backdrop.half_side,
+            ],
+            floor_albedo: {
+                let [r, g, b] = finite3(backdrop.floor_albedo).map(|v| v.max(0.0));
+                [r, g, b, 1.0]
+            },
+            sky_zenith: backdrop.sky_zenith.extend(1.0).to_array(),
+            sky_horizon: backdrop.sky_horizon.extend(1.0).to_array(),
+            viewport: [t.width() as f32, t.height() as f32, 0.0, 0.0],
+        };
+        queue.write_buffer(&self.scene, 0, bytemuck::bytes_of(&block));
+        queue.write_buffer(&self.frame, 0, bytemuck::bytes_of(&FrameBlock::new(eye)));
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("backdrop"),
+            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                view: target,
+                resolve_target: None,
+                ops: wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(wgpu::Color::BLACK),
+                    store: wgpu::StoreOp::Store,
+                },
+                depth_slice: None,
+            })],
+            depth_stencil_attachment: None,
+            occlusion_query_set: None,
+            timestamp_writes: None,
+            multiview_mask: None,
+        });
+        pass.set_bind_group(0, &self.group, &[]);
+        pass.set_pipeline(&self.sky_pipeline);
+        pass.draw(0..3, 0..1);
+        // From below, the floor would hide the figure it is drawn under.
+        if eye.y > backdrop.floor_y {
+            pass.set_pipeline(&self.floor_pipeline);
+            pass.draw(0..6, 0..1);
+        }
         Ok(())
     }
 

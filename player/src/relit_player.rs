@@ -24,7 +24,7 @@ use fvv_package::{ChunkKind, Manifest, Package, PackageError};
 use crate::formats::decode_rgba8;
 use crate::layered::{IndexedMesh, LayeredPass};
 use crate::player::{PlayerError, ShowStats, runtime_camera};
-use crate::relight::{RelightPass, RelitTarget};
+use crate::relight::{Backdrop, RelightPass, RelitTarget};
 use crate::stream::{FrameStream, LoadedFrame, PackageInfo, StreamError, StreamParams};
 
 /// Gutter around the charts the relit atlas fills (the layer builder's).
@@ -217,6 +217,8 @@ pub struct RelitPlayer {
     /// Shadow maps for `lighting` when it is not the defaults the loader
     /// prepares them for.
     own_shadows: Option<Vec<ShadowMap>>,
+    /// The sky and floor drawn around the figure, if any.
+    backdrop: Option<Backdrop>,
 }
 
 impl RelitPlayer {
@@ -255,7 +257,21 @@ impl RelitPlayer {
             shown: None,
             lighting: ctx_lighting,
             own_shadows: None,
+            backdrop: None,
         })
+    }
+
+    /// Draws the figure over `backdrop` (a sky and a floor that takes its
+    /// shadow), or alone on transparent black.
+    pub fn set_backdrop(&mut self, backdrop: Option<Backdrop>) {
+        self.backdrop = backdrop;
+    }
+
+    /// The default backdrop: a floor under the package's quantisation box.
+    #[must_use]
+    pub fn default_backdrop(&self) -> Backdrop {
+        let b = self.info.manifest.geometry.bounds;
+        Backdrop::under(b.min, b.max)
     }
 
     /// The lights drawn with.
@@ -419,8 +435,17 @@ impl RelitPlayer {
             k: 1,
             ..RenderParams::default()
         };
-        self.view
-            .encode(queue, encoder, viewer, &self.cameras, &rp, target)?;
+        match &self.backdrop {
+            None => self
+                .view
+                .encode(queue, encoder, viewer, &self.cameras, &rp, target)?,
+            Some(b) => {
+                self.relight
+                    .encode_backdrop(queue, encoder, viewer, b, target)?;
+                self.view
+                    .encode_over(queue, encoder, viewer, &self.cameras, &rp, target)?;
+            }
+        }
         Ok(())
     }
 }

@@ -316,8 +316,95 @@ fn the_relit_player_renders_a_package_as_the_cpu_reference_does() {
                 assert!(iou > 0.98, "{}: coverage IoU {iou}", cam.name);
                 assert!(mean <= 2.0, "{}: mean difference {mean}/255", cam.name);
                 checked += 1;
+                if frame == 0 && h == scene.heldout[0] {
+                    backdrop_matches_the_cpu(&device, &queue, &adapter, &mut player, cam, &gpu);
+                }
             }
         }
     }
     assert!(checked >= 4, "views compared: {checked}");
+}
+
+/// With the backdrop on, every pixel the figure leaves free is the sky or
+/// the floor as the CPU lights them (`shade` with the floor's albedo, the
+/// figure's `ShadowMap::lit`), and the figure casts a visible shadow.
+fn backdrop_matches_the_cpu(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    adapter: &str,
+    player: &mut RelitPlayer,
+    cam: &fvv_core::camera::Camera,
+    figure: &[u8],
+) {
+    let b = player.default_backdrop();
+    player.set_backdrop(Some(b));
+    let tex = target(device, cam);
+    let view = tex.create_view(&wgpu::TextureViewDescriptor::default());
+    let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+    player.encode(queue, &mut enc, cam, &view).expect("encode");
+    queue.submit([enc.finish()]);
+    let gpu = relight::read_rgba8(device, queue, &tex).expect("read back");
+    player.set_backdrop(None);
+    let f = player.shown_frame().expect("shown");
+    let r = f.relit.as_ref().expect("relit");
+    let ctx = player.context();
+    let floor = fvv_core::relight::MaterialParams {
+        kd: b.floor_albedo,
+        is: 0.0,
+        rho: 0.0,
+    };
+    let sky = |d: glam::Vec3| {
+        let up = d.y.clamp(0.0, 1.0);
+        let down = (-d.y * 4.0).clamp(0.0, 1.0);
+        let c = b.sky_horizon.lerp(b.sky_zenith, up.sqrt());
+        c.lerp(b.sky_horizon * 0.5, down)
+    };
+    let (mut sum, mut n, mut max, mut shadowed, mut floor_px) = (0u64, 0usize, 0u8, 0usize, 0usize);
+    for y in 0..cam.height {
+        for x in 0..cam.width {
+            let i = (y * cam.width + x) as usize;
+            if figure[4 * i + 3] > 0 {
+                continue;
+            }
+            let (o, d) = cam.pixel_ray(x as f32 + 0.5, y as f32 + 0.5);
+            let t = (b.floor_y - o.y) / d.y;
+            let p = o + d * t;
+            let on_floor = t > 0.0
+                && (p.x - b.centre.x).abs() <= b.half_side
+                && (p.z - b.centre.y).abs() <= b.half_side;
+            let expect = if on_floor {
+                let up = glam::Vec3::Y;
+                let lit: Vec<f32> = r.shadows.iter().map(|m| m.lit(p, up)).collect();
+                floor_px += 1;
+                shadowed += usize::from(lit.first().is_some_and(|&l| l < 0.5));
+                fvv_core::relight::shade(
+                    &floor,
+                    glam::Vec3::ZERO,
+                    up,
+                    p,
+                    cam.centre(),
+                    &ctx.lighting,
+                    &lit,
+                )
+            } else {
+                sky(d)
+            };
+            for k in 0..3 {
+                let dk = gpu[4 * i + k].abs_diff(encode_u8(expect[k].clamp(0.0, 1.0)));
+                sum += u64::from(dk);
+                max = max.max(dk);
+            }
+            n += 1;
+        }
+    }
+    let mean = sum as f64 / (3 * n.max(1)) as f64;
+    eprintln!(
+        "{adapter} backdrop {}: {n} px ({floor_px} floor, {shadowed} in the figure's shadow): mean {mean:.3}/255, max {max}/255",
+        cam.name
+    );
+    assert!(
+        floor_px > 1000 && shadowed > 50,
+        "{floor_px} floor px, {shadowed} shadowed"
+    );
+    assert!(mean <= 2.0, "backdrop mean difference {mean}/255");
 }

@@ -56,6 +56,7 @@ impl AnyPlayer {
         ring: usize,
         mode: PlayMode,
         upload: UploadArg,
+        backdrop: bool,
     ) -> Result<Self> {
         let relit = match mode {
             PlayMode::Layered => false,
@@ -67,10 +68,12 @@ impl AnyPlayer {
             }
         };
         Ok(if relit {
-            Self::Relit(Box::new(
-                RelitPlayer::open(device, path, ring)
-                    .with_context(|| format!("opening {}", path.display()))?,
-            ))
+            let mut p = RelitPlayer::open(device, path, ring)
+                .with_context(|| format!("opening {}", path.display()))?;
+            if backdrop {
+                p.set_backdrop(Some(p.default_backdrop()));
+            }
+            Self::Relit(Box::new(p))
         } else {
             Self::Layered(Box::new(
                 Player::open_with(device, path, ring, upload.upload())
@@ -205,6 +208,10 @@ pub struct PlayArgs {
     /// Which of the package's modes to draw.
     #[arg(long, value_enum, default_value_t = PlayMode::Auto)]
     pub mode: PlayMode,
+    /// Relit: draw the figure alone, without the sky and the floor that
+    /// takes its shadow.
+    #[arg(long)]
+    pub no_backdrop: bool,
     /// How the layers reach the GPU: the package's format where the
     /// device samples it (auto), always that (native), or RGBA8 decoded on
     /// the loading thread (decoded; often faster on software rasterisers,
@@ -356,7 +363,14 @@ pub(super) fn run(a: &PlayArgs) -> Result<()> {
         return super::play_window::run(a);
     }
     let (device, queue, adapter) = headless_device(a.backend)?;
-    let mut player = AnyPlayer::open(&device, &a.package, a.ring, a.mode, a.upload)?;
+    let mut player = AnyPlayer::open(
+        &device,
+        &a.package,
+        a.ring,
+        a.mode,
+        a.upload,
+        !a.no_backdrop,
+    )?;
     let count = player.info().manifest.frame_count as usize;
     let frames = a
         .frames

@@ -244,7 +244,7 @@ pub(super) fn run(a: &PlayArgs) -> Result<()> {
     };
     let path = a.package.clone();
     let ring = a.ring;
-    let (upload, mode) = (a.upload, a.mode);
+    let (upload, mode, backdrop) = (a.upload, a.mode, !a.no_backdrop);
     // The starting view: what `--camera` names, or the novel default.
     let start = PlayArgs {
         package: a.package.clone(),
@@ -260,6 +260,7 @@ pub(super) fn run(a: &PlayArgs) -> Result<()> {
         backend: a.backend,
         upload: a.upload,
         mode: a.mode,
+        no_backdrop: a.no_backdrop,
         json: false,
     };
     eframe::run_native(
@@ -270,7 +271,7 @@ pub(super) fn run(a: &PlayArgs) -> Result<()> {
                 .wgpu_render_state
                 .as_ref()
                 .context("fvv play needs eframe's wgpu renderer")?;
-            let player = AnyPlayer::open(&rs.device, &path, ring, mode, upload)?;
+            let player = AnyPlayer::open(&rs.device, &path, ring, mode, upload, backdrop)?;
             let b = player.info().manifest.geometry.bounds;
             let target = (b.min + b.max) * 0.5;
             let cam = viewer(&player, &start)?;
