@@ -412,16 +412,42 @@ fn export_writes_a_package_and_reports_its_bytes() {
         .expect("opens")
         .verify()
         .expect("verifies");
-    // What is not written yet says so.
-    let (ok, _, err) = fvv(&[
+    // Both modes in one package: the geometry once, both modes' chunks.
+    let both = tmp.path().join("both.fvvpkg");
+    let (ok, stdout, err) = fvv(&[
         "export",
         scene.to_str().expect("utf8"),
         "--out",
-        out.to_str().expect("utf8"),
+        both.to_str().expect("utf8"),
         "--mode",
         "both",
+        "--uv-size",
+        "128",
+        "--layers",
+        "2",
+        "--json",
     ]);
-    assert!(!ok && err.contains("not written yet"), "{err}");
+    assert!(ok, "export both failed: {err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("json");
+    let mut pkg = fvv_package::Package::open(&both).expect("opens");
+    pkg.verify().expect("verifies");
+    let m = pkg.manifest().clone();
+    assert!(m.modes.layered && m.modes.relit && m.layers == 2 && !m.materials.is_empty());
+    let count = |k: fvv_package::ChunkKind| m.chunks.iter().filter(|c| c.kind == k).count();
+    assert_eq!(count(fvv_package::ChunkKind::Positions), 3);
+    assert_eq!(count(fvv_package::ChunkKind::LayerTexture), 6);
+    assert_eq!(count(fvv_package::ChunkKind::MaterialMap), 3);
+    assert_eq!(
+        v["bytes"].as_u64(),
+        Some(std::fs::metadata(&both).expect("file").len())
+    );
+    // No scratch parts left beside it.
+    let left: Vec<_> = std::fs::read_dir(tmp.path())
+        .expect("dir")
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().contains(".tmp"))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
 
     // The relit package, and the player drawing it headless.
     let relit = tmp.path().join("relit.fvvpkg");

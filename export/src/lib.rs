@@ -18,11 +18,13 @@
 //!   and the rate of texels that name the wrong camera.
 //! - [`metrics`]: PSNR over a mask.
 //! - [`layered`]: [`export_layered`] writes a sequence as a layered package.
+//! - [`both`]: [`export_both`] writes one package of both modes.
 //! - [`relit`]: [`export_relit`] writes a sequence as a relit package
 //!   (material and detail maps, the estimated materials).
 //! - [`readback`]: [`LayeredReadback`] reads one back onto its capture as
 //!   the CPU renderer's layer stacks (what `fvv eval --package` scores).
 
+pub mod both;
 pub mod camera;
 pub mod decode;
 pub mod encode;
@@ -33,6 +35,7 @@ pub mod mips;
 pub mod readback;
 pub mod relit;
 
+pub use both::export_both;
 pub use decode::decode_level;
 pub use encode::{Effort, EncodeParams, EncodedTexture, encode_level, encode_rgba};
 pub use error::ExportError;

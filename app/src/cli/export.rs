@@ -7,7 +7,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 
 use fvv_core::relight::LabelSource;
-use fvv_export::{LayeredParams, RelitParams, export_layered, export_relit};
+use fvv_export::{LayeredParams, RelitParams, export_both, export_layered, export_relit};
 use fvv_package::TextureFormat;
 use fvv_package::ktx2::Supercompression;
 use fvv_package::manifest::BlendParams;
@@ -22,7 +22,7 @@ pub enum ExportMode {
     Layered,
     /// Material map, detail map and materials (Eq. 2).
     Relit,
-    /// Both in one package: not written yet.
+    /// Both in one package (the geometry once).
     Both,
 }
 
@@ -119,37 +119,24 @@ pub(super) fn frame_range(s: &str) -> Result<std::ops::Range<usize>> {
 }
 
 pub(super) fn run(a: &ExportArgs) -> Result<()> {
-    if a.mode == ExportMode::Both {
-        bail!(
-            "--mode both: one package of both modes is not written yet; export layered and relit packages apart"
-        );
-    }
     let scene = scene_of(&a.input)?;
     let seq = open_sequence(&scene)?;
-    if a.mode == ExportMode::Relit {
-        let params = RelitParams {
-            uv_size: a.uv_size,
-            labels: match &a.labels {
-                Some(dir) => LabelSource::Folder(dir.clone()),
-                None => LabelSource::Scene,
-            },
-            frames: a.frames.as_deref().map(frame_range).transpose()?,
-            frame_rate: a.fps,
-            ..RelitParams::default()
-        };
-        let (pb, progress) = bar("export relit");
-        let report = export_relit(&seq, &a.out, &params, &progress)?;
-        pb.finish_and_clear();
-        let Some(r) = report else {
-            bail!("export cancelled; nothing was written");
-        };
-        return print_report(a, &r);
-    }
-    let params = LayeredParams {
+    let frames = a.frames.as_deref().map(frame_range).transpose()?;
+    let relit = RelitParams {
+        uv_size: a.uv_size,
+        labels: match &a.labels {
+            Some(dir) => LabelSource::Folder(dir.clone()),
+            None => LabelSource::Scene,
+        },
+        frames: frames.clone(),
+        frame_rate: a.fps,
+        ..RelitParams::default()
+    };
+    let layered = LayeredParams {
         uv_size: a.uv_size,
         layers: a.layers,
         format: a.format.texture_format(),
-        frames: a.frames.as_deref().map(frame_range).transpose()?,
+        frames,
         frame_rate: a.fps,
         blend: BlendParams {
             k: a.blend.k as u32,
@@ -163,7 +150,11 @@ pub(super) fn run(a: &ExportArgs) -> Result<()> {
         ..LayeredParams::default()
     };
     let (pb, progress) = bar("export");
-    let report = export_layered(&seq, &a.out, &params, &progress)?;
+    let report = match a.mode {
+        ExportMode::Layered => export_layered(&seq, &a.out, &layered, &progress)?,
+        ExportMode::Relit => export_relit(&seq, &a.out, &relit, &progress)?,
+        ExportMode::Both => export_both(&seq, &a.out, &layered, &relit, &progress)?,
+    };
     pb.finish_and_clear();
     let Some(r) = report else {
         bail!("export cancelled; nothing was written");
