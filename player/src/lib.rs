@@ -25,6 +25,7 @@
 //! references), the package reader (`fvv-package`) and the shaders, never
 //! on the editor (`fvv-app`), the exporter (`fvv-export`) or egui.
 
+pub mod backdrop;
 pub mod formats;
 mod half;
 pub mod layered;

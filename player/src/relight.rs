@@ -28,6 +28,7 @@ use thiserror::Error;
 use fvv_core::relight::{Lighting, MAX_LIGHTS, MaterialParams, SurfaceTexels};
 use fvv_core::shading::ShadowMap;
 
+use crate::backdrop::{Backdrop, SceneBlock};
 use crate::half::f16_bits;
 
 /// Format of the texture [`RelightPass::encode`] draws into: the store does
@@ -107,55 +108,6 @@ pub enum RelightPassError {
 pub struct FrameBlock {
     eye: [f32; 3],
     _pad: f32,
-}
-
-/// Mirrors `SceneBlock`: the backdrop's camera, floor and sky.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
-pub struct SceneBlock {
-    clip_from_world: [[f32; 4]; 4],
-    world_from_clip: [[f32; 4]; 4],
-    floor: [f32; 4],
-    floor_albedo: [f32; 4],
-    sky_zenith: [f32; 4],
-    sky_horizon: [f32; 4],
-    viewport: [f32; 4],
-}
-
-/// The CG backdrop of a relit figure: a sky and a square floor that takes
-/// the figure's shadow (the method's Fig. 7).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Backdrop {
-    /// Height of the floor (world y).
-    pub floor_y: f32,
-    /// Centre of the floor square (world x, z).
-    pub centre: glam::Vec2,
-    /// Half the side of the floor square.
-    pub half_side: f32,
-    /// Floor albedo, linear RGB.
-    pub floor_albedo: Vec3,
-    /// Sky colour overhead, linear RGB.
-    pub sky_zenith: Vec3,
-    /// Sky colour at the horizon, linear RGB.
-    pub sky_horizon: Vec3,
-}
-
-impl Backdrop {
-    /// A floor under the lowest point of the box `min..max` (e.g. the
-    /// package's quantisation box), twice its widest horizontal extent
-    /// on each side, mid grey, under a pale blue sky.
-    #[must_use]
-    pub fn under(min: Vec3, max: Vec3) -> Self {
-        let half = 0.5 * (max - min);
-        Self {
-            floor_y: min.y,
-            centre: glam::Vec2::new(0.5 * (min.x + max.x), 0.5 * (min.z + max.z)),
-            half_side: 2.0 * half.x.max(half.z).max(1e-3),
-            floor_albedo: Vec3::splat(0.45),
-            sky_zenith: Vec3::new(0.18, 0.32, 0.62),
-            sky_horizon: Vec3::new(0.72, 0.8, 0.9),
-        }
-    }
 }
 
 /// Mirrors `LightBlock`: one light and its shadow map's frame.
@@ -919,28 +871,8 @@ impl RelightPass {
                 size: self.size,
             });
         }
-        // Depth range of the floor square and the figure above it.
         let eye = viewer.centre();
-        let c = Vec3::new(backdrop.centre.x, backdrop.floor_y, backdrop.centre.y);
-        let reach = eye.distance(c) + 2.0 * backdrop.half_side;
-        let clip = viewer.clip_from_world((reach * 1e-4).max(1e-3), reach);
-        let block = SceneBlock {
-            clip_from_world: clip.to_cols_array_2d(),
-            world_from_clip: clip.inverse().to_cols_array_2d(),
-            floor: [
-                backdrop.floor_y,
-                backdrop.centre.x,
-                backdrop.centre.y,
-                backdrop.half_side,
-            ],
-            floor_albedo: {
-                let [r, g, b] = finite3(backdrop.floor_albedo).map(|v| v.max(0.0));
-                [r, g, b, 1.0]
-            },
-            sky_zenith: backdrop.sky_zenith.extend(1.0).to_array(),
-            sky_horizon: backdrop.sky_horizon.extend(1.0).to_array(),
-            viewport: [t.width() as f32, t.height() as f32, 0.0, 0.0],
-        };
+        let block = SceneBlock::new(viewer, backdrop, t.width(), t.height());
         queue.write_buffer(&self.scene, 0, bytemuck::bytes_of(&block));
         queue.write_buffer(&self.frame, 0, bytemuck::bytes_of(&FrameBlock::new(eye)));
         let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {

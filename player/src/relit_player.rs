@@ -21,10 +21,11 @@ use fvv_core::shading::{ShadowMap, ShadowParams};
 use fvv_package::codec::mesh::MeshTopology;
 use fvv_package::{ChunkKind, Manifest, Package, PackageError};
 
+use crate::backdrop::Backdrop;
 use crate::formats::decode_rgba8;
 use crate::layered::{IndexedMesh, LayeredPass};
 use crate::player::{PlayerError, ShowStats, runtime_camera};
-use crate::relight::{Backdrop, RelightPass, RelitTarget};
+use crate::relight::{RelightPass, RelitTarget};
 use crate::stream::{FrameStream, LoadedFrame, PackageInfo, StreamError, StreamParams};
 
 /// Gutter around the charts the relit atlas fills (the layer builder's).
