@@ -152,6 +152,78 @@ pub fn split_at_seams(seq: &Sequence) -> SplitMesh {
     }
 }
 
+/// The geometry every package holds: the seam-split mesh once, and per
+/// frame the positions quantised in the box of every exported frame and
+/// the octahedral normals of the capture's (unsplit) mesh.
+pub(crate) struct GeometryWriter {
+    pub mesh: SplitMesh,
+    /// Capture positions of each exported frame.
+    pub positions: Vec<Vec<Vec3>>,
+    pub bounds: QuantBounds,
+}
+
+impl GeometryWriter {
+    pub fn new(seq: &Sequence, frames: Range<usize>) -> Result<Self, ExportError> {
+        let mut positions = Vec::with_capacity(frames.len());
+        for f in frames {
+            positions.push(
+                seq.positions(f)
+                    .map_err(|e| ExportError::Input(e.to_string()))?,
+            );
+        }
+        let bounds = QuantBounds::around(positions.iter().map(Vec::as_slice))?;
+        Ok(Self {
+            mesh: split_at_seams(seq),
+            positions,
+            bounds,
+        })
+    }
+
+    /// Writes the mesh chunk; `add` counts bytes per kind.
+    pub fn write_mesh(
+        &self,
+        file: &mut PackageFile,
+        add: &mut impl FnMut(&'static str, usize),
+    ) -> Result<(), ExportError> {
+        let bytes = encode_mesh(&self.mesh.indices, &self.mesh.uvs)?;
+        add("mesh", bytes.len());
+        file.add_chunk(ChunkKind::Mesh, None, &bytes)?;
+        Ok(())
+    }
+
+    /// Writes exported frame `j`'s positions and normals.
+    pub fn write_frame(
+        &self,
+        file: &mut PackageFile,
+        j: usize,
+        topo: &fvv_core::mesh::Topology,
+        add: &mut impl FnMut(&'static str, usize),
+    ) -> Result<(), ExportError> {
+        let pos = &self.positions[j];
+        let normals = vertex_normals(pos, &topo.tris);
+        let src = &self.mesh.source;
+        let split_pos: Vec<Vec3> = src.iter().map(|&v| pos[v as usize]).collect();
+        let split_n: Vec<Vec3> = src.iter().map(|&v| normals[v as usize]).collect();
+        let frame = j as u32;
+        let p = encode_positions(&split_pos, &self.bounds)?;
+        add("positions", p.len());
+        file.add_chunk(ChunkKind::Positions, Some(frame), &p)?;
+        let n = encode_normals(&split_n)?;
+        add("normals", n.len());
+        file.add_chunk(ChunkKind::Normals, Some(frame), &n)?;
+        Ok(())
+    }
+
+    /// The manifest's geometry entry.
+    pub fn manifest_geometry(&self) -> Geometry {
+        Geometry {
+            vertex_count: self.mesh.source.len() as u32,
+            triangle_count: (self.mesh.indices.len() / 3) as u32,
+            bounds: self.bounds,
+        }
+    }
+}
+
 pub(crate) fn runtime_camera(c: &fvv_core::camera::Camera) -> RuntimeCamera {
     let m = c.camera_to_world();
     RuntimeCamera {
@@ -236,22 +308,11 @@ pub fn export_layered(
     let ncams = u8::try_from(cameras.len())
         .map_err(|_| ExportError::Input(format!("{} cameras, at most 255", cameras.len())))?;
     progress.start(frames.len() + 1);
-    let mesh = split_at_seams(seq);
-    // The quantisation box over every exported frame.
-    let mut all = Vec::with_capacity(frames.len());
-    for f in frames.clone() {
-        all.push(
-            seq.positions(f)
-                .map_err(|e| ExportError::Input(e.to_string()))?,
-        );
-    }
-    let bounds = QuantBounds::around(all.iter().map(Vec::as_slice))?;
+    let geometry = GeometryWriter::new(seq, frames.clone())?;
     let mut file = PackageFile::create(out)?;
     let mut by_kind: HashMap<&'static str, u64> = HashMap::new();
     let mut add = |what: &'static str, n: usize| *by_kind.entry(what).or_default() += n as u64;
-    let mesh_bytes = encode_mesh(&mesh.indices, &mesh.uvs)?;
-    add("mesh", mesh_bytes.len());
-    file.add_chunk(ChunkKind::Mesh, None, &mesh_bytes)?;
+    geometry.write_mesh(&mut file, &mut add)?;
     progress.advance();
     let size = params.uv_size;
     let (mut uncompressed, mut block_bytes, mut unread, mut texels) = (0u64, 0u64, 0u64, 0u64);
@@ -270,16 +331,7 @@ pub fn export_layered(
             return Ok(None);
         }
         let frame = j as u32;
-        let pos = &all[j];
-        let normals = vertex_normals(pos, &topo.tris);
-        let split_pos: Vec<Vec3> = mesh.source.iter().map(|&v| pos[v as usize]).collect();
-        let split_n: Vec<Vec3> = mesh.source.iter().map(|&v| normals[v as usize]).collect();
-        let p = encode_positions(&split_pos, &bounds)?;
-        add("positions", p.len());
-        file.add_chunk(ChunkKind::Positions, Some(frame), &p)?;
-        let n = encode_normals(&split_n)?;
-        add("normals", n.len());
-        file.add_chunk(ChunkKind::Normals, Some(frame), &n)?;
+        geometry.write_frame(&mut file, j, topo, &mut add)?;
         let stack = seq
             .layer_stack(f, size, params.layers)
             .map_err(|e| ExportError::Input(e.to_string()))?;
@@ -349,11 +401,7 @@ pub fn export_layered(
         materials: Vec::new(),
         lights: DefaultLights::default(),
         detail_range: 0.0,
-        geometry: Geometry {
-            vertex_count: mesh.source.len() as u32,
-            triangle_count: (mesh.indices.len() / 3) as u32,
-            bounds,
-        },
+        geometry: geometry.manifest_geometry(),
         texture_size: size,
         chunks: Vec::new(),
         skipped: skipped.clone(),
@@ -381,8 +429,8 @@ pub fn export_layered(
         skipped,
         unused_cameras,
         detail_clipped_share: 0.0,
-        vertices: (mesh.source.len(), topo.vertex_count),
-        position_error: bounds.max_error().to_array(),
+        vertices: (geometry.mesh.source.len(), topo.vertex_count),
+        position_error: geometry.bounds.max_error().to_array(),
         seconds: start.elapsed().as_secs_f64(),
     }))
 }

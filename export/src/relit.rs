@@ -16,7 +16,6 @@ use std::time::Instant;
 
 use glam::Vec3;
 
-use fvv_core::mesh::vertex_normals;
 use fvv_core::progress::Progress;
 use fvv_core::relight::{
     CaptureLight, EstimateParams, LabelSource, MaterialParams, RelightFrame, estimate_materials,
@@ -24,18 +23,13 @@ use fvv_core::relight::{
 };
 use fvv_core::sequence::Sequence;
 use fvv_core::shading::ShadowParams;
-use fvv_package::codec::mesh::encode_mesh;
-use fvv_package::codec::normals::encode_normals;
-use fvv_package::codec::positions::{QuantBounds, encode_positions};
 use fvv_package::format::max_mip_count;
 use fvv_package::ktx2::{Supercompression, write_ktx2_with};
-use fvv_package::manifest::{
-    BlendParams, DefaultLights, Geometry, Light, Material, Modes, Skipped,
-};
+use fvv_package::manifest::{BlendParams, DefaultLights, Light, Material, Modes, Skipped};
 use fvv_package::{ChunkKind, Manifest, PackageFile, TextureFormat};
 
 use crate::camera::fill_unread;
-use crate::layered::{ExportReport, runtime_camera, split_at_seams};
+use crate::layered::{ExportReport, GeometryWriter, runtime_camera};
 use crate::{EncodeParams, ExportError, encode_rgba};
 
 /// What [`export_relit`] writes.
@@ -210,18 +204,11 @@ pub fn export_relit(
         .collect();
     let any_detail = with_detail.iter().any(|&d| d);
 
-    let mesh = split_at_seams(seq);
-    let mut all = Vec::with_capacity(frames.len());
-    for f in frames.clone() {
-        all.push(seq.positions(f).map_err(|e| input(&e))?);
-    }
-    let bounds = QuantBounds::around(all.iter().map(Vec::as_slice))?;
+    let geometry = GeometryWriter::new(seq, frames.clone())?;
     let mut file = PackageFile::create(out)?;
     let mut by_kind: HashMap<&'static str, u64> = HashMap::new();
     let mut add = |what: &'static str, n: usize| *by_kind.entry(what).or_default() += n as u64;
-    let mesh_bytes = encode_mesh(&mesh.indices, &mesh.uvs)?;
-    add("mesh", mesh_bytes.len());
-    file.add_chunk(ChunkKind::Mesh, None, &mesh_bytes)?;
+    geometry.write_mesh(&mut file, &mut add)?;
     progress.advance();
     let topo = &scene.topology;
     let (mut plain_detail, mut stored_detail, mut clipped, mut texels) = (0u64, 0u64, 0u64, 0u64);
@@ -230,16 +217,7 @@ pub fn export_relit(
             return Ok(None);
         }
         let frame = j as u32;
-        let pos = &all[j];
-        let normals = vertex_normals(pos, &topo.tris);
-        let split_pos: Vec<Vec3> = mesh.source.iter().map(|&v| pos[v as usize]).collect();
-        let split_n: Vec<Vec3> = mesh.source.iter().map(|&v| normals[v as usize]).collect();
-        let p = encode_positions(&split_pos, &bounds)?;
-        add("positions", p.len());
-        file.add_chunk(ChunkKind::Positions, Some(frame), &p)?;
-        let n = encode_normals(&split_n)?;
-        add("normals", n.len());
-        file.add_chunk(ChunkKind::Normals, Some(frame), &n)?;
+        geometry.write_frame(&mut file, j, topo, &mut add)?;
         let fr = load(f)?;
         let labels = write_ktx2_with(
             TextureFormat::R8Uint,
@@ -360,11 +338,7 @@ pub fn export_relit(
         materials,
         lights,
         detail_range: if any_detail { range } else { 0.0 },
-        geometry: Geometry {
-            vertex_count: mesh.source.len() as u32,
-            triangle_count: (mesh.indices.len() / 3) as u32,
-            bounds,
-        },
+        geometry: geometry.manifest_geometry(),
         texture_size: size,
         chunks: Vec::new(),
         skipped: skipped.clone(),
@@ -390,8 +364,8 @@ pub fn export_relit(
             - texels as f64 / (nf * u64::from(size) * u64::from(size)).max(1) as f64,
         skipped,
         unused_cameras: Vec::new(),
-        vertices: (mesh.source.len(), topo.vertex_count),
-        position_error: bounds.max_error().to_array(),
+        vertices: (geometry.mesh.source.len(), topo.vertex_count),
+        position_error: geometry.bounds.max_error().to_array(),
         seconds: start.elapsed().as_secs_f64(),
         detail_clipped_share: clipped as f64 / texels.max(1) as f64,
     }))
