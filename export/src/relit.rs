@@ -55,6 +55,11 @@ pub struct RelitParams {
     pub frames: Option<Range<usize>>,
     /// Frames per second the player plays at.
     pub frame_rate: f32,
+    /// `k_d`, `i_s` and ρ per material id that replace the estimate's (an
+    /// artist's tuning in the studio).
+    pub materials: std::collections::BTreeMap<u8, MaterialParams>,
+    /// The lights the package starts with (None: the capture's).
+    pub lighting: Option<fvv_core::relight::Lighting>,
 }
 
 impl Default for RelitParams {
@@ -70,6 +75,8 @@ impl Default for RelitParams {
             shadow: ShadowParams::default(),
             frames: None,
             frame_rate: 30.0,
+            materials: std::collections::BTreeMap::new(),
+            lighting: None,
         }
     }
 }
@@ -176,6 +183,12 @@ pub fn export_relit(
         &params.estimate,
     )
     .map_err(|e| input(&e))?;
+    let mut est = est;
+    for (&id, m) in &params.materials {
+        if let Some(slot) = est.materials.get_mut(usize::from(id)) {
+            *slot = *m;
+        }
+    }
     // Detail of the texels a relighting reads (a material with ρ ≠ 0).
     let reads = |id: u8| material_of(&est.materials, id).rho != 0.0 && id != 0;
     let details: Vec<Vec<Vec3>> = inputs
@@ -311,11 +324,11 @@ pub fn export_relit(
             bytes: 0,
         });
     }
+    let start_lights = params.lighting.as_ref().unwrap_or(&est.capture);
     let lights = DefaultLights {
-        ambient: est.capture.ambient,
-        diffuse: est.capture.diffuse,
-        lights: est
-            .capture
+        ambient: start_lights.ambient,
+        diffuse: start_lights.diffuse,
+        lights: start_lights
             .lights
             .iter()
             .map(|l| Light {

@@ -122,3 +122,63 @@ fn a_relit_export_reads_back() {
         );
     }
 }
+
+/// A project's tuning wins over the estimate: its k_d, i_s and ρ for a
+/// material, and its lights as the package's defaults; labels from memory.
+#[test]
+fn tuned_materials_and_lights_go_into_the_package() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let scene_dir = tmp.path().join("scene");
+    let sp = fvv_samples::SampleParams {
+        frames: 2,
+        image_size: 96,
+        uv_size: 64,
+        ..Default::default()
+    };
+    fvv_samples::write_sample(&scene_dir, &sp, &|_, _| {}).expect("sample");
+    let seq = Sequence::open(&scene_dir, SequenceParams::default()).expect("sequence");
+    let maps: std::collections::BTreeMap<usize, std::sync::Arc<fvv_core::labels::LabelMap>> = (0
+        ..2)
+        .map(|f| {
+            let m = load_labels(&seq, &LabelSource::Scene, f).expect("labels");
+            (f, std::sync::Arc::new(m))
+        })
+        .collect();
+    let id = *maps[&0].ids.iter().find(|&&v| v != 0).expect("a material");
+    let tuned = fvv_core::relight::MaterialParams {
+        kd: glam::Vec3::new(0.9, 0.1, 0.2),
+        is: 0.0,
+        rho: 0.5,
+    };
+    let lighting = fvv_core::relight::Lighting {
+        ambient: 0.4,
+        ..Default::default()
+    };
+    let mut params = RelitParams {
+        uv_size: 64,
+        labels: LabelSource::Maps(std::sync::Arc::new(maps)),
+        lighting: Some(lighting.clone()),
+        ..RelitParams::default()
+    };
+    params.materials.insert(id, tuned);
+    params.estimate.detail.sigma = fvv_core::relight::default_sigma(64);
+    let out = tmp.path().join("tuned.fvvpkg");
+    export_relit(&seq, &out, &params, &Progress::new())
+        .expect("export")
+        .expect("not cancelled");
+    let m = Package::open(&out).expect("opens").manifest().clone();
+    let mat = m
+        .materials
+        .iter()
+        .find(|x| x.id == id)
+        .expect("the tuned material");
+    assert_eq!((mat.kd, mat.i_s, mat.rho), (tuned.kd, 0.0, 0.5));
+    assert_eq!(m.lights.ambient, 0.4);
+    assert_eq!(m.lights.lights.len(), lighting.lights.len());
+    // i_s = 0 is reported as a skipped specular term.
+    assert!(
+        m.skipped.iter().any(|s| s.kind == "specular terms"),
+        "{:?}",
+        m.skipped
+    );
+}

@@ -85,7 +85,8 @@ pub struct ExportArgs {
     #[command(flatten)]
     pub blend: BlendArgs,
     /// Relit: label maps per frame (`frame_NNNN.png`, as `fvv propagate`
-    /// writes); the scene's own `labels_uv` if absent.
+    /// writes); if absent, a project's labels (with its tuned materials,
+    /// cutoff and lights), or the scene's own `labels_uv`.
     #[arg(long)]
     pub labels: Option<PathBuf>,
     /// Store the layers' block data as it is, without zlib
@@ -97,14 +98,15 @@ pub struct ExportArgs {
     pub json: bool,
 }
 
-/// The scene folder of a scene or project path.
-fn scene_of(input: &Path) -> Result<PathBuf> {
+/// The scene folder of a scene or project path, and the project's data.
+fn scene_of(input: &Path) -> Result<(PathBuf, Option<fvv_core::project::ProjectData>)> {
     if input.join("project.json").exists() {
         let data = fvv_core::project::load(input, fvv_core::project::Slot::Main)
             .with_context(|| format!("opening project {}", input.display()))?;
-        return Ok(fvv_core::project::resolve_scene_path(input, &data.scene));
+        let scene = fvv_core::project::resolve_scene_path(input, &data.scene);
+        return Ok((scene, Some(data)));
     }
-    Ok(input.to_path_buf())
+    Ok((input.to_path_buf(), None))
 }
 
 pub(super) fn frame_range(s: &str) -> Result<std::ops::Range<usize>> {
@@ -119,10 +121,10 @@ pub(super) fn frame_range(s: &str) -> Result<std::ops::Range<usize>> {
 }
 
 pub(super) fn run(a: &ExportArgs) -> Result<()> {
-    let scene = scene_of(&a.input)?;
+    let (scene, project) = scene_of(&a.input)?;
     let seq = open_sequence(&scene)?;
     let frames = a.frames.as_deref().map(frame_range).transpose()?;
-    let relit = RelitParams {
+    let mut relit = RelitParams {
         uv_size: a.uv_size,
         labels: match &a.labels {
             Some(dir) => LabelSource::Folder(dir.clone()),
@@ -132,6 +134,21 @@ pub(super) fn run(a: &ExportArgs) -> Result<()> {
         frame_rate: a.fps,
         ..RelitParams::default()
     };
+    // A project's relit package: its labels (painted and propagated), the
+    // artist's k_d, i_s and ρ over the estimate, its cutoff and its lights.
+    if let Some(p) = &project {
+        if a.labels.is_none() {
+            let maps = p.labels.iter().map(|(&f, (m, _))| (f, m.clone())).collect();
+            relit.labels = LabelSource::Maps(std::sync::Arc::new(maps));
+        }
+        relit.materials = p.relight.materials.clone();
+        // σ is in texels of the project's label grid; the maps here are
+        // `uv_size` wide.
+        relit.estimate.detail.sigma = p.relight.sigma * a.uv_size as f32 / p.uv_size.max(1) as f32;
+        relit.lighting = Some(p.relight.lighting.clone());
+    } else {
+        relit.estimate.detail.sigma = fvv_core::relight::default_sigma(a.uv_size);
+    }
     let layered = LayeredParams {
         uv_size: a.uv_size,
         layers: a.layers,

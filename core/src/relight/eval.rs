@@ -47,6 +47,8 @@ pub enum LabelSource {
     Scene,
     /// A folder of `frame_NNNN.png` (as `fvv propagate` writes).
     Folder(PathBuf),
+    /// Label maps in memory by frame (a project's).
+    Maps(std::sync::Arc<std::collections::BTreeMap<usize, std::sync::Arc<LabelMap>>>),
 }
 
 /// Parameters of [`relight_eval`].
@@ -397,6 +399,10 @@ pub fn load_labels(
             .load_labels(frame)?
             .ok_or(RelightEvalError::NoLabels),
         LabelSource::Folder(dir) => Ok(read_label_png(&dir.join(format!("frame_{frame:04}.png")))?),
+        LabelSource::Maps(maps) => maps
+            .get(&frame)
+            .map(|m| (**m).clone())
+            .ok_or(RelightEvalError::NoLabels),
     }
 }
 
