@@ -492,3 +492,49 @@ fn export_writes_a_package_in_the_background_and_cancel_leaves_nothing() {
     assert!(!other.exists());
     assert!(!fvv_package::container::partial_path(&other).exists());
 }
+
+#[test]
+fn a_relit_export_needs_labels_on_every_frame_and_carries_the_tuning() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let proj = setup(tmp.path(), true);
+    let mut app = StudioApp::headless(Some(&proj));
+    until(&mut app, "open", |a| a.document().is_some());
+    // Frames 1..3 have no labels: the relit part cannot be made.
+    app.set_export_kind(fvv_app::studio::jobs::ExportKind::Relit);
+    let out = tmp.path().join("relit.fvvpkg");
+    app.push(AppCommand::Export(out.clone()));
+    app.process();
+    until(&mut app, "export", |a| !a.exporting());
+    let message = app.message().unwrap_or_default().to_string();
+    assert!(message.starts_with("Export failed"), "{message}");
+    assert!(!out.exists());
+
+    // Labels on every frame and a tuned material: both modes in one file.
+    let mut data = project::load(&proj, Slot::Main).expect("project");
+    let map = data.labels[&0].0.clone();
+    for f in 1..4 {
+        data.labels.insert(f, (map.clone(), false));
+    }
+    let tuned = fvv_core::relight::MaterialParams {
+        kd: glam::Vec3::new(0.8, 0.3, 0.1),
+        is: 0.2,
+        rho: 0.5,
+    };
+    data.relight.materials.insert(1, tuned);
+    project::save(&proj, &data, Slot::Main).expect("save");
+    let mut app = StudioApp::headless(Some(&proj));
+    until(&mut app, "open", |a| a.document().is_some());
+    app.set_export_kind(fvv_app::studio::jobs::ExportKind::Both);
+    app.push(AppCommand::Export(out.clone()));
+    app.process();
+    until(&mut app, "export", |a| !a.exporting());
+    let message = app.message().unwrap_or_default().to_string();
+    assert!(message.starts_with("Exported"), "{message}");
+    let m = fvv_package::Package::open(&out)
+        .expect("package")
+        .manifest()
+        .clone();
+    assert!(m.modes.layered && m.modes.relit);
+    let mat = m.materials.iter().find(|x| x.id == 1).expect("material 1");
+    assert_eq!((mat.kd, mat.i_s, mat.rho), (tuned.kd, tuned.is, tuned.rho));
+}

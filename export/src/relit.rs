@@ -81,6 +81,26 @@ impl Default for RelitParams {
     }
 }
 
+impl RelitParams {
+    /// A project's relit export at `uv_size`: its labels (painted and
+    /// propagated), the artist's `k_d`, `i_s` and ρ over the estimate, its
+    /// cutoff (σ is in texels of the project's label grid, scaled to the
+    /// maps') and its lights as the package's defaults.
+    #[must_use]
+    pub fn from_project(p: &fvv_core::project::ProjectData, uv_size: u32) -> Self {
+        let maps = p.labels.iter().map(|(&f, (m, _))| (f, m.clone())).collect();
+        let mut params = Self {
+            uv_size,
+            labels: LabelSource::Maps(std::sync::Arc::new(maps)),
+            materials: p.relight.materials.clone(),
+            lighting: Some(p.relight.lighting.clone()),
+            ..Self::default()
+        };
+        params.estimate.detail.sigma = p.relight.sigma * uv_size as f32 / p.uv_size.max(1) as f32;
+        params
+    }
+}
+
 /// Largest `|k_D|` the detail maps hold: the 99.9th percentile of the
 /// texels' largest channel over the estimate frames (the albedo estimate
 /// divides by the capture shading, so a few texels in deep shade reach

@@ -124,31 +124,24 @@ pub(super) fn run(a: &ExportArgs) -> Result<()> {
     let (scene, project) = scene_of(&a.input)?;
     let seq = open_sequence(&scene)?;
     let frames = a.frames.as_deref().map(frame_range).transpose()?;
-    let mut relit = RelitParams {
-        uv_size: a.uv_size,
-        labels: match &a.labels {
-            Some(dir) => LabelSource::Folder(dir.clone()),
-            None => LabelSource::Scene,
+    // A project's relit package carries its labels, tuned materials, cutoff
+    // and lights; `--labels` replaces the labels.
+    let mut relit = match &project {
+        Some(p) => RelitParams::from_project(p, a.uv_size),
+        None => RelitParams {
+            uv_size: a.uv_size,
+            ..RelitParams::default()
         },
-        frames: frames.clone(),
-        frame_rate: a.fps,
-        ..RelitParams::default()
     };
-    // A project's relit package: its labels (painted and propagated), the
-    // artist's k_d, i_s and ρ over the estimate, its cutoff and its lights.
-    if let Some(p) = &project {
-        if a.labels.is_none() {
-            let maps = p.labels.iter().map(|(&f, (m, _))| (f, m.clone())).collect();
-            relit.labels = LabelSource::Maps(std::sync::Arc::new(maps));
-        }
-        relit.materials = p.relight.materials.clone();
-        // σ is in texels of the project's label grid; the maps here are
-        // `uv_size` wide.
-        relit.estimate.detail.sigma = p.relight.sigma * a.uv_size as f32 / p.uv_size.max(1) as f32;
-        relit.lighting = Some(p.relight.lighting.clone());
-    } else {
+    if project.is_none() {
         relit.estimate.detail.sigma = fvv_core::relight::default_sigma(a.uv_size);
+        relit.labels = LabelSource::Scene;
     }
+    if let Some(dir) = &a.labels {
+        relit.labels = LabelSource::Folder(dir.clone());
+    }
+    relit.frames = frames.clone();
+    relit.frame_rate = a.fps;
     let layered = LayeredParams {
         uv_size: a.uv_size,
         layers: a.layers,

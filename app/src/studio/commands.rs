@@ -158,9 +158,10 @@ impl StudioApp {
         }
     }
 
-    /// Starts exporting the open sequence as a layered package at `path`
-    /// at the project's UV size with the exporter's other defaults (λ 4,
-    /// ASTC 8x8, zlib).
+    /// Starts exporting the open sequence at `path`, in the modes chosen
+    /// beside *Export…*, at the project's UV size: layered with the
+    /// exporter's defaults (λ 4, ASTC 8x8, zlib), relit with the project's
+    /// labels, tuned materials, cutoff and lights.
     fn start_export(&mut self, path: std::path::PathBuf) {
         let Some(o) = &self.open else {
             return;
@@ -174,11 +175,20 @@ impl StudioApp {
         } else {
             path
         };
-        let params = fvv_export::LayeredParams {
-            uv_size: o.doc.data.uv_size.min(fvv_package::MAX_TEXTURE_SIZE),
+        let uv_size = o.doc.data.uv_size.min(fvv_package::MAX_TEXTURE_SIZE);
+        let layered = fvv_export::LayeredParams {
+            uv_size,
             ..fvv_export::LayeredParams::default()
         };
-        match jobs::export(o.seq.clone(), path.clone(), params, self.wake.clone()) {
+        let relit = fvv_export::RelitParams::from_project(&o.doc.data, uv_size);
+        match jobs::export(
+            o.seq.clone(),
+            path.clone(),
+            self.export_kind,
+            layered,
+            relit,
+            self.wake.clone(),
+        ) {
             Ok(job) => {
                 self.message = Some(format!("Exporting {}…", path.display()));
                 self.export = Some((path, job));

@@ -464,19 +464,36 @@ pub fn pick_folder(
 /// it failed.
 pub type Exported = Result<Option<fvv_export::ExportReport>, String>;
 
-/// Exports `seq` as a layered package at `path`; progress per frame,
+/// Which modes a studio export writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ExportKind {
+    /// The λ layers (Eq. 1).
+    #[default]
+    Layered,
+    /// Material and detail maps with the tuned materials (Eq. 2).
+    Relit,
+    /// Both in one package.
+    Both,
+}
+
+/// Exports `seq` as a package of `kind` at `path`; progress per frame,
 /// cancellable (an interrupted export leaves nothing: its `.partial` file
 /// is removed).
 pub fn export(
     seq: Arc<Sequence>,
     path: PathBuf,
-    params: fvv_export::LayeredParams,
+    kind: ExportKind,
+    layered: fvv_export::LayeredParams,
+    relit: fvv_export::RelitParams,
     wake: Wake,
 ) -> std::io::Result<Job<Exported>> {
     Job::start("fvv-export", wake, move |progress, out| {
-        let r =
-            fvv_export::export_layered(&seq, &path, &params, progress).map_err(|e| e.to_string());
-        out.send(r);
+        let r = match kind {
+            ExportKind::Layered => fvv_export::export_layered(&seq, &path, &layered, progress),
+            ExportKind::Relit => fvv_export::export_relit(&seq, &path, &relit, progress),
+            ExportKind::Both => fvv_export::export_both(&seq, &path, &layered, &relit, progress),
+        };
+        out.send(r.map_err(|e| e.to_string()));
     })
 }
 

@@ -116,6 +116,8 @@ pub struct StudioApp {
     dialog: Option<(jobs::Pick, Job<Option<PathBuf>>)>,
     /// A package export running, and where it writes.
     export: Option<(PathBuf, Job<jobs::Exported>)>,
+    /// The modes the next export writes.
+    export_kind: jobs::ExportKind,
     queue: Vec<AppCommand>,
     /// Propagation speed against accuracy.
     preset: Preset,
@@ -218,6 +220,7 @@ impl StudioApp {
             confirm_close: false,
             save: None,
             export: None,
+            export_kind: jobs::ExportKind::default(),
             save_again: false,
             close_after_save: false,
             autosave: None,
@@ -277,6 +280,11 @@ impl StudioApp {
     #[must_use]
     pub fn saving(&self) -> bool {
         self.save.is_some()
+    }
+
+    /// Chooses the modes the next export writes.
+    pub fn set_export_kind(&mut self, kind: jobs::ExportKind) {
+        self.export_kind = kind;
     }
 
     /// A package export is running or its result has not landed yet.

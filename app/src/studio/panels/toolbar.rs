@@ -4,6 +4,7 @@ use egui::{Key, KeyboardShortcut, Modifiers};
 
 use fvv_core::project::Settings;
 
+use crate::studio::jobs::ExportKind;
 use crate::studio::{AppCommand, Command, StudioApp, Tool};
 
 impl StudioApp {
@@ -106,9 +107,27 @@ impl StudioApp {
             {
                 self.push(AppCommand::Save);
             }
+            egui::ComboBox::from_id_salt("export_kind")
+                .width(80.0)
+                .selected_text(match self.export_kind {
+                    ExportKind::Layered => "Layered",
+                    ExportKind::Relit => "Relit",
+                    ExportKind::Both => "Both",
+                })
+                .show_ui(ui, |ui| {
+                    for (k, name) in [
+                        (ExportKind::Layered, "Layered"),
+                        (ExportKind::Relit, "Relit"),
+                        (ExportKind::Both, "Both"),
+                    ] {
+                        ui.selectable_value(&mut self.export_kind, k, name);
+                    }
+                })
+                .response
+                .on_hover_text("What the package holds: the view-dependent layers, the relit materials (labels on every frame, the tuned k_d, i_s, ρ and lights), or both");
             if ui
                 .add_enabled(has_doc && !self.exporting(), egui::Button::new("Export…"))
-                .on_hover_text("Write a layered package for the player: λ 4 at the project's UV size, ASTC 8x8 (Ctrl+E)")
+                .on_hover_text("Write a package for the player at the project's UV size (Ctrl+E)")
                 .clicked()
             {
                 self.push(AppCommand::ExportDialog);
