@@ -76,6 +76,32 @@ pub struct ShowStats {
     pub bytes_read: u64,
 }
 
+impl ShowStats {
+    /// What showing `f` cost: its load, the wait for it, and the upload
+    /// begun at `upload_start`.
+    pub(crate) fn new(f: &LoadedFrame, wait_ms: f64, upload_start: Instant) -> Self {
+        Self {
+            load_ms: f.load_ms,
+            wait_ms,
+            upload_ms: upload_start.elapsed().as_secs_f64() * 1e3,
+            bytes_read: f.bytes_read,
+        }
+    }
+}
+
+/// Frame `frame` from `stream`, waiting at most `wait`, with the
+/// milliseconds waited; None when it is not loaded in time.
+pub(crate) fn fetch(
+    stream: &FrameStream,
+    frame: u32,
+    wait: Duration,
+) -> Result<Option<(Arc<LoadedFrame>, f64)>, StreamError> {
+    let t = Instant::now();
+    Ok(stream
+        .get(frame, wait)?
+        .map(|f| (f, t.elapsed().as_secs_f64() * 1e3)))
+}
+
 /// A layered package playing on a device.
 #[derive(Debug)]
 pub struct Player {
@@ -201,11 +227,9 @@ impl Player {
         if self.shown() == Some(frame) {
             return Ok(Some(ShowStats::default()));
         }
-        let t = Instant::now();
-        let Some(f) = self.stream.get(frame, wait)? else {
+        let Some((f, wait_ms)) = fetch(&self.stream, frame, wait)? else {
             return Ok(None);
         };
-        let wait_ms = t.elapsed().as_secs_f64() * 1e3;
         let t = Instant::now();
         self.pass.set_indexed_mesh(
             queue,
@@ -226,12 +250,7 @@ impl Player {
             .collect();
         self.pass
             .set_layer_data(queue, &layers, self.cameras.len())?;
-        let stats = ShowStats {
-            load_ms: f.load_ms,
-            wait_ms,
-            upload_ms: t.elapsed().as_secs_f64() * 1e3,
-            bytes_read: f.bytes_read,
-        };
+        let stats = ShowStats::new(&f, wait_ms, t);
         self.shown = Some(f);
         Ok(Some(stats))
     }

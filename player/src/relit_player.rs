@@ -24,7 +24,7 @@ use fvv_package::{ChunkKind, Manifest, Package, PackageError};
 use crate::backdrop::Backdrop;
 use crate::formats::decode_rgba8;
 use crate::layered::{IndexedMesh, LayeredPass};
-use crate::player::{PlayerError, ShowStats, runtime_camera};
+use crate::player::{PlayerError, ShowStats, fetch, runtime_camera};
 use crate::relight::{RelightPass, RelitTarget};
 use crate::stream::{FrameStream, LoadedFrame, PackageInfo, StreamError, StreamParams};
 
@@ -372,11 +372,9 @@ impl RelitPlayer {
         if self.shown.as_ref().is_some_and(|f| f.index == frame) {
             return Ok(Some(ShowStats::default()));
         }
-        let t = Instant::now();
-        let Some(f) = self.stream.get(frame, wait)? else {
+        let Some((f, wait_ms)) = fetch(&self.stream, frame, wait)? else {
             return Ok(None);
         };
-        let wait_ms = t.elapsed().as_secs_f64() * 1e3;
         let t = Instant::now();
         let Some(r) = f.relit.as_ref() else {
             return Err(StreamError::Unsupported("frame without relit data".into()).into());
@@ -403,12 +401,7 @@ impl RelitPlayer {
                 indices: &self.info.mesh.indices,
             },
         )?;
-        let stats = ShowStats {
-            load_ms: f.load_ms,
-            wait_ms,
-            upload_ms: t.elapsed().as_secs_f64() * 1e3,
-            bytes_read: f.bytes_read,
-        };
+        let stats = ShowStats::new(&f, wait_ms, t);
         self.shown = Some(f);
         Ok(Some(stats))
     }
