@@ -93,20 +93,7 @@ fn gpu_view(
     player: &mut Player,
     cam: &fvv_core::camera::Camera,
 ) -> Vec<u8> {
-    let target = device.create_texture(&wgpu::TextureDescriptor {
-        label: None,
-        size: wgpu::Extent3d {
-            width: cam.width,
-            height: cam.height,
-            depth_or_array_layers: 1,
-        },
-        mip_level_count: 1,
-        sample_count: 1,
-        dimension: wgpu::TextureDimension::D2,
-        format: LAYERED_TARGET_FORMAT,
-        usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
-        view_formats: &[],
-    });
+    let target = target(device, cam);
     let view = target.create_view(&wgpu::TextureViewDescriptor::default());
     let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
     player.encode(queue, &mut enc, cam, &view).expect("encode");
@@ -178,22 +165,7 @@ fn the_player_renders_a_package_as_the_cpu_reference_does() {
                     let gpu = gpu_view(&device, &queue, &mut player, cam);
                     let cpu = render(cam, &scene.topology, &positions, &stack, seq.cameras(), &rp)
                         .expect("cpu render");
-                    let (mut both, mut either, mut sum, mut max) = (0usize, 0usize, 0u64, 0u8);
-                    for (i, px) in cpu.data.iter().enumerate() {
-                        let g = &gpu[4 * i..4 * i + 4];
-                        let (gc, cc) = (g[3] > 0, px.w > 0.0);
-                        either += usize::from(gc || cc);
-                        if gc && cc {
-                            both += 1;
-                            for k in 0..3 {
-                                let d = g[k].abs_diff(encode_u8(px[k]));
-                                sum += u64::from(d);
-                                max = max.max(d);
-                            }
-                        }
-                    }
-                    let mean = sum as f64 / (3 * both.max(1)) as f64;
-                    let iou = both as f64 / either.max(1) as f64;
+                    let (mean, max, iou, both) = compare(&gpu, &cpu);
                     eprintln!(
                         "{adapter} {:?} frame {frame} {}: player vs CPU on the package over {both} px: mean {mean:.3}/255, max {max}/255, IoU {iou:.4}",
                         player.upload(),
