@@ -148,6 +148,23 @@ impl Camera {
         )
     }
 
+    /// The same camera with `s` times as many pixels per side (intrinsics
+    /// scaled), so pixel (x, y) of this camera covers pixels
+    /// (s·x..s·x+s, s·y..s·y+s) of the result: supersampling.
+    pub fn scaled(&self, s: u32) -> Result<Self, CameraError> {
+        let f = s as f32;
+        Self::new(
+            self.name.clone(),
+            self.width.saturating_mul(s),
+            self.height.saturating_mul(s),
+            self.fx * f,
+            self.fy * f,
+            self.cx * f,
+            self.cy * f,
+            self.camera_to_world,
+        )
+    }
+
     /// The camera-to-world pose.
     #[must_use]
     pub fn camera_to_world(&self) -> Mat4 {

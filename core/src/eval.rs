@@ -17,8 +17,9 @@ use serde::Serialize;
 use thiserror::Error;
 
 use crate::layers::{LayerError, LayerStack};
-use crate::metrics::{ErrorSum, MaskParams, MetricError, masked_error};
+use crate::metrics::{ErrorBreakdown, ErrorSum, MaskParams, MetricError, error_breakdown};
 use crate::progress::Progress;
+use crate::raster::uv_to_texel;
 use crate::render::{BlendMode, RenderError, RenderParams, ViewGeometry, render_view};
 use crate::scene::SceneError;
 use crate::sequence::{Sequence, SequenceError};
@@ -86,6 +87,11 @@ pub struct EvalParams {
     /// The auto rule keeps adding a layer while it raises held-out PSNR by
     /// at least this much (dB).
     pub auto_min_gain_db: f64,
+    /// Samples per pixel side of the renders (odd; see
+    /// [`ViewGeometry::with_samples`]).
+    pub samples: u32,
+    /// Width in pixels of the silhouette band of the error breakdown.
+    pub band_radius: usize,
 }
 
 impl Default for EvalParams {
@@ -98,6 +104,8 @@ impl Default for EvalParams {
             frame_step: 1,
             max_frames: None,
             auto_min_gain_db: 0.05,
+            samples: 1,
+            band_radius: 2,
         }
     }
 }
@@ -149,6 +157,8 @@ pub struct LayerRow {
     /// Scores with the first λ layers.
     #[serde(flatten)]
     pub scores: GroupPair,
+    /// Where their error is (no per-camera rows).
+    pub breakdown: Breakdown,
 }
 
 /// Wall-clock costs measured during the run.
@@ -192,6 +202,102 @@ pub struct EvalReport {
     pub mask: String,
     /// Costs.
     pub timing: Timing,
+    /// Blend rule of the blended rows (`paper`, `ulr` or `natural`).
+    pub blend: String,
+    /// Samples per pixel side of the renders.
+    pub samples: u32,
+    /// Where the error is, at the chosen λ.
+    pub breakdown: Breakdown,
+    /// The same for the best-camera baseline.
+    pub best_camera_breakdown: Breakdown,
+}
+
+/// PSNR of part of a camera group, errors pooled over every evaluated
+/// frame and view (so not the mean of per-frame PSNRs that `psnr_avg` is).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PartScores {
+    /// Every compared pixel.
+    pub psnr: Option<f64>,
+    /// Pixels within `band_px` of a silhouette of the photograph or the render.
+    pub band: Option<f64>,
+    /// The other pixels.
+    pub interior: Option<f64>,
+    /// Share of compared pixels in the band.
+    pub band_share: f64,
+    /// Per material of the scene's ground-truth labels (where it has them),
+    /// the material under each pixel of the render; id 0: pixels the render
+    /// does not cover (or no material).
+    pub per_material: Vec<MaterialScore>,
+}
+
+/// PSNR over the pixels of one material.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MaterialScore {
+    /// Label id.
+    pub id: u8,
+    /// Its name in the scene (`uncovered` for 0).
+    pub name: String,
+    /// Pooled PSNR.
+    pub psnr: Option<f64>,
+    /// Share of the group's compared pixels.
+    pub share: f64,
+}
+
+/// PSNR of one camera, pooled over frames.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CameraScore {
+    /// Camera name.
+    pub camera: String,
+    /// `capture` or `heldout`.
+    pub group: &'static str,
+    /// Its scores.
+    #[serde(flatten)]
+    pub scores: PartScores,
+}
+
+/// Where the error of one rendering setup lies.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Breakdown {
+    /// Band radius in pixels.
+    pub band_px: usize,
+    /// Capture cameras together.
+    pub capture: Option<PartScores>,
+    /// Held-out cameras together.
+    pub heldout: Option<PartScores>,
+    /// Every camera alone.
+    pub per_camera: Vec<CameraScore>,
+}
+
+impl PartScores {
+    fn new(e: &ErrorBreakdown, names: &[(u8, String)]) -> Self {
+        let total = e.all.count.max(1) as f64;
+        let per_material = e
+            .per_class
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| v.count > 0)
+            .map(|(id, v)| MaterialScore {
+                id: id as u8,
+                name: if id == 0 {
+                    "uncovered".into()
+                } else {
+                    names
+                        .iter()
+                        .find(|n| n.0 as usize == id)
+                        .map_or_else(|| format!("material {id}"), |n| n.1.clone())
+                },
+                psnr: v.psnr(),
+                share: v.count as f64 / total,
+            })
+            .collect();
+        Self {
+            psnr: e.all.psnr(),
+            band: e.band.psnr(),
+            interior: e.interior.psnr(),
+            band_share: e.band.count as f64 / total,
+            per_material,
+        }
+    }
 }
 
 /// The frames an evaluation visits.
@@ -216,7 +322,21 @@ pub fn choose_layers(psnr: &[f64], min_gain: f64) -> usize {
 }
 
 /// Errors of one frame: `[setup][camera]`, setups being λ = 1..=max then best camera.
-type FrameErrors = Vec<Vec<ErrorSum>>;
+type FrameErrors = Vec<Vec<ErrorBreakdown>>;
+
+/// Per pixel of `view`, the ground-truth material under it (0 where the
+/// proxy does not cover it).
+fn material_image(view: &ViewGeometry, labels: &crate::labels::LabelMap) -> Vec<u8> {
+    let mut out = vec![0u8; view.width as usize * view.height as usize];
+    for s in &view.pixels {
+        let xy = uv_to_texel(s.uv, labels.width, labels.height);
+        let (x, y) = (xy.x.floor(), xy.y.floor());
+        if x >= 0.0 && y >= 0.0 && x < labels.width as f32 && y < labels.height as f32 {
+            out[s.pixel as usize] = labels.ids[y as usize * labels.width as usize + x as usize];
+        }
+    }
+    out
+}
 
 /// Runs the evaluation on the layers `seq` builds. `progress` counts
 /// frames and is checked for cancellation before each.
@@ -293,8 +413,15 @@ pub fn evaluate_with(
             *a += b;
         }
         let mut errors: FrameErrors = vec![Vec::with_capacity(views.len()); nsetups];
+        let labels = scene.load_labels(f)?;
         for (vi, &c) in views.iter().enumerate() {
-            let geom = ViewGeometry::new(&scene.cameras[c], &scene.topology, &positions)?;
+            let geom = ViewGeometry::with_samples(
+                &scene.cameras[c],
+                &scene.topology,
+                &positions,
+                params.samples,
+            )?;
+            let classes = labels.as_ref().map(|l| material_image(&geom, l));
             for (s, errs) in errors.iter_mut().enumerate() {
                 let rp = if s < layers {
                     RenderParams {
@@ -312,7 +439,13 @@ pub fn evaluate_with(
                 let img = render_view(&geom, &stack, cams, &rp)?;
                 render_ms += t.elapsed().as_secs_f64() * 1e3;
                 renders += 1;
-                errs.push(masked_error(&images[vi], &img, &params.mask)?);
+                errs.push(error_breakdown(
+                    &images[vi],
+                    &img,
+                    &params.mask,
+                    params.band_radius,
+                    classes.as_deref(),
+                )?);
             }
         }
         per_frame.push(errors);
@@ -329,7 +462,7 @@ pub fn evaluate_with(
             .filter_map(|fe| {
                 let mut e = ErrorSum::default();
                 for v in &fe[setup][range.clone()] {
-                    e.add(*v);
+                    e.add(v.all);
                 }
                 e.psnr()
             })
@@ -340,10 +473,42 @@ pub fn evaluate_with(
         capture: group(s, 0..ncap),
         heldout: group(s, ncap..views.len()),
     };
+    let names: Vec<(u8, String)> = scene
+        .file
+        .materials
+        .iter()
+        .map(|m| (m.id, m.name.clone()))
+        .collect();
+    let pooled = |setup: usize, range: std::ops::Range<usize>| -> ErrorBreakdown {
+        let mut e = ErrorBreakdown::default();
+        for fe in &per_frame {
+            for v in &fe[setup][range.clone()] {
+                e.add(v);
+            }
+        }
+        e
+    };
+    let breakdown = |setup: usize, cameras: bool| Breakdown {
+        band_px: params.band_radius,
+        capture: (ncap > 0).then(|| PartScores::new(&pooled(setup, 0..ncap), &names)),
+        heldout: (views.len() > ncap)
+            .then(|| PartScores::new(&pooled(setup, ncap..views.len()), &names)),
+        per_camera: views
+            .iter()
+            .filter(|_| cameras)
+            .enumerate()
+            .map(|(vi, &c)| CameraScore {
+                camera: scene.cameras[c].name.clone(),
+                group: if vi < ncap { "capture" } else { "heldout" },
+                scores: PartScores::new(&pooled(setup, vi..vi + 1), &names),
+            })
+            .collect(),
+    };
     let per_layers: Vec<LayerRow> = (0..layers)
         .map(|s| LayerRow {
             layers: s + 1,
             scores: pair(s),
+            breakdown: breakdown(s, false),
         })
         .collect();
     let (criterion, scores): (&str, Vec<f64>) = if scene.heldout.is_empty() {
@@ -364,6 +529,7 @@ pub fn evaluate_with(
         )
     };
     let chosen_layers = choose_layers(&scores, params.auto_min_gain_db);
+
     let nf = frames.len().max(1) as f32;
     Ok(EvalReport {
         uv_size: params.uv_size,
@@ -377,6 +543,10 @@ pub fn evaluate_with(
         ),
         chosen: per_layers[chosen_layers - 1].scores.clone(),
         best_camera: pair(layers),
+        breakdown: breakdown(chosen_layers - 1, true),
+        best_camera_breakdown: breakdown(layers, true),
+        blend: params.render.blend.name().into(),
+        samples: params.samples,
         per_layers,
         layer_fill: fill.into_iter().map(|v| v / nf).collect(),
         mask: format!(

@@ -8,6 +8,7 @@
 //! λ texture layers with camera maps; [`render`] blends them into any view
 //! (Eq. 1); [`metrics`] and [`eval`] score renders against held-out views.
 
+pub mod blend;
 pub mod camera;
 pub mod color;
 pub mod detail;

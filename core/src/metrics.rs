@@ -94,6 +94,99 @@ pub fn masked_error(
     Ok(e)
 }
 
+/// Where the error of a render lies: [`masked_error`] split into the
+/// silhouette band and the interior, and per pixel class (a material).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ErrorBreakdown {
+    /// Every compared pixel (equals [`masked_error`]).
+    pub all: ErrorSum,
+    /// Compared pixels within the band radius of a silhouette of the
+    /// reference or of the render.
+    pub band: ErrorSum,
+    /// Compared pixels outside the band.
+    pub interior: ErrorSum,
+    /// Per class id (index = id; 0 = no class, e.g. not covered by the render).
+    pub per_class: Vec<ErrorSum>,
+}
+
+impl ErrorBreakdown {
+    /// Adds another breakdown (pooling views or frames).
+    pub fn add(&mut self, o: &ErrorBreakdown) {
+        self.all.add(o.all);
+        self.band.add(o.band);
+        self.interior.add(o.interior);
+        if self.per_class.len() < o.per_class.len() {
+            self.per_class
+                .resize(o.per_class.len(), ErrorSum::default());
+        }
+        for (a, b) in self.per_class.iter_mut().zip(&o.per_class) {
+            a.add(*b);
+        }
+    }
+}
+
+/// [`masked_error`] broken down: the band is the pixels within
+/// `band_radius` (Chebyshev distance) of a boundary pixel of the
+/// reference's figure (alpha at or above the threshold) or of the render's
+/// coverage; `classes`, one id per pixel, splits the error by class.
+pub fn error_breakdown(
+    reference: &LinearImage,
+    render: &LinearImage,
+    mask: &MaskParams,
+    band_radius: usize,
+    classes: Option<&[u8]>,
+) -> Result<ErrorBreakdown, MetricError> {
+    if reference.width != render.width || reference.height != render.height {
+        return Err(MetricError::SizeMismatch(
+            reference.width,
+            reference.height,
+            render.width,
+            render.height,
+        ));
+    }
+    let (w, h) = (reference.width as usize, reference.height as usize);
+    let inside = |img: &LinearImage| -> Vec<u8> {
+        img.data
+            .iter()
+            .map(|p| u8::from(p.w >= mask.threshold))
+            .collect()
+    };
+    let (fa, fb) = (inside(reference), inside(render));
+    let edges: Vec<bool> = boundary(&fa, w, h)
+        .into_iter()
+        .zip(boundary(&fb, w, h))
+        .map(|(a, b)| a || b)
+        .collect();
+    let band = dilate(&edges, w, h, band_radius);
+    let mut out = ErrorBreakdown::default();
+    for (i, (a, b)) in reference.data.iter().zip(&render.data).enumerate() {
+        if fa[i] == 0 && fb[i] == 0 {
+            continue;
+        }
+        let mut e = ErrorSum::default();
+        for k in 0..3 {
+            let x = f64::from(color::encode_u8(a[k])) / 255.0;
+            let y = f64::from(color::encode_u8(b[k])) / 255.0;
+            e.sse += (x - y) * (x - y);
+        }
+        e.count = 3;
+        out.all.add(e);
+        if band[i] {
+            out.band.add(e);
+        } else {
+            out.interior.add(e);
+        }
+        if let Some(c) = classes.and_then(|c| c.get(i)) {
+            let c = *c as usize;
+            if out.per_class.len() <= c {
+                out.per_class.resize(c + 1, ErrorSum::default());
+            }
+            out.per_class[c].add(e);
+        }
+    }
+    Ok(out)
+}
+
 /// PSNR over the foreground mask; `None` when the mask is empty.
 pub fn psnr(
     reference: &LinearImage,
@@ -280,6 +373,36 @@ mod tests {
         let s0 = label_scores(&p, &t, 0).expect("same size");
         assert!(s0.boundary_f < 0.6, "{}", s0.boundary_f);
         assert!(label_scores(&p, &LabelMap::new(3, 3), 2).is_err());
+    }
+
+    #[test]
+    fn breakdown_splits_band_and_interior() {
+        // A 9×9 figure in a 15×15 image: with radius 1, its outer two rings
+        // of pixels and the ring outside it are the band (the ring outside
+        // is compared only where the render covers it).
+        let (w, h) = (15u32, 15u32);
+        let mut a = LinearImage::new(w, h);
+        for y in 3..12 {
+            for x in 3..12 {
+                a.data[(y * w + x) as usize] = Vec4::new(0.5, 0.5, 0.5, 1.0);
+            }
+        }
+        let mut b = a.clone();
+        // One interior pixel wrong, one silhouette pixel wrong.
+        b.data[(7 * w + 7) as usize] = Vec4::new(0.0, 0.5, 0.5, 1.0);
+        b.data[(3 * w + 7) as usize] = Vec4::new(0.5, 0.0, 0.5, 1.0);
+        let classes: Vec<u8> = (0..w * h).map(|i| u8::from(i % w < 7) + 1).collect();
+        let m = MaskParams::default();
+        let e = error_breakdown(&a, &b, &m, 1, Some(&classes)).expect("size");
+        assert_eq!(e.all, masked_error(&a, &b, &m).expect("size"));
+        // Figure boundary pixels are its outer ring; dilated by 1 that is two rings inside.
+        assert_eq!(e.band.count + e.interior.count, e.all.count);
+        assert_eq!(e.interior.count, 3 * 5 * 5);
+        assert!((e.band.sse - e.interior.sse).abs() < 1e-12 && e.band.sse > 0.0);
+        // Column 7 is class 1 (x < 7 → 2): both wrong pixels are class 1.
+        assert_eq!(e.per_class[1].sse, e.all.sse);
+        assert_eq!(e.per_class[2].sse, 0.0);
+        assert_eq!(e.per_class[1].count + e.per_class[2].count, e.all.count);
     }
 
     proptest! {

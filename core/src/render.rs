@@ -1,33 +1,43 @@
 //! The reference renderer: rasterise the proxy into any camera and blend
-//! the k capture cameras nearest the viewer from the texture layers (Eq. 1).
+//! capture cameras from the texture layers, by one of the rules of
+//! [`crate::blend`] (the method's Eq. 1, unstructured-lumigraph or
+//! natural-neighbour weights).
 //!
 //! Eq. 1: `R(x) = 1/α · Σ_c I_c(x) · v_c · (N·D_c) · exp(−angle(c, n)² / γ²)`.
 //! The method prints the exponent without the minus sign, which would make
 //! the farthest camera weigh most; nearer cameras must weigh more, so the
 //! exponent here is negative. α normalises the weights to sum to one.
-//! `I_c` is camera c's view, reconstructed by searching the camera maps
-//! (layer alphas) for texels sampled from c; `v_c` is 1 where some layer
+//! `I_c` is camera c's view, reconstructed from the texels of the layers
+//! whose camera maps (layer alphas) name c; `v_c` is 1 where some layer
 //! holds camera c (visibility was decided when the layers were built).
 //!
-//! Where none of the k cameras has data (α = 0), the pixel falls back to
-//! the top layer (the best camera there), and to transparent black where
-//! no layer has data: never a division by zero.
+//! Where none of the cameras has data (α = 0), the pixel falls back to the
+//! top layer (the best camera there), and to transparent black where no
+//! layer has data: never a division by zero.
+//!
+//! Anti-aliasing is coverage-aware ([`ViewGeometry::with_samples`]): the
+//! proxy is rasterised at s×s samples per pixel, but only pixels on a
+//! silhouette or a depth discontinuity are shaded per sample; the others
+//! are shaded once at the pixel centre, so the interior of a capture view
+//! is not blurred and the cost grows with the edge length, not with s².
 
 use glam::{Vec2, Vec3};
 use rayon::prelude::*;
 use thiserror::Error;
 
-use crate::camera::{Camera, view_angle};
+pub use crate::blend::{BlendRule, nearest_cameras, normalise_weights};
+use crate::blend::{angle_between, natural_weights, ulr_weights};
+use crate::camera::Camera;
 use crate::color;
-use crate::layers::LayerStack;
+use crate::layers::{LayerStack, MAX_LAYERS};
 use crate::mesh::{Topology, centroid, vertex_normals};
-use crate::raster::{NO_TRI, rasterize_camera, uv_to_texel};
+use crate::raster::{NO_TRI, VisBuffer, rasterize_camera, uv_to_texel};
 use crate::texture::{LinearImage, taps};
 
 /// How pixels are coloured.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum BlendMode {
-    /// Eq. 1 over the k nearest cameras.
+    /// Blend cameras by [`RenderParams::blend`].
     #[default]
     Blend,
     /// The best camera only (the top layer): the baseline of the method's Fig. 3.
@@ -37,7 +47,9 @@ pub enum BlendMode {
 /// Parameters of [`render_view`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct RenderParams {
-    /// Number of capture cameras nearest the viewer that are blended (k).
+    /// Number of capture cameras blended (k): nearest the viewer for Eq. 1,
+    /// nearest the viewing ray per pixel for unstructured-lumigraph weights;
+    /// natural-neighbour weights choose their own.
     pub k: usize,
     /// Angular fall-off γ of Eq. 1 in radians (0.7 suits a ring of 8).
     pub gamma: f32,
@@ -45,6 +57,8 @@ pub struct RenderParams {
     pub layers: usize,
     /// Blend or best camera.
     pub mode: BlendMode,
+    /// How blended cameras are weighed.
+    pub blend: BlendRule,
 }
 
 impl Default for RenderParams {
@@ -54,6 +68,7 @@ impl Default for RenderParams {
             gamma: 0.7,
             layers: usize::MAX,
             mode: BlendMode::Blend,
+            blend: BlendRule::default(),
         }
     }
 }
@@ -85,122 +100,207 @@ pub enum RenderError {
         /// γ given.
         gamma: f32,
     },
+    /// Samples per pixel must be odd (one of them at the pixel centre).
+    #[error("samples per pixel side must be odd and between 1 and {MAX_SAMPLES} (got {0})")]
+    BadSamples(u32),
     /// The stack holds no layers.
     #[error("layer stack is empty")]
     EmptyStack,
 }
 
-/// The proxy as seen from one camera: per pixel, texture coordinate, normal
-/// and position. Independent of the layers, so one frame's view can be
-/// shaded with several stacks or parameters.
+/// Most samples per pixel side of [`ViewGeometry::with_samples`].
+pub const MAX_SAMPLES: u32 = 7;
+
+/// A depth step between the samples of one pixel larger than this many
+/// pixel footprints makes it an edge pixel: a surface tilted 76° from the
+/// viewer (tangent 4) changes depth by 4 footprints across a pixel, so only
+/// steeper steps, which are occlusion edges, get supersampled.
+pub const EDGE_DEPTH_STEP: f32 = 4.0;
+
+/// One shading sample of a view: where it lands and how much it counts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ViewSample {
+    /// Pixel index (row-major) it contributes to.
+    pub pixel: u32,
+    /// Its share of the pixel: 1 for a pixel shaded once, 1/s² per sample
+    /// of an edge pixel.
+    pub weight: f32,
+    /// Texture coordinate.
+    pub uv: Vec2,
+    /// Unit normal, or zero.
+    pub normal: Vec3,
+    /// World position.
+    pub position: Vec3,
+}
+
+/// The proxy as seen from one camera: shading samples with texture
+/// coordinate, normal and position. Independent of the layers, so one
+/// frame's view can be shaded with several stacks or parameters.
 #[derive(Debug, Clone)]
 pub struct ViewGeometry {
     /// Width in pixels.
     pub width: u32,
     /// Height in pixels.
     pub height: u32,
-    /// Covered pixels: (pixel index, uv, unit normal or zero, world position).
-    pub pixels: Vec<(u32, Vec2, Vec3, Vec3)>,
+    /// Shading samples, in pixel order.
+    pub pixels: Vec<ViewSample>,
+    /// Samples per pixel side it was rasterised with.
+    pub samples: u32,
     /// The viewer's centre of projection.
     pub eye: Vec3,
-    /// Centroid of the mesh: the point view angles are measured at.
+    /// Centroid of the mesh: the point Eq. 1's and the natural-neighbour
+    /// rule's view angles are measured at.
     pub target: Vec3,
 }
 
 impl ViewGeometry {
-    /// Rasterises the proxy into `cam`.
+    /// Rasterises the proxy into `cam`, one sample per pixel centre.
     pub fn new(cam: &Camera, topo: &Topology, positions: &[Vec3]) -> Result<Self, RenderError> {
+        Self::with_samples(cam, topo, positions, 1)
+    }
+
+    /// Rasterises the proxy into `cam` at `samples`×`samples` per pixel
+    /// (odd, so one falls on the pixel centre). A pixel whose samples all
+    /// hit the surface within [`EDGE_DEPTH_STEP`] footprints of the centre
+    /// sample's depth keeps that one sample; an edge pixel keeps each
+    /// covered sample at weight 1/samples², so its coverage becomes alpha.
+    pub fn with_samples(
+        cam: &Camera,
+        topo: &Topology,
+        positions: &[Vec3],
+        samples: u32,
+    ) -> Result<Self, RenderError> {
         if positions.len() != topo.vertex_count {
             return Err(RenderError::VertexCount {
                 got: positions.len(),
                 want: topo.vertex_count,
             });
         }
-        let vb = rasterize_camera(cam, positions, &topo.tris);
+        if samples == 0 || samples % 2 == 0 || samples > MAX_SAMPLES {
+            return Err(RenderError::BadSamples(samples));
+        }
         let normals = vertex_normals(positions, &topo.tris);
-        let pixels = (0..vb.tri.len())
-            .filter(|&i| vb.tri[i] != NO_TRI)
-            .map(|i| {
-                let t = vb.tri[i] as usize;
-                let b = vb.bary3(i);
-                let tv = topo.tris[t];
-                let tu = topo.tri_uvs[t];
-                let lerp3 = |a: Vec3, bb: Vec3, c: Vec3| a * b[0] + bb * b[1] + c * b[2];
-                let uv = topo.uvs[tu[0] as usize] * b[0]
-                    + topo.uvs[tu[1] as usize] * b[1]
-                    + topo.uvs[tu[2] as usize] * b[2];
-                let n = lerp3(
-                    normals[tv[0] as usize],
-                    normals[tv[1] as usize],
-                    normals[tv[2] as usize],
-                )
-                .normalize_or_zero();
-                let p = lerp3(
-                    positions[tv[0] as usize],
-                    positions[tv[1] as usize],
-                    positions[tv[2] as usize],
-                );
-                (i as u32, uv, n, p)
-            })
-            .collect();
+        let fine = if samples == 1 {
+            cam.clone()
+        } else {
+            cam.scaled(samples)
+                .map_err(|_| RenderError::BadSamples(samples))?
+        };
+        let vb = rasterize_camera(&fine, positions, &topo.tris);
+        let sample = |i: usize, pixel: u32, weight: f32| -> ViewSample {
+            let t = vb.tri[i] as usize;
+            let b = vb.bary3(i);
+            let tv = topo.tris[t];
+            let tu = topo.tri_uvs[t];
+            let lerp3 = |a: Vec3, bb: Vec3, c: Vec3| a * b[0] + bb * b[1] + c * b[2];
+            let uv = topo.uvs[tu[0] as usize] * b[0]
+                + topo.uvs[tu[1] as usize] * b[1]
+                + topo.uvs[tu[2] as usize] * b[2];
+            let normal = lerp3(
+                normals[tv[0] as usize],
+                normals[tv[1] as usize],
+                normals[tv[2] as usize],
+            )
+            .normalize_or_zero();
+            let position = lerp3(
+                positions[tv[0] as usize],
+                positions[tv[1] as usize],
+                positions[tv[2] as usize],
+            );
+            ViewSample {
+                pixel,
+                weight,
+                uv,
+                normal,
+                position,
+            }
+        };
+        let (w, h) = (cam.width as usize, cam.height as usize);
+        let pixels: Vec<ViewSample> = if samples == 1 {
+            (0..vb.tri.len())
+                .filter(|&i| vb.tri[i] != NO_TRI)
+                .map(|i| sample(i, i as u32, 1.0))
+                .collect()
+        } else {
+            let rows: Vec<Vec<ViewSample>> = (0..h)
+                .into_par_iter()
+                .map(|y| {
+                    let mut row = Vec::new();
+                    for x in 0..w {
+                        edge_aware_pixel(&vb, x, y, samples, cam.fx.max(cam.fy), |i, wt| {
+                            row.push(sample(i, (y * w + x) as u32, wt));
+                        });
+                    }
+                    row
+                })
+                .collect();
+            rows.concat()
+        };
         Ok(Self {
             width: cam.width,
             height: cam.height,
             pixels,
+            samples,
             eye: cam.centre(),
             target: centroid(positions),
         })
     }
 }
 
-/// The k capture cameras nearest the viewer with their Eq. 1 angular
-/// weights `exp(−angle²/γ²)`, nearest first.
-#[must_use]
-pub fn nearest_cameras(
-    eye: Vec3,
-    target: Vec3,
-    cameras: &[Camera],
-    k: usize,
-    gamma: f32,
-) -> Vec<(usize, f32)> {
-    let mut by_angle: Vec<(usize, f32)> = cameras
-        .iter()
-        .enumerate()
-        .map(|(i, c)| (i, view_angle(eye, c.centre(), target)))
-        .collect();
-    by_angle.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
-    by_angle.truncate(k);
-    // The minus sign: see the module documentation.
-    by_angle
-        .into_iter()
-        .map(|(i, a)| (i, (-(a * a) / (gamma * gamma)).exp()))
-        .collect()
-}
-
-/// Normalises Eq. 1 raw weights `v_c·(N·D_c)·exp(…)` in place so they sum
-/// to one (α of Eq. 1); non-finite and negative weights count as zero.
-/// Returns `false`, leaving all weights zero, when nothing contributes.
-pub fn normalise_weights(w: &mut [f32]) -> bool {
-    for v in w.iter_mut() {
-        if !(v.is_finite() && *v > 0.0) {
-            *v = 0.0;
+/// Emits the samples of output pixel (x, y) of a buffer rasterised at `s`
+/// samples per side: the centre alone (weight 1) inside the surface, every
+/// covered sample (weight 1/s²) on an edge.
+fn edge_aware_pixel(
+    vb: &VisBuffer,
+    x: usize,
+    y: usize,
+    s: u32,
+    focal: f32,
+    mut emit: impl FnMut(usize, f32),
+) {
+    let s = s as usize;
+    let fw = vb.width as usize;
+    let at = |a: usize, b: usize| (y * s + b) * fw + x * s + a;
+    let centre = at(s / 2, s / 2);
+    let mut covered = 0;
+    let mut interior = vb.tri[centre] != NO_TRI;
+    // Depth step allowed between samples, in units of the centre's depth.
+    let d0 = vb.depth[centre];
+    let step = EDGE_DEPTH_STEP * d0 / focal;
+    for b in 0..s {
+        for a in 0..s {
+            let i = at(a, b);
+            if vb.tri[i] != NO_TRI {
+                covered += 1;
+                interior &= (vb.depth[i] - d0).abs() <= step;
+            }
         }
     }
-    let alpha: f32 = w.iter().sum();
-    if !(alpha > 0.0 && alpha.is_finite()) {
-        w.fill(0.0);
-        return false;
+    if covered == 0 {
+        return;
     }
-    for v in w.iter_mut() {
-        *v /= alpha;
+    if interior && covered == s * s {
+        emit(centre, 1.0);
+        return;
     }
-    true
+    let wt = 1.0 / (s * s) as f32;
+    for b in 0..s {
+        for a in 0..s {
+            let i = at(a, b);
+            if vb.tri[i] != NO_TRI {
+                emit(i, wt);
+            }
+        }
+    }
 }
 
 /// Most cameras blended per pixel.
 pub const MAX_K: usize = 16;
 
-/// Decoded linear colour of texel index `i` of layer `l`, if it holds camera `cam_id` (1-based).
+/// Most distinct cameras the taps of one texel can name: four bilinear
+/// taps, each naming one camera per layer.
+const MAX_GATHERED: usize = 4 * MAX_LAYERS;
+
 #[inline]
 fn texel(stack: &LayerStack, l: usize, i: usize) -> [u8; 4] {
     let raw = stack.layers[l].as_raw();
@@ -213,25 +313,61 @@ fn decode(px: [u8; 4]) -> Vec3 {
     Vec3::new(t[px[0] as usize], t[px[1] as usize], t[px[2] as usize])
 }
 
-/// Camera `cam_id`'s (1-based) view at texel position `xy`, reconstructed by
-/// searching the first `nl` camera maps at each bilinear tap.
-#[inline]
-fn camera_view(stack: &LayerStack, nl: usize, xy: Vec2, cam_id: u8) -> Option<Vec3> {
-    let tp = taps(stack.size, stack.size, xy.x, xy.y)?;
-    let mut acc = Vec3::ZERO;
-    let mut w = 0.0;
-    for (i, tw) in tp {
-        for l in 0..nl {
-            let px = texel(stack, l, i);
-            if px[3] == cam_id {
-                acc += decode(px) * tw;
-                w += tw;
-                break;
+/// Every camera's view at one texel position: per camera named by some
+/// tap's first `nl` camera maps, its colour summed over the taps that hold
+/// it and the bilinear weight of those taps.
+struct Gathered {
+    n: usize,
+    id: [u8; MAX_GATHERED],
+    rgb: [Vec3; MAX_GATHERED],
+    w: [f32; MAX_GATHERED],
+}
+
+impl Gathered {
+    /// Reads the taps at texel position `xy` once for all cameras.
+    #[inline]
+    fn at(stack: &LayerStack, nl: usize, xy: Vec2) -> Option<Self> {
+        let tp = taps(stack.size, stack.size, xy.x, xy.y)?;
+        let mut g = Gathered {
+            n: 0,
+            id: [0; MAX_GATHERED],
+            rgb: [Vec3::ZERO; MAX_GATHERED],
+            w: [0.0; MAX_GATHERED],
+        };
+        for (i, tw) in tp {
+            for l in 0..nl {
+                let px = texel(stack, l, i);
+                let id = px[3];
+                if id == 0 {
+                    continue;
+                }
+                let j = match g.id[..g.n].iter().position(|&c| c == id) {
+                    Some(j) => j,
+                    None => {
+                        g.id[g.n] = id;
+                        g.n += 1;
+                        g.n - 1
+                    }
+                };
+                g.rgb[j] += decode(px) * tw;
+                g.w[j] += tw;
             }
         }
+        Some(g)
     }
-    // Below half the footprint the sample is mostly extrapolation across an edge of the camera's coverage.
-    (w >= 0.5).then(|| acc / w)
+
+    /// Camera `cam_id`'s (1-based) colour, if its taps cover half the
+    /// footprint: below that the sample is mostly extrapolation across an
+    /// edge of the camera's coverage.
+    #[inline]
+    fn view(&self, j: usize) -> Option<Vec3> {
+        (self.w[j] >= 0.5).then(|| self.rgb[j] / self.w[j])
+    }
+
+    #[inline]
+    fn find(&self, cam_id: u8) -> Option<usize> {
+        self.id[..self.n].iter().position(|&c| c == cam_id)
+    }
 }
 
 /// The top layer at `xy`, whatever camera each tap holds.
@@ -250,9 +386,82 @@ fn top_layer(stack: &LayerStack, xy: Vec2) -> Option<Vec3> {
     (w > 0.0).then(|| acc / w)
 }
 
+/// What one view's rule needs once: Eq. 1's nearest cameras, or the
+/// natural-neighbour weights of every camera.
+enum ViewWeights {
+    Paper(Vec<(usize, f32)>),
+    Ulr,
+    Natural(Vec<f32>),
+}
+
+/// Blends the cameras gathered at one sample by `rule`; `None` when no
+/// camera with data faces the sample.
+#[inline]
+fn blend_sample(
+    g: &Gathered,
+    weights: &ViewWeights,
+    centres: &[Vec3],
+    k: usize,
+    eye: Vec3,
+    p: Vec3,
+    n: Vec3,
+) -> Option<Vec3> {
+    let mut rgb = [Vec3::ZERO; MAX_GATHERED];
+    let mut w = [0.0f32; MAX_GATHERED];
+    let m;
+    match weights {
+        ViewWeights::Paper(near) => {
+            m = near.len();
+            for (j, &(c, angular)) in near.iter().enumerate() {
+                let cos = n.dot((centres[c] - p).normalize_or_zero());
+                if cos > 0.0
+                    && let Some(v) = g.find(c as u8 + 1).and_then(|i| g.view(i))
+                {
+                    rgb[j] = v;
+                    w[j] = cos * angular;
+                }
+            }
+        }
+        ViewWeights::Natural(nat) => {
+            m = g.n;
+            for j in 0..g.n {
+                let c = g.id[j] as usize - 1;
+                let d = (centres[c] - p).normalize_or_zero();
+                if n.dot(d) > 0.0
+                    && let Some(v) = g.view(j)
+                {
+                    rgb[j] = v;
+                    w[j] = nat[c];
+                }
+            }
+            if !w[..m].iter().any(|&x| x > 0.0) {
+                return blend_sample(g, &ViewWeights::Ulr, centres, k, eye, p, n);
+            }
+        }
+        ViewWeights::Ulr => {
+            let ray = (eye - p).normalize_or_zero();
+            let mut theta = [f32::NAN; MAX_GATHERED];
+            m = g.n;
+            for j in 0..g.n {
+                let d = (centres[g.id[j] as usize - 1] - p).normalize_or_zero();
+                if n.dot(d) > 0.0
+                    && let Some(v) = g.view(j)
+                {
+                    rgb[j] = v;
+                    theta[j] = angle_between(ray, d);
+                }
+            }
+            if !ulr_weights(&theta[..m], k, &mut w[..m]) {
+                return None;
+            }
+        }
+    }
+    normalise_weights(&mut w[..m]).then(|| (0..m).map(|j| rgb[j] * w[j]).sum())
+}
+
 /// Shades a view from a layer stack. `cameras` are the capture cameras in
-/// camera-map order. Output: premultiplied linear RGBA, alpha 1 where the
-/// proxy covers a pixel that some layer has data for.
+/// camera-map order. Output: premultiplied linear RGBA, alpha the share of
+/// the pixel the proxy covers where some layer has data.
 pub fn render_view(
     view: &ViewGeometry,
     stack: &LayerStack,
@@ -275,45 +484,72 @@ pub fn render_view(
         });
     }
     let nl = params.layers.clamp(1, stack.layers.len());
-    let near = nearest_cameras(
-        view.eye,
-        view.target,
-        cameras,
-        params.k.min(MAX_K),
-        params.gamma,
-    );
-    let centres: Vec<Vec3> = near.iter().map(|&(c, _)| cameras[c].centre()).collect();
-    let mut out = LinearImage::new(view.width, view.height);
-    let colours: Vec<(u32, Vec3)> = view
-        .pixels
-        .par_iter()
-        .filter_map(|&(i, uv, n, p)| {
-            let xy = uv_to_texel(uv, stack.size, stack.size);
-            // Open sheets are seen from both sides: orient the normal towards the viewer.
-            let n = if n.dot(view.eye - p) < 0.0 { -n } else { n };
-            if params.mode == BlendMode::Blend {
-                let mut rgb = [Vec3::ZERO; MAX_K];
-                let mut w = [0.0f32; MAX_K];
-                for (j, &(c, angular)) in near.iter().enumerate() {
-                    let cos = n.dot((centres[j] - p).normalize_or_zero());
-                    if cos > 0.0
-                        && let Some(v) = camera_view(stack, nl, xy, c as u8 + 1)
-                    {
-                        rgb[j] = v;
-                        w[j] = cos * angular;
-                    }
-                }
-                if normalise_weights(&mut w[..near.len()]) {
-                    return Some((i, (0..near.len()).map(|j| rgb[j] * w[j]).sum()));
-                }
+    let k = params.k.min(MAX_K);
+    let centres: Vec<Vec3> = cameras.iter().map(Camera::centre).collect();
+    let weights = match params.blend {
+        BlendRule::Paper => ViewWeights::Paper(nearest_cameras(
+            view.eye,
+            view.target,
+            cameras,
+            k,
+            params.gamma,
+        )),
+        BlendRule::Ulr => ViewWeights::Ulr,
+        BlendRule::Natural => {
+            let dirs: Vec<Vec3> = centres
+                .iter()
+                .map(|c| (*c - view.target).normalize_or_zero())
+                .collect();
+            let mut dense = vec![0.0; cameras.len()];
+            for (c, w) in natural_weights(view.eye - view.target, &dirs) {
+                dense[c] += w;
             }
-            top_layer(stack, xy).map(|rgb| (i, rgb))
-        })
-        .collect();
-    for (i, rgb) in colours {
-        out.data[i as usize] = rgb.extend(1.0);
+            ViewWeights::Natural(dense)
+        }
+    };
+    Ok(shade_samples(view, |s| {
+        let xy = uv_to_texel(s.uv, stack.size, stack.size);
+        // Open sheets are seen from both sides: orient the normal towards the viewer.
+        let n = if s.normal.dot(view.eye - s.position) < 0.0 {
+            -s.normal
+        } else {
+            s.normal
+        };
+        if params.mode == BlendMode::Blend
+            && let Some(g) = Gathered::at(stack, nl, xy)
+            && let Some(rgb) = blend_sample(&g, &weights, &centres, k, view.eye, s.position, n)
+        {
+            return Some(rgb);
+        }
+        top_layer(stack, xy)
+    }))
+}
+
+/// Shades every sample of `view` with `shade` (linear RGB, or `None` where
+/// there is nothing to show) in parallel, and accumulates them by weight
+/// into a premultiplied image.
+pub fn shade_samples(
+    view: &ViewGeometry,
+    shade: impl Fn(&ViewSample) -> Option<Vec3> + Sync,
+) -> LinearImage {
+    // Chunks large enough that scheduling costs far less than shading.
+    const CHUNK: usize = 4096;
+    let mut colours: Vec<Option<Vec3>> = vec![None; view.pixels.len()];
+    colours
+        .par_chunks_mut(CHUNK)
+        .zip(view.pixels.par_chunks(CHUNK))
+        .for_each(|(out, samples)| {
+            for (o, s) in out.iter_mut().zip(samples) {
+                *o = shade(s);
+            }
+        });
+    let mut out = LinearImage::new(view.width, view.height);
+    for (s, c) in view.pixels.iter().zip(colours) {
+        if let Some(rgb) = c {
+            out.data[s.pixel as usize] += (rgb * s.weight).extend(s.weight);
+        }
     }
-    Ok(out)
+    out
 }
 
 /// Convenience: rasterise and shade in one call.

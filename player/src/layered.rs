@@ -63,6 +63,9 @@ pub enum LayeredPassError {
         /// Positions expected.
         want: usize,
     },
+    /// The shader blends by Eq. 1 only.
+    #[error("the GPU pass blends by the paper's Eq. 1, not by `{0}`")]
+    UnsupportedBlend(fvv_core::blend::BlendRule),
     /// k must be at least 1 and γ positive and finite.
     #[error("k must be at least 1 and gamma positive (k {k}, gamma {gamma})")]
     BadParams {
@@ -661,6 +664,9 @@ impl LayeredPass {
                 k: params.k,
                 gamma: params.gamma,
             });
+        }
+        if params.mode == BlendMode::Blend && params.blend != fvv_core::blend::BlendRule::Paper {
+            return Err(LayeredPassError::UnsupportedBlend(params.blend));
         }
         let eye = viewer.centre();
         // Near and far planes that hold the whole mesh.

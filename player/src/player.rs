@@ -171,6 +171,8 @@ impl Player {
             k: info.manifest.blend.k as usize,
             gamma: info.manifest.blend.gamma,
             layers: info.manifest.layers as usize,
+            // Packages record k and γ of Eq. 1, the rule the GPU pass blends by.
+            blend: fvv_core::blend::BlendRule::Paper,
             ..RenderParams::default()
         };
         Ok(Self {

@@ -76,6 +76,7 @@ fn the_gpu_layered_render_matches_the_cpu_reference() {
                 mode,
                 k,
                 layers,
+                blend: fvv_core::blend::BlendRule::Paper,
                 ..RenderParams::default()
             };
             for &h in &scene.heldout {

@@ -70,7 +70,11 @@ pub(super) fn run(a: &DemoArgs) -> Result<()> {
         layers: Some(report.layers),
         uv_size: 1024,
         best_camera: false,
-        blend: BlendArgs { k: 3, gamma: 0.7 },
+        blend: BlendArgs {
+            k: 3,
+            gamma: 0.7,
+            blend: fvv_core::blend::BlendRule::default(),
+        },
     })?;
     println!("4/4 report");
     print_report(&scene_dir.display().to_string(), &report);

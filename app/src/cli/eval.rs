@@ -40,6 +40,10 @@ pub struct EvalArgs {
     /// Blending.
     #[command(flatten)]
     pub blend: BlendArgs,
+    /// Samples per pixel side (odd): edge pixels are shaded per sample,
+    /// the others once (coverage-aware anti-aliasing); 1 = off.
+    #[arg(long, default_value_t = EvalParams::default().samples)]
+    pub samples: u32,
     /// Render from this layered package of the scene (decoded textures,
     /// quantised positions; its λ, size, k and γ) as well as from the
     /// uncompressed layers, and report the PSNR the package loses.
@@ -61,6 +65,7 @@ pub(super) fn run(a: &EvalArgs) -> Result<()> {
         uv_size: a.uv_size,
         layers_max: a.layers_max,
         render: a.blend.render_params(),
+        samples: a.samples,
         frame_step: a.frame_step,
         max_frames: a.max_frames,
         ..Default::default()
@@ -131,6 +136,7 @@ fn eval_package(
     params.uv_size = m.texture_size;
     params.render.k = m.blend.k as usize;
     params.render.gamma = m.blend.gamma;
+    params.render.blend = fvv_core::blend::BlendRule::Paper;
     // Frames 0, step, 2·step, … below the package's frame count.
     let step = params.frame_step.max(1);
     let held = (m.frame_count as usize).div_ceil(step);
@@ -244,6 +250,24 @@ pub(super) fn print_report(name: &str, r: &EvalReport) {
         avg(&r.chosen.heldout),
         r.layers
     );
+    let part = |name: &str, p: &Option<fvv_core::eval::PartScores>| {
+        if let Some(p) = p {
+            let f = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.2}"));
+            println!(
+                "  {name:<9} all {} | band {} ({:.0}% of pixels) | interior {}",
+                f(p.psnr),
+                f(p.band),
+                p.band_share * 100.0,
+                f(p.interior)
+            );
+        }
+    };
+    println!(
+        "where the error is ({} blend, {}×{} samples, λ = {}, pooled over frames, band {} px):",
+        r.blend, r.samples, r.samples, r.layers, r.breakdown.band_px
+    );
+    part("capture", &r.breakdown.capture);
+    part("held-out", &r.breakdown.heldout);
     println!("mask: {}", r.mask);
     println!(
         "time: layers {:.1} ms/frame, shading {:.1} ms/view, total {:.1} s",

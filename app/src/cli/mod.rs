@@ -103,15 +103,31 @@ pub struct BlendArgs {
     /// Angular fall-off γ of Eq. 1, radians.
     #[arg(long, default_value_t = 0.7)]
     pub gamma: f32,
+    /// How cameras are weighed: paper (Eq. 1), ulr (unstructured lumigraph,
+    /// per pixel) or natural (natural neighbours of the camera directions).
+    #[arg(long, default_value_t = fvv_core::blend::BlendRule::default(), value_parser = parse_blend)]
+    pub blend: fvv_core::blend::BlendRule,
+}
+
+/// Parses a blend rule's name.
+fn parse_blend(s: &str) -> Result<fvv_core::blend::BlendRule, String> {
+    fvv_core::blend::BlendRule::parse(s).ok_or_else(|| {
+        let names: Vec<&str> = fvv_core::blend::BlendRule::ALL
+            .iter()
+            .map(|r| r.name())
+            .collect();
+        format!("unknown blend rule `{s}`: one of {}", names.join(", "))
+    })
 }
 
 impl BlendArgs {
-    /// The renderer's parameters with this k and γ.
+    /// The renderer's parameters with this k, γ and rule.
     #[must_use]
     pub fn render_params(&self) -> fvv_core::render::RenderParams {
         fvv_core::render::RenderParams {
             k: self.k,
             gamma: self.gamma,
+            blend: self.blend,
             ..Default::default()
         }
     }

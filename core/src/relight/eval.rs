@@ -18,7 +18,6 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use glam::{Vec2, Vec3};
-use rayon::prelude::*;
 use serde::Serialize;
 use thiserror::Error;
 
@@ -34,7 +33,7 @@ use crate::layers::{LayerStack, UvAtlas};
 use crate::metrics::{ErrorSum, MaskParams, MetricError, masked_error};
 use crate::progress::Progress;
 use crate::raster::uv_to_texel;
-use crate::render::{RenderError, RenderParams, ViewGeometry, render_view};
+use crate::render::{RenderError, RenderParams, ViewGeometry, render_view, shade_samples};
 use crate::scene::SceneError;
 use crate::sequence::{Sequence, SequenceError};
 use crate::shading::{ShadowMap, ShadowParams};
@@ -429,28 +428,19 @@ fn load_frame(
 /// relit texture.
 #[must_use]
 pub fn texture_view(view: &ViewGeometry, texels: &[Option<Vec3>], size: u32) -> LinearImage {
-    let mut out = LinearImage::new(view.width, view.height);
-    let colours: Vec<(u32, Vec3)> = view
-        .pixels
-        .par_iter()
-        .filter_map(|&(i, uv, _, _)| {
-            let xy: Vec2 = uv_to_texel(uv, size, size);
-            let tp = taps(size, size, xy.x, xy.y)?;
-            let mut acc = Vec3::ZERO;
-            let mut w = 0.0;
-            for (t, tw) in tp {
-                if let Some(c) = texels[t] {
-                    acc += c * tw;
-                    w += tw;
-                }
+    shade_samples(view, |s| {
+        let xy: Vec2 = uv_to_texel(s.uv, size, size);
+        let tp = taps(size, size, xy.x, xy.y)?;
+        let mut acc = Vec3::ZERO;
+        let mut w = 0.0;
+        for (t, tw) in tp {
+            if let Some(c) = texels[t] {
+                acc += c * tw;
+                w += tw;
             }
-            (w > 0.0).then(|| (i, acc / w))
-        })
-        .collect();
-    for (i, c) in colours {
-        out.data[i as usize] = c.extend(1.0);
-    }
-    out
+        }
+        (w > 0.0).then(|| acc / w)
+    })
 }
 
 fn psnr(e: ErrorSum) -> f64 {
