@@ -33,9 +33,11 @@ pub enum BlendRule {
     /// Eq. 1 of the method.
     Paper,
     /// Unstructured-lumigraph weights, per pixel.
-    #[default]
     Ulr,
-    /// Natural-neighbour weights over the camera directions.
+    /// Natural-neighbour weights over the camera directions: the default,
+    /// the best held-out PSNR of the three on the path-traced captures and
+    /// within 0.2 dB of the best on the built-in sample.
+    #[default]
     Natural,
 }
 
@@ -152,13 +154,23 @@ pub fn ulr_weights(theta: &[f32], k: usize, w: &mut [f32]) -> bool {
 }
 
 /// The (k+1)-th smallest finite value (index k when sorted), if there are
-/// more than k.
+/// more than k. Without allocating for up to 32 values: it runs per pixel.
 fn kth_smallest(v: &[f32], k: usize) -> Option<f32> {
-    let mut s: Vec<f32> = v
-        .iter()
-        .copied()
-        .filter(|t| t.is_finite() && *t >= 0.0)
-        .collect();
+    let mut buf = [0.0f32; 32];
+    let mut heap = Vec::new();
+    let s: &mut [f32] = if v.len() <= buf.len() {
+        let mut n = 0;
+        for &t in v {
+            if t.is_finite() && t >= 0.0 {
+                buf[n] = t;
+                n += 1;
+            }
+        }
+        &mut buf[..n]
+    } else {
+        heap.extend(v.iter().copied().filter(|t| t.is_finite() && *t >= 0.0));
+        &mut heap
+    };
     if s.len() <= k {
         return None;
     }

@@ -88,7 +88,8 @@ pub struct EvalParams {
     /// at least this much (dB).
     pub auto_min_gain_db: f64,
     /// Samples per pixel side of the renders (odd; see
-    /// [`ViewGeometry::with_samples`]).
+    /// [`ViewGeometry::with_samples`]); 0 = match the photographs
+    /// ([`auto_samples`]).
     pub samples: u32,
     /// Width in pixels of the silhouette band of the error breakdown.
     pub band_radius: usize,
@@ -104,7 +105,7 @@ impl Default for EvalParams {
             frame_step: 1,
             max_frames: None,
             auto_min_gain_db: 0.05,
-            samples: 1,
+            samples: 0,
             band_radius: 2,
         }
     }
@@ -300,6 +301,25 @@ impl PartScores {
     }
 }
 
+/// Mean [`silhouette_softness`](crate::metrics::silhouette_softness) of
+/// photographs above which renders are anti-aliased to match them.
+pub const SOFT_SILHOUETTES: f64 = 0.25;
+
+/// Samples per pixel side that match photographs: 3 where their
+/// silhouettes are anti-aliased (a camera's optics, a path tracer's pixel
+/// filter), 1 where they are hard-edged (a 1-sample render such as the
+/// built-in sample), since an anti-aliased render of aliased photographs
+/// is as wrong at the edges as the reverse.
+#[must_use]
+pub fn auto_samples(photos: &[LinearImage]) -> u32 {
+    let soft: Vec<f64> = photos
+        .iter()
+        .filter_map(crate::metrics::silhouette_softness)
+        .collect();
+    let mean = soft.iter().sum::<f64>() / soft.len().max(1) as f64;
+    if mean > SOFT_SILHOUETTES { 3 } else { 1 }
+}
+
 /// The frames an evaluation visits.
 #[must_use]
 pub fn frame_list(frames: usize, step: usize, max: Option<usize>) -> Vec<usize> {
@@ -391,6 +411,7 @@ pub fn evaluate_with(
     let mut render_ms = 0.0;
     let mut renders = 0usize;
     let mut fill = vec![0.0f32; layers];
+    let mut samples = params.samples;
     progress.start(frames.len());
     for &f in &frames {
         progress.check().map_err(|_| EvalError::Cancelled)?;
@@ -399,6 +420,9 @@ pub fn evaluate_with(
             .par_iter()
             .map(|&c| scene.load_image(c, f))
             .collect::<Result<_, _>>()?;
+        if samples == 0 {
+            samples = auto_samples(&images[..cams.len()]);
+        }
         let t = Instant::now();
         let (positions, stack) = source(f, positions, &images[..cams.len()])?;
         layer_ms += t.elapsed().as_secs_f64() * 1e3;
@@ -419,7 +443,7 @@ pub fn evaluate_with(
                 &scene.cameras[c],
                 &scene.topology,
                 &positions,
-                params.samples,
+                samples,
             )?;
             let classes = labels.as_ref().map(|l| material_image(&geom, l));
             for (s, errs) in errors.iter_mut().enumerate() {
@@ -546,7 +570,7 @@ pub fn evaluate_with(
         breakdown: breakdown(chosen_layers - 1, true),
         best_camera_breakdown: breakdown(layers, true),
         blend: params.render.blend.name().into(),
-        samples: params.samples,
+        samples: samples.max(1),
         per_layers,
         layer_fill: fill.into_iter().map(|v| v / nf).collect(),
         mask: format!(

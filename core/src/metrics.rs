@@ -187,6 +187,28 @@ pub fn error_breakdown(
     Ok(out)
 }
 
+/// How anti-aliased an image's silhouette is: of the pixels on either side
+/// of its alpha = 0.5 boundary, the share with a fractional alpha (neither
+/// 0 nor 1 in 8 bits). About 0 for a 1-sample-per-pixel render, most of
+/// them for a camera's photograph or a path tracer's pixel filter; `None`
+/// without a boundary.
+#[must_use]
+pub fn silhouette_softness(img: &LinearImage) -> Option<f64> {
+    let (w, h) = (img.width as usize, img.height as usize);
+    let fg: Vec<u8> = img.data.iter().map(|p| u8::from(p.w >= 0.5)).collect();
+    let edge = boundary(&fg, w, h);
+    let (mut n, mut soft) = (0usize, 0usize);
+    for (e, p) in edge.iter().zip(&img.data) {
+        if *e {
+            n += 1;
+            if p.w > 0.5 / 255.0 && p.w < 254.5 / 255.0 {
+                soft += 1;
+            }
+        }
+    }
+    (n > 0).then(|| soft as f64 / n as f64)
+}
+
 /// PSNR over the foreground mask; `None` when the mask is empty.
 pub fn psnr(
     reference: &LinearImage,
@@ -403,6 +425,24 @@ mod tests {
         assert_eq!(e.per_class[1].sse, e.all.sse);
         assert_eq!(e.per_class[2].sse, 0.0);
         assert_eq!(e.per_class[1].count + e.per_class[2].count, e.all.count);
+    }
+
+    #[test]
+    fn softness_tells_aliased_from_antialiased_edges() {
+        let mut hard = LinearImage::new(8, 8);
+        for y in 0..8 {
+            for x in 0..4 {
+                hard.data[y * 8 + x] = Vec4::new(0.5, 0.5, 0.5, 1.0);
+            }
+        }
+        assert_eq!(silhouette_softness(&hard), Some(0.0));
+        let mut soft = hard.clone();
+        for y in 0..8 {
+            soft.data[y * 8 + 3].w = 0.6;
+            soft.data[y * 8 + 4] = Vec4::new(0.1, 0.1, 0.1, 0.3);
+        }
+        assert_eq!(silhouette_softness(&soft), Some(1.0));
+        assert_eq!(silhouette_softness(&LinearImage::new(4, 4)), None);
     }
 
     proptest! {

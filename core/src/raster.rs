@@ -62,10 +62,15 @@ impl VisBuffer {
 /// Calls `f(x, y, b)` for every pixel centre of a `width`×`height` grid
 /// inside the screen-space triangle `p`, with linear barycentrics `b`.
 /// Pixel (x, y) has its centre at (x + 0.5, y + 0.5).
-pub fn for_each_pixel(
+pub fn for_each_pixel(p: [Vec2; 3], width: u32, height: u32, f: impl FnMut(u32, u32, [f32; 3])) {
+    for_each_pixel_in_rows(p, width, 0..height, f);
+}
+
+/// [`for_each_pixel`] restricted to the rows in `rows`.
+pub fn for_each_pixel_in_rows(
     p: [Vec2; 3],
     width: u32,
-    height: u32,
+    rows: std::ops::Range<u32>,
     mut f: impl FnMut(u32, u32, [f32; 3]),
 ) {
     if !p.iter().all(|q| q.is_finite()) {
@@ -86,9 +91,9 @@ pub fn for_each_pixel(
     let min = q[0].min(q[1]).min(q[2]);
     let max = q[0].max(q[1]).max(q[2]);
     let x0 = (min.x - 0.5).ceil().max(0.0) as i64;
-    let y0 = (min.y - 0.5).ceil().max(0.0) as i64;
+    let y0 = ((min.y - 0.5).ceil().max(0.0) as i64).max(i64::from(rows.start));
     let x1 = ((max.x - 0.5).floor() as i64).min(width as i64 - 1);
-    let y1 = ((max.y - 0.5).floor() as i64).min(height as i64 - 1);
+    let y1 = ((max.y - 0.5).floor() as i64).min(i64::from(rows.end) - 1);
     if x0 > x1 || y0 > y1 {
         return;
     }
@@ -156,73 +161,145 @@ fn clip_near(tri: [ClipVert; 3]) -> Vec<ClipVert> {
     out
 }
 
-/// Rasterises a mesh into `cam`: nearest surface per pixel centre.
-#[must_use]
-pub fn rasterize_camera(cam: &Camera, positions: &[Vec3], tris: &[[u32; 3]]) -> VisBuffer {
-    let mut buf = VisBuffer::new(cam.width, cam.height);
-    let pcs: Vec<Vec3> = positions.iter().map(|&p| cam.to_camera(p)).collect();
-    for (ti, t) in tris.iter().enumerate() {
-        let Some(v) = t
-            .iter()
-            .map(|&i| pcs.get(i as usize).copied())
-            .collect::<Option<Vec<_>>>()
-        else {
-            continue;
-        };
-        if v.iter().all(|p| p.z > -NEAR_PLANE) || !v.iter().all(|p| p.is_finite()) {
-            continue;
-        }
-        // Zero-area triangles cover nothing; clipping could turn rounding into a sliver.
-        if (v[1] - v[0]).cross(v[2] - v[0]) == Vec3::ZERO {
-            continue;
-        }
-        let corners = [
-            ClipVert {
-                pc: v[0],
-                bary: Vec3::X,
-            },
-            ClipVert {
-                pc: v[1],
-                bary: Vec3::Y,
-            },
-            ClipVert {
-                pc: v[2],
-                bary: Vec3::Z,
-            },
-        ];
-        let poly = if v.iter().all(|p| p.z <= -NEAR_PLANE) {
-            corners.to_vec()
-        } else {
-            clip_near(corners)
-        };
-        for k in 1..poly.len().saturating_sub(1) {
-            let sub = [poly[0], poly[k], poly[k + 1]];
-            let screen = sub.map(|c| {
+/// A triangle (or a piece of one clipped at the near plane) ready to
+/// rasterise: screen corners, 1/w per corner and barycentrics on the
+/// original triangle.
+struct ScreenTri {
+    tri: u32,
+    screen: [Vec2; 3],
+    inv_w: [f32; 3],
+    bary: [Vec3; 3],
+}
+
+/// The pieces of triangle `ti` in front of the camera, projected.
+fn screen_tris(cam: &Camera, pcs: &[Vec3], ti: usize, t: &[u32; 3], out: &mut Vec<ScreenTri>) {
+    let Some(v) = t
+        .iter()
+        .map(|&i| pcs.get(i as usize).copied())
+        .collect::<Option<Vec<_>>>()
+    else {
+        return;
+    };
+    if v.iter().all(|p| p.z > -NEAR_PLANE) || !v.iter().all(|p| p.is_finite()) {
+        return;
+    }
+    // Zero-area triangles cover nothing; clipping could turn rounding into a sliver.
+    if (v[1] - v[0]).cross(v[2] - v[0]) == Vec3::ZERO {
+        return;
+    }
+    let corners = [
+        ClipVert {
+            pc: v[0],
+            bary: Vec3::X,
+        },
+        ClipVert {
+            pc: v[1],
+            bary: Vec3::Y,
+        },
+        ClipVert {
+            pc: v[2],
+            bary: Vec3::Z,
+        },
+    ];
+    let poly = if v.iter().all(|p| p.z <= -NEAR_PLANE) {
+        corners.to_vec()
+    } else {
+        clip_near(corners)
+    };
+    for k in 1..poly.len().saturating_sub(1) {
+        let sub = [poly[0], poly[k], poly[k + 1]];
+        out.push(ScreenTri {
+            tri: ti as u32,
+            screen: sub.map(|c| {
                 let (u, v) = cam.camera_to_pixel(c.pc);
                 Vec2::new(u, v)
+            }),
+            inv_w: sub.map(|c| 1.0 / -c.pc.z),
+            bary: sub.map(|c| c.bary),
+        });
+    }
+}
+
+/// Rows per band of the parallel rasteriser.
+const BAND_ROWS: u32 = 32;
+
+/// Rasterises a mesh into `cam`: nearest surface per pixel centre.
+///
+/// Rows are split into bands rasterised in parallel, each drawing the
+/// triangles that reach it in index order, so the result is the same as
+/// drawing every triangle in order into one buffer.
+#[must_use]
+pub fn rasterize_camera(cam: &Camera, positions: &[Vec3], tris: &[[u32; 3]]) -> VisBuffer {
+    use rayon::prelude::*;
+    let mut buf = VisBuffer::new(cam.width, cam.height);
+    let pcs: Vec<Vec3> = positions.iter().map(|&p| cam.to_camera(p)).collect();
+    let pieces: Vec<ScreenTri> = tris
+        .par_iter()
+        .enumerate()
+        .fold(Vec::new, |mut acc, (ti, t)| {
+            screen_tris(cam, &pcs, ti, t, &mut acc);
+            acc
+        })
+        .reduce(Vec::new, |mut a, mut b| {
+            a.append(&mut b);
+            a
+        });
+    // The bands each piece's bounding box reaches.
+    let bands = cam.height.div_ceil(BAND_ROWS) as usize;
+    let mut binned: Vec<Vec<u32>> = vec![Vec::new(); bands];
+    for (pi, p) in pieces.iter().enumerate() {
+        let (lo, hi) = p
+            .screen
+            .iter()
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), q| {
+                (lo.min(q.y), hi.max(q.y))
             });
-            let inv_w = sub.map(|c| 1.0 / -c.pc.z);
-            let w = buf.width as usize;
-            for_each_pixel(screen, buf.width, buf.height, |x, y, b| {
-                // Perspective-correct interpolation: attributes over w are linear on screen.
-                let s = b[0] * inv_w[0] + b[1] * inv_w[1] + b[2] * inv_w[2];
-                if s <= 0.0 {
-                    return;
-                }
-                let depth = 1.0 / s;
-                let i = y as usize * w + x as usize;
-                if depth < buf.depth[i] {
-                    let bary = (sub[0].bary * (b[0] * inv_w[0])
-                        + sub[1].bary * (b[1] * inv_w[1])
-                        + sub[2].bary * (b[2] * inv_w[2]))
-                        * depth;
-                    buf.depth[i] = depth;
-                    buf.tri[i] = ti as u32;
-                    buf.bary[i] = [bary.y, bary.z];
-                }
-            });
+        if !(lo.is_finite() && hi.is_finite()) || hi < 0.0 || lo > cam.height as f32 {
+            continue;
+        }
+        let first = ((lo.max(0.0) as u32) / BAND_ROWS) as usize;
+        let last = ((hi.min(cam.height as f32 - 1.0).max(0.0) as u32) / BAND_ROWS) as usize;
+        for b in binned.iter_mut().take(last.min(bands - 1) + 1).skip(first) {
+            b.push(pi as u32);
         }
     }
+    // Draw in triangle order within each band, whatever order the
+    // parallel fold left the pieces in.
+    let w = cam.width as usize;
+    let band_px = BAND_ROWS as usize * w;
+    buf.tri
+        .par_chunks_mut(band_px)
+        .zip(buf.bary.par_chunks_mut(band_px))
+        .zip(buf.depth.par_chunks_mut(band_px))
+        .zip(binned.par_iter_mut())
+        .enumerate()
+        .for_each(|(band, (((tri, bary), depth), list))| {
+            list.sort_unstable_by_key(|&pi| (pieces[pi as usize].tri, pi));
+            let y0 = band as u32 * BAND_ROWS;
+            let rows = y0..(y0 + BAND_ROWS).min(cam.height);
+            for &pi in list.iter() {
+                let p = &pieces[pi as usize];
+                let inv_w = p.inv_w;
+                for_each_pixel_in_rows(p.screen, cam.width, rows.clone(), |x, y, b| {
+                    // Perspective-correct interpolation: attributes over w are linear on screen.
+                    let s = b[0] * inv_w[0] + b[1] * inv_w[1] + b[2] * inv_w[2];
+                    if s <= 0.0 {
+                        return;
+                    }
+                    let d = 1.0 / s;
+                    let i = (y - y0) as usize * w + x as usize;
+                    if d < depth[i] {
+                        let bc = (p.bary[0] * (b[0] * inv_w[0])
+                            + p.bary[1] * (b[1] * inv_w[1])
+                            + p.bary[2] * (b[2] * inv_w[2]))
+                            * d;
+                        depth[i] = d;
+                        tri[i] = p.tri;
+                        bary[i] = [bc.y, bc.z];
+                    }
+                });
+            }
+        });
     buf
 }
 
@@ -314,6 +391,58 @@ pub fn pick(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The serial rasteriser the banded one must equal: every piece of
+    /// every triangle in order into one buffer.
+    fn serial_reference(cam: &Camera, positions: &[Vec3], tris: &[[u32; 3]]) -> VisBuffer {
+        let mut buf = VisBuffer::new(cam.width, cam.height);
+        let pcs: Vec<Vec3> = positions.iter().map(|&p| cam.to_camera(p)).collect();
+        let mut pieces = Vec::new();
+        for (ti, t) in tris.iter().enumerate() {
+            screen_tris(cam, &pcs, ti, t, &mut pieces);
+        }
+        let w = cam.width as usize;
+        for p in &pieces {
+            for_each_pixel(p.screen, cam.width, cam.height, |x, y, b| {
+                let s = b[0] * p.inv_w[0] + b[1] * p.inv_w[1] + b[2] * p.inv_w[2];
+                if s <= 0.0 {
+                    return;
+                }
+                let d = 1.0 / s;
+                let i = y as usize * w + x as usize;
+                if d < buf.depth[i] {
+                    let bc = (p.bary[0] * (b[0] * p.inv_w[0])
+                        + p.bary[1] * (b[1] * p.inv_w[1])
+                        + p.bary[2] * (b[2] * p.inv_w[2]))
+                        * d;
+                    buf.depth[i] = d;
+                    buf.tri[i] = p.tri;
+                    buf.bary[i] = [bc.y, bc.z];
+                }
+            });
+        }
+        buf
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn banded_raster_equals_serial(
+            pts in proptest::collection::vec(proptest::array::uniform3(-1.5f32..1.5), 3..40),
+            tris in proptest::collection::vec(proptest::array::uniform3(0u32..40), 1..30),
+            h in 1u32..150,
+        ) {
+            let cam = Camera::look_at("c", 97, h, 0.9, Vec3::new(0.2, 0.1, 3.0), Vec3::ZERO)
+                .expect("camera");
+            let positions: Vec<Vec3> = pts.iter().map(|p| Vec3::from_array(*p)).collect();
+            let tris: Vec<[u32; 3]> = tris
+                .iter()
+                .map(|t| t.map(|i| i % positions.len() as u32))
+                .collect();
+            let a = rasterize_camera(&cam, &positions, &tris);
+            let b = serial_reference(&cam, &positions, &tris);
+            proptest::prop_assert_eq!(a, b);
+        }
+    }
     use glam::Mat4;
     use proptest::prelude::*;
 

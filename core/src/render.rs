@@ -26,7 +26,7 @@ use rayon::prelude::*;
 use thiserror::Error;
 
 pub use crate::blend::{BlendRule, nearest_cameras, normalise_weights};
-use crate::blend::{angle_between, natural_weights, ulr_weights};
+use crate::blend::{natural_weights, ulr_weights};
 use crate::camera::Camera;
 use crate::color;
 use crate::layers::{LayerStack, MAX_LAYERS};
@@ -176,7 +176,7 @@ impl ViewGeometry {
                 want: topo.vertex_count,
             });
         }
-        if samples == 0 || samples % 2 == 0 || samples > MAX_SAMPLES {
+        if samples == 0 || samples.is_multiple_of(2) || samples > MAX_SAMPLES {
             return Err(RenderError::BadSamples(samples));
         }
         let normals = vertex_normals(positions, &topo.tris);
@@ -218,6 +218,7 @@ impl ViewGeometry {
         let (w, h) = (cam.width as usize, cam.height as usize);
         let pixels: Vec<ViewSample> = if samples == 1 {
             (0..vb.tri.len())
+                .into_par_iter()
                 .filter(|&i| vb.tri[i] != NO_TRI)
                 .map(|i| sample(i, i as u32, 1.0))
                 .collect()
@@ -448,7 +449,9 @@ fn blend_sample(
                     && let Some(v) = g.view(j)
                 {
                     rgb[j] = v;
-                    theta[j] = angle_between(ray, d);
+                    // The chord between unit directions, 2·sin(θ/2): monotone in
+                    // the angle and within 1% of it below 28°, at one square root.
+                    theta[j] = (ray - d).length();
                 }
             }
             if !ulr_weights(&theta[..m], k, &mut w[..m]) {
@@ -720,5 +723,119 @@ mod tests {
         )
         .expect("render");
         assert!(back.data.iter().all(|v| v.is_finite()));
+    }
+
+    /// The quad of [`renders_capture_colour_back`] seen by a ring whose
+    /// cameras each photograph a different flat colour, with λ = all.
+    fn coloured_ring() -> (Topology, Vec<Vec3>, Vec<Camera>, LayerStack, Vec<Vec3>) {
+        let obj = parse_obj(
+            "v -0.5 -0.5 0.5\nv 0.5 -0.5 0.5\nv 0.5 0.5 0.5\nv -0.5 0.5 0.5\n\
+             vt 0.1 0.1\nvt 0.9 0.1\nvt 0.9 0.9\nvt 0.1 0.9\n\
+             f 1/1 2/2 3/3\nf 1/1 3/3 4/4\n",
+        )
+        .expect("valid");
+        let cams = ring(8);
+        let colours: Vec<Vec3> = (0..8)
+            .map(|i| Vec3::new(0.1 + 0.1 * i as f32, 0.5, 0.9 - 0.1 * i as f32))
+            .collect();
+        let imgs: Vec<LinearImage> = cams
+            .iter()
+            .zip(&colours)
+            .map(|(c, rgb)| {
+                let mut img = LinearImage::new(c.width, c.height);
+                img.data.fill(rgb.extend(1.0));
+                img
+            })
+            .collect();
+        let atlas = UvAtlas::new(&obj.topology, 64, 4).expect("atlas");
+        let stack = build_layers(
+            &atlas,
+            &obj.topology,
+            &obj.positions,
+            &cams,
+            &imgs,
+            &LayerParams {
+                layers: 8,
+                ..LayerParams::default()
+            },
+        )
+        .expect("layers");
+        (obj.topology, obj.positions, cams, stack, colours)
+    }
+
+    /// At a capture camera, the rules that claim it reproduce that
+    /// camera's own photograph; Eq. 1 mixes in its neighbours.
+    #[test]
+    fn capture_views_are_reproduced_by_ulr_and_natural() {
+        let (topo, pos, cams, stack, colours) = coloured_ring();
+        // Cameras 7, 0 and 1 face the quad (at z = +0.5, facing +Z).
+        for c in [7usize, 0, 1] {
+            for blend in BlendRule::ALL {
+                let img = render(
+                    &cams[c],
+                    &topo,
+                    &pos,
+                    &stack,
+                    &cams,
+                    &RenderParams {
+                        blend,
+                        ..Default::default()
+                    },
+                )
+                .expect("render");
+                let covered: Vec<&Vec4> = img.data.iter().filter(|v| v.w > 0.0).collect();
+                assert!(covered.len() > 100, "{}", covered.len());
+                let worst = covered
+                    .iter()
+                    .map(|v| (v.truncate() - colours[c]).abs().max_element())
+                    .fold(0.0f32, f32::max);
+                // 8-bit sRGB storage of the layers: half a step at most.
+                if blend.reproduces_capture_views() {
+                    assert!(worst < 0.004, "{blend} at camera {c}: {worst}");
+                } else {
+                    assert!(
+                        worst > 0.02,
+                        "{blend} at camera {c} mixes neighbours: {worst}"
+                    );
+                }
+            }
+        }
+    }
+
+    /// Coverage-aware supersampling: interior pixels keep their one-sample
+    /// colour, silhouette pixels get fractional alpha, and the image's total
+    /// coverage is close to the one-sample render's.
+    #[test]
+    fn edge_aware_samples_only_touch_edges() {
+        let (topo, pos, cams, stack, _) = coloured_ring();
+        let cam = &cams[1];
+        let one = ViewGeometry::new(cam, &topo, &pos).expect("geometry");
+        let three = ViewGeometry::with_samples(cam, &topo, &pos, 3).expect("geometry");
+        assert_eq!(three.samples, 3);
+        let p = RenderParams::default();
+        let a = render_view(&one, &stack, &cams, &p).expect("render");
+        let b = render_view(&three, &stack, &cams, &p).expect("render");
+        let mut edges = 0;
+        for (x, y) in a.data.iter().zip(&b.data) {
+            assert!(y.w >= 0.0 && y.w <= 1.0 + 1e-6, "{y}");
+            if y.w > 0.0 && y.w < 1.0 - 1e-6 {
+                edges += 1;
+            } else if x.w == 1.0 && y.w > 1.0 - 1e-6 {
+                // Interior: the centre sample, up to rasterising at 3×.
+                assert!((x - y).abs().max_element() < 0.01, "{x} {y}");
+            }
+        }
+        assert!(edges > 10, "{edges}");
+        let (ca, cb): (f32, f32) = (
+            a.data.iter().map(|v| v.w).sum(),
+            b.data.iter().map(|v| v.w).sum(),
+        );
+        assert!((ca - cb).abs() < 0.1 * ca, "{ca} {cb}");
+        for bad in [0, 2, 9] {
+            assert_eq!(
+                ViewGeometry::with_samples(cam, &topo, &pos, bad).err(),
+                Some(RenderError::BadSamples(bad))
+            );
+        }
     }
 }

@@ -10,6 +10,7 @@
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use glam::Vec3;
 
+use fvv_core::blend::BlendRule;
 use fvv_core::camera::Camera;
 use fvv_core::raster::rasterize_camera;
 use fvv_core::render::{BlendMode, RenderParams, ViewGeometry, render_view};
@@ -93,12 +94,15 @@ fn render(c: &mut Criterion) {
     g.bench_function("rasterise", |b| {
         b.iter(|| ViewGeometry::new(&cam, topo, &f.positions).expect("geometry"))
     });
-    for (name, mode) in [
-        ("blend_k3", BlendMode::Blend),
-        ("best_camera", BlendMode::BestCamera),
+    for (name, mode, blend) in [
+        ("blend_k3", BlendMode::Blend, BlendRule::default()),
+        ("paper_k3", BlendMode::Blend, BlendRule::Paper),
+        ("natural", BlendMode::Blend, BlendRule::Natural),
+        ("best_camera", BlendMode::BestCamera, BlendRule::default()),
     ] {
         let p = RenderParams {
             mode,
+            blend,
             ..Default::default()
         };
         g.bench_function(name, |b| {

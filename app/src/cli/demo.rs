@@ -75,6 +75,7 @@ pub(super) fn run(a: &DemoArgs) -> Result<()> {
             gamma: 0.7,
             blend: fvv_core::blend::BlendRule::default(),
         },
+        samples: 0,
     })?;
     println!("4/4 report");
     print_report(&scene_dir.display().to_string(), &report);

@@ -41,7 +41,8 @@ pub struct EvalArgs {
     #[command(flatten)]
     pub blend: BlendArgs,
     /// Samples per pixel side (odd): edge pixels are shaded per sample,
-    /// the others once (coverage-aware anti-aliasing); 1 = off.
+    /// the others once (coverage-aware anti-aliasing); 1 = off; 0 = match
+    /// the photographs (3 where their silhouettes are anti-aliased, else 1).
     #[arg(long, default_value_t = EvalParams::default().samples)]
     pub samples: u32,
     /// Render from this layered package of the scene (decoded textures,

@@ -158,8 +158,12 @@ impl PresetArg {
 
 /// Opens a scene as a sequence with the default layer builder, no cache.
 pub fn open_sequence(path: &Path) -> Result<Sequence> {
-    Sequence::open(path, SequenceParams::default())
-        .with_context(|| format!("opening scene {}", path.display()))
+    open_sequence_with(path, SequenceParams::default())
+}
+
+/// Opens a scene as a sequence with `params`.
+pub fn open_sequence_with(path: &Path, params: SequenceParams) -> Result<Sequence> {
+    Sequence::open(path, params).with_context(|| format!("opening scene {}", path.display()))
 }
 
 /// Where `fvv` writes its outputs by default.

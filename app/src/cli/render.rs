@@ -59,6 +59,11 @@ pub struct RenderArgs {
     /// Blending.
     #[command(flatten)]
     pub blend: BlendArgs,
+    /// Samples per pixel side (odd): edge pixels are shaded per sample,
+    /// the others once; 1 = off; 0 = match the capture photographs (3 where
+    /// their silhouettes are anti-aliased, else 1).
+    #[arg(long, default_value_t = 0)]
+    pub samples: u32,
 }
 
 fn parse_vec3(s: &str) -> Result<Vec3, String> {
@@ -126,7 +131,11 @@ pub(super) fn run(a: &RenderArgs) -> Result<()> {
         ..a.blend.render_params()
     };
     let t = Instant::now();
-    let geom = ViewGeometry::new(&view_cam, &scene.topology, &positions)?;
+    let samples = match a.samples {
+        0 => fvv_core::eval::auto_samples(&seq.capture_images(a.frame)?),
+        n => n,
+    };
+    let geom = ViewGeometry::with_samples(&view_cam, &scene.topology, &positions, samples)?;
     let img = render_view(&geom, &stack, seq.cameras(), &params)?;
     let ms = t.elapsed().as_secs_f64() * 1e3;
     if let Some(parent) = a.out.parent() {
