@@ -415,7 +415,8 @@ pub fn evaluate_with(
     progress.start(frames.len());
     for &f in &frames {
         progress.check().map_err(|_| EvalError::Cancelled)?;
-        let positions = scene.load_positions(f)?;
+        // Through the sequence: refined where its parameters ask for it.
+        let positions = seq.positions(f)?;
         let images: Vec<LinearImage> = views
             .par_iter()
             .map(|&c| scene.load_image(c, f))

@@ -26,6 +26,7 @@ pub mod progress;
 pub mod project;
 pub mod propagate;
 pub mod raster;
+pub mod refine;
 pub mod relight;
 pub mod render;
 pub mod rng;

@@ -38,6 +38,9 @@ pub enum SequenceError {
     /// Reading or writing layer files.
     #[error(transparent)]
     Files(#[from] LayerFileError),
+    /// Refining a proxy's silhouettes.
+    #[error(transparent)]
+    Refine(#[from] crate::refine::RefineError),
     /// The scene names no capture camera.
     #[error("the scene has no capture camera")]
     NoCaptureCamera,
@@ -69,6 +72,10 @@ pub struct SequenceParams {
     pub layer: LayerParams,
     /// Folder of cached layer stacks; `None` builds every request afresh.
     pub cache: Option<PathBuf>,
+    /// Move each frame's proxy so its outlines follow the capture
+    /// photographs' ([`crate::refine`]) before anything uses it; `None`
+    /// keeps the positions as captured.
+    pub refine: Option<crate::refine::RefineParams>,
 }
 
 impl Default for SequenceParams {
@@ -77,6 +84,7 @@ impl Default for SequenceParams {
             gutter: 8,
             layer: LayerParams::default(),
             cache: None,
+            refine: None,
         }
     }
 }
@@ -144,6 +152,8 @@ pub struct Sequence {
     seam_fills: Mutex<HashMap<u32, Arc<SeamFill>>>,
     /// Cache folders opened so far, by (size, λ).
     folders: Mutex<HashMap<(u32, usize), Arc<LayerFolder>>>,
+    /// Refined positions computed so far, by frame.
+    refined: Mutex<HashMap<usize, Arc<Vec<Vec3>>>>,
 }
 
 impl Sequence {
@@ -169,6 +179,7 @@ impl Sequence {
             atlases: Mutex::new(HashMap::new()),
             seam_fills: Mutex::new(HashMap::new()),
             folders: Mutex::new(HashMap::new()),
+            refined: Mutex::new(HashMap::new()),
         })
     }
 
@@ -276,7 +287,32 @@ impl Sequence {
     /// Frame `frame`'s vertex positions.
     pub fn positions(&self, frame: usize) -> Result<Vec<Vec3>, SequenceError> {
         self.check_frame(frame)?;
-        Ok(self.scene.load_positions(frame)?)
+        let Some(rp) = &self.params.refine else {
+            return Ok(self.scene.load_positions(frame)?);
+        };
+        let cached = self
+            .refined
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .get(&frame)
+            .cloned();
+        if let Some(p) = cached {
+            return Ok(p.as_ref().clone());
+        }
+        let captured = self.scene.load_positions(frame)?;
+        let photos = self.capture_images(frame)?;
+        let (p, _) = crate::refine::refine_silhouettes(
+            &self.scene.topology,
+            &captured,
+            &self.cameras,
+            &photos,
+            rp,
+        )?;
+        self.refined
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .insert(frame, Arc::new(p.clone()));
+        Ok(p)
     }
 
     /// Frame `frame`'s capture images, in camera-map order (decoded in parallel).

@@ -76,6 +76,7 @@ pub(super) fn run(a: &DemoArgs) -> Result<()> {
             blend: fvv_core::blend::BlendRule::default(),
         },
         samples: 0,
+        refine_silhouettes: false,
     })?;
     println!("4/4 report");
     print_report(&scene_dir.display().to_string(), &report);

@@ -14,7 +14,7 @@ use fvv_core::texture::LinearImage;
 use fvv_export::LayeredReadback;
 use serde::Serialize;
 
-use super::{BlendArgs, open_sequence};
+use super::{BlendArgs, open_sequence_with, sequence_params};
 use crate::console::bar;
 
 /// `fvv eval`.
@@ -45,6 +45,11 @@ pub struct EvalArgs {
     /// the photographs (3 where their silhouettes are anti-aliased, else 1).
     #[arg(long, default_value_t = EvalParams::default().samples)]
     pub samples: u32,
+    /// Move each frame's proxy so its outlines follow the photographs'
+    /// before building layers (silhouette consistency; frames whose
+    /// outlines already agree are left as they are).
+    #[arg(long)]
+    pub refine_silhouettes: bool,
     /// Render from this layered package of the scene (decoded textures,
     /// quantised positions; its λ, size, k and γ) as well as from the
     /// uncompressed layers, and report the PSNR the package loses.
@@ -61,7 +66,7 @@ pub(super) fn run_eval(seq: &Sequence, params: &EvalParams) -> Result<EvalReport
 }
 
 pub(super) fn run(a: &EvalArgs) -> Result<()> {
-    let seq = open_sequence(&a.scene)?;
+    let seq = open_sequence_with(&a.scene, sequence_params(a.refine_silhouettes))?;
     let mut params = EvalParams {
         uv_size: a.uv_size,
         layers_max: a.layers_max,

@@ -12,7 +12,7 @@ use fvv_package::TextureFormat;
 use fvv_package::ktx2::Supercompression;
 use fvv_package::manifest::BlendParams;
 
-use super::{BlendArgs, open_sequence};
+use super::{BlendArgs, open_sequence_with, sequence_params};
 use crate::console::bar;
 
 /// What the package holds.
@@ -84,6 +84,11 @@ pub struct ExportArgs {
     /// k and γ the player blends with (stored in the manifest).
     #[command(flatten)]
     pub blend: BlendArgs,
+    /// Move each frame's proxy so its outlines follow the photographs'
+    /// first (silhouette consistency; frames whose outlines already agree
+    /// are left as they are).
+    #[arg(long)]
+    pub refine_silhouettes: bool,
     /// Relit: label maps per frame (`frame_NNNN.png`, as `fvv propagate`
     /// writes); if absent, a project's labels (with its tuned materials,
     /// cutoff and lights), or the scene's own `labels_uv`.
@@ -122,7 +127,7 @@ pub(super) fn frame_range(s: &str) -> Result<std::ops::Range<usize>> {
 
 pub(super) fn run(a: &ExportArgs) -> Result<()> {
     let (scene, project) = scene_of(&a.input)?;
-    let seq = open_sequence(&scene)?;
+    let seq = open_sequence_with(&scene, sequence_params(a.refine_silhouettes))?;
     let frames = a.frames.as_deref().map(frame_range).transpose()?;
     // A project's relit package carries its labels, tuned materials, cutoff
     // and lights; `--labels` replaces the labels.

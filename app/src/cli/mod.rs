@@ -161,6 +161,16 @@ pub fn open_sequence(path: &Path) -> Result<Sequence> {
     open_sequence_with(path, SequenceParams::default())
 }
 
+/// Sequence parameters of the commands: the defaults, with silhouette
+/// refinement when asked for.
+#[must_use]
+pub fn sequence_params(refine_silhouettes: bool) -> SequenceParams {
+    SequenceParams {
+        refine: refine_silhouettes.then(fvv_core::refine::RefineParams::default),
+        ..SequenceParams::default()
+    }
+}
+
 /// Opens a scene as a sequence with `params`.
 pub fn open_sequence_with(path: &Path, params: SequenceParams) -> Result<Sequence> {
     Sequence::open(path, params).with_context(|| format!("opening scene {}", path.display()))

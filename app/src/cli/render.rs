@@ -13,7 +13,7 @@ use fvv_core::layer_files;
 use fvv_core::metrics::{MaskParams, psnr};
 use fvv_core::render::{BlendMode, RenderParams, ViewGeometry, render_view};
 
-use super::{BlendArgs, open_sequence};
+use super::{BlendArgs, open_sequence_with, sequence_params};
 
 /// `fvv render`.
 #[derive(Debug, Args)]
@@ -59,6 +59,11 @@ pub struct RenderArgs {
     /// Blending.
     #[command(flatten)]
     pub blend: BlendArgs,
+    /// Move each frame's proxy so its outlines follow the photographs'
+    /// first (silhouette consistency; frames whose outlines already agree
+    /// are left as they are).
+    #[arg(long)]
+    pub refine_silhouettes: bool,
     /// Samples per pixel side (odd): edge pixels are shaded per sample,
     /// the others once; 1 = off; 0 = match the capture photographs (3 where
     /// their silhouettes are anti-aliased, else 1).
@@ -82,7 +87,7 @@ fn parse_vec3(s: &str) -> Result<Vec3, String> {
 }
 
 pub(super) fn run(a: &RenderArgs) -> Result<()> {
-    let seq = open_sequence(&a.scene)?;
+    let seq = open_sequence_with(&a.scene, sequence_params(a.refine_silhouettes))?;
     let scene = seq.scene();
     let positions = seq.positions(a.frame)?;
     let (view_cam, cam_index) = match (&a.camera, a.eye, a.target) {
