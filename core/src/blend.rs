@@ -19,8 +19,11 @@
 //!   the mesh centroid, in a stereographic map of the rig
 //!   ([`natural_weights`], spade's Delaunay triangulation). They
 //!   reproduce a capture view, vary continuously, and reach every camera
-//!   around a view from above the rig. Per pixel, cameras without data are
-//!   dropped and the rest renormalised.
+//!   around a view from above the rig. Per pixel they are multiplied by
+//!   `N·D_c`, Eq. 1's foreshortening term (a camera that sees the surface
+//!   obliquely has stretched, less reliable texels; at a capture camera the
+//!   weight stays all its), cameras without data are dropped and the rest
+//!   renormalised.
 
 use glam::{Vec2, Vec3};
 use serde::Serialize;

@@ -432,7 +432,7 @@ fn blend_sample(
                     && let Some(v) = g.view(j)
                 {
                     rgb[j] = v;
-                    w[j] = nat[c];
+                    w[j] = nat[c] * n.dot(d);
                 }
             }
             if !w[..m].iter().any(|&x| x > 0.0) {

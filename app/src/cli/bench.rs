@@ -6,7 +6,7 @@ use anyhow::Result;
 use clap::{Args, ValueEnum};
 use serde::Serialize;
 
-use crate::report::{encoders, filters, flow, propagation, speed};
+use crate::report::{encoders, filters, flow, propagation, speed, views};
 
 /// What `fvv bench` measures.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -25,6 +25,10 @@ pub enum BenchWhat {
     /// Texture encoders for package export (BC7, ETC2, ASTC) on frame 0's
     /// λ = 4 layers: time, bits per texel, PSNR, camera-map designs.
     Encoders,
+    /// View synthesis per blend rule × samples per pixel × λ on a scene
+    /// (`--scene`) or the sample: PSNR with the silhouette band and the
+    /// interior apart, against render time of a free view.
+    Views,
 }
 
 /// A texture format of `fvv bench encoders` (all sRGB).
@@ -132,12 +136,19 @@ pub struct BenchArgs {
     /// Formats of `bench encoders` (default: all).
     #[arg(long, value_delimiter = ',')]
     pub formats: Vec<EncoderFormat>,
-    /// Scene folder `bench encoders` reads instead of the built-in sample.
+    /// Scene folder `bench encoders` and `bench views` read instead of the
+    /// built-in sample.
     #[arg(long)]
     pub scene: Option<PathBuf>,
     /// Threads `bench encoders` encodes on.
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
+    /// `bench views` evaluates every N-th frame.
+    #[arg(long, default_value_t = 4)]
+    pub frame_step: usize,
+    /// Samples per pixel side `bench views` compares.
+    #[arg(long, value_delimiter = ',', default_values_t = [1, 3])]
+    pub samples: Vec<u32>,
 }
 
 fn print_json(v: &impl Serialize) -> Result<()> {
@@ -217,6 +228,31 @@ pub(super) fn run(a: &BenchArgs) -> Result<()> {
                 print_json(&r)
             } else {
                 print!("{}", filters::table(&r));
+                println!("\nwrote {}", out.display());
+                Ok(())
+            }
+        }
+        BenchWhat::Views => {
+            let out = a
+                .out
+                .clone()
+                .unwrap_or_else(|| super::default_out("bench-views"));
+            let p = views::ViewsParams {
+                scene: a.scene.clone(),
+                sample_frames: a.frames.max(1),
+                frame_step: a.frame_step,
+                uv_size: a.uv_size,
+                layers_max: 4,
+                samples: a.samples.clone(),
+                width: a.width,
+                height: a.height,
+                runs: a.runs,
+            };
+            let r = views::run(&p, &out)?;
+            if a.json {
+                print_json(&r)
+            } else {
+                print!("{}", views::table(&r));
                 println!("\nwrote {}", out.display());
                 Ok(())
             }

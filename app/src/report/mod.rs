@@ -11,6 +11,7 @@ pub mod flow;
 pub mod plot;
 pub mod propagation;
 pub mod speed;
+pub mod views;
 
 use std::path::Path;
 
