@@ -71,6 +71,16 @@ pub fn for_each_pixel_in_rows(
     p: [Vec2; 3],
     width: u32,
     rows: std::ops::Range<u32>,
+    f: impl FnMut(u32, u32, [f32; 3]),
+) {
+    for_each_pixel_in_rect(p, 0..width, rows, f);
+}
+
+/// [`for_each_pixel`] restricted to the pixels in `cols` × `rows`.
+pub fn for_each_pixel_in_rect(
+    p: [Vec2; 3],
+    cols: std::ops::Range<u32>,
+    rows: std::ops::Range<u32>,
     mut f: impl FnMut(u32, u32, [f32; 3]),
 ) {
     if !p.iter().all(|q| q.is_finite()) {
@@ -90,9 +100,9 @@ pub fn for_each_pixel_in_rows(
     let area = area.abs();
     let min = q[0].min(q[1]).min(q[2]);
     let max = q[0].max(q[1]).max(q[2]);
-    let x0 = (min.x - 0.5).ceil().max(0.0) as i64;
+    let x0 = ((min.x - 0.5).ceil().max(0.0) as i64).max(i64::from(cols.start));
     let y0 = ((min.y - 0.5).ceil().max(0.0) as i64).max(i64::from(rows.start));
-    let x1 = ((max.x - 0.5).floor() as i64).min(width as i64 - 1);
+    let x1 = ((max.x - 0.5).floor() as i64).min(i64::from(cols.end) - 1);
     let y1 = ((max.y - 0.5).floor() as i64).min(i64::from(rows.end) - 1);
     if x0 > x1 || y0 > y1 {
         return;
@@ -303,6 +313,106 @@ pub fn rasterize_camera(cam: &Camera, positions: &[Vec3], tris: &[[u32; 3]]) -> 
     buf
 }
 
+/// A rectangle of pixels: columns `x0..x1`, rows `y0..y1`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Rect {
+    /// First column.
+    pub x0: u32,
+    /// First row.
+    pub y0: u32,
+    /// One past the last column.
+    pub x1: u32,
+    /// One past the last row.
+    pub y1: u32,
+}
+
+/// Rasterises a mesh into `cam` inside each of `rects` (within the image)
+/// only: per rect a buffer of its size, equal to that rect of [`rasterize_camera`]'s
+/// buffer. For supersampling the few pixels on edges without rasterising
+/// the whole view at the fine resolution.
+#[must_use]
+pub fn rasterize_rects(
+    cam: &Camera,
+    positions: &[Vec3],
+    tris: &[[u32; 3]],
+    rects: &[Rect],
+) -> Vec<VisBuffer> {
+    use rayon::prelude::*;
+    let pcs: Vec<Vec3> = positions.iter().map(|&p| cam.to_camera(p)).collect();
+    let mut pieces = Vec::new();
+    for (ti, t) in tris.iter().enumerate() {
+        screen_tris(cam, &pcs, ti, t, &mut pieces);
+    }
+    // Bin by a coarse grid over the rects' bounding boxes.
+    const CELL: u32 = 32;
+    let (gw, gh) = (
+        cam.width.div_ceil(CELL) as usize,
+        cam.height.div_ceil(CELL) as usize,
+    );
+    let mut grid: Vec<Vec<u32>> = vec![Vec::new(); gw * gh];
+    for (pi, p) in pieces.iter().enumerate() {
+        let lo = p.screen[0].min(p.screen[1]).min(p.screen[2]);
+        let hi = p.screen[0].max(p.screen[1]).max(p.screen[2]);
+        if !(lo.is_finite() && hi.is_finite()) || hi.x < 0.0 || hi.y < 0.0 {
+            continue;
+        }
+        let cx0 = (lo.x.max(0.0) as u32 / CELL) as usize;
+        let cy0 = (lo.y.max(0.0) as u32 / CELL) as usize;
+        let cx1 = ((hi.x.max(0.0) as u32 / CELL) as usize).min(gw - 1);
+        let cy1 = ((hi.y.max(0.0) as u32 / CELL) as usize).min(gh - 1);
+        for cy in cy0.min(gh)..=cy1 {
+            for cx in cx0.min(gw)..=cx1 {
+                grid[cy * gw + cx].push(pi as u32);
+            }
+        }
+    }
+    rects
+        .par_iter()
+        .map(|r| {
+            let r = Rect {
+                x1: r.x1.min(cam.width),
+                y1: r.y1.min(cam.height),
+                ..*r
+            };
+            let (w, h) = (r.x1.saturating_sub(r.x0), r.y1.saturating_sub(r.y0));
+            let mut buf = VisBuffer::new(w, h);
+            if w == 0 || h == 0 {
+                return buf;
+            }
+            let mut list: Vec<u32> = Vec::new();
+            for cy in (r.y0 / CELL) as usize..=(((r.y1 - 1) / CELL) as usize).min(gh - 1) {
+                for cx in (r.x0 / CELL) as usize..=(((r.x1 - 1) / CELL) as usize).min(gw - 1) {
+                    list.extend(&grid[cy * gw + cx]);
+                }
+            }
+            list.sort_unstable_by_key(|&pi| (pieces[pi as usize].tri, pi));
+            list.dedup();
+            for &pi in &list {
+                let p = &pieces[pi as usize];
+                let inv_w = p.inv_w;
+                for_each_pixel_in_rect(p.screen, r.x0..r.x1, r.y0..r.y1, |x, y, b| {
+                    let s = b[0] * inv_w[0] + b[1] * inv_w[1] + b[2] * inv_w[2];
+                    if s <= 0.0 {
+                        return;
+                    }
+                    let d = 1.0 / s;
+                    let i = (y - r.y0) as usize * w as usize + (x - r.x0) as usize;
+                    if d < buf.depth[i] {
+                        let bc = (p.bary[0] * (b[0] * inv_w[0])
+                            + p.bary[1] * (b[1] * inv_w[1])
+                            + p.bary[2] * (b[2] * inv_w[2]))
+                            * d;
+                        buf.depth[i] = d;
+                        buf.tri[i] = p.tri;
+                        buf.bary[i] = [bc.y, bc.z];
+                    }
+                });
+            }
+            buf
+        })
+        .collect()
+}
+
 /// Screen position of a texture coordinate in a `width`×`height` texel grid
 /// (texel (i, j) has its centre at uv = ((j + 0.5) / W, 1 − (i + 0.5) / H)).
 #[inline]
@@ -422,6 +532,47 @@ mod tests {
             });
         }
         buf
+    }
+
+    #[test]
+    fn rect_raster_equals_the_full_one_inside_each_rect() {
+        let cam = camera();
+        let positions = tilted_and_front();
+        let tris = [[0u32, 1, 2], [3, 4, 5]];
+        let full = rasterize_camera(&cam, &positions, &tris);
+        let rects = [
+            Rect {
+                x0: 0,
+                y0: 0,
+                x1: cam.width,
+                y1: cam.height,
+            },
+            Rect {
+                x0: 5,
+                y0: 7,
+                x1: 30,
+                y1: 31,
+            },
+            Rect {
+                x0: 29,
+                y0: 0,
+                x1: 31,
+                y1: 32,
+            },
+        ];
+        let parts = rasterize_rects(&cam, &positions, &tris, &rects);
+        for (r, b) in rects.iter().zip(&parts) {
+            for y in r.y0..r.y1 {
+                for x in r.x0..r.x1 {
+                    let i = (y * cam.width + x) as usize;
+                    let j = ((y - r.y0) * (r.x1 - r.x0) + (x - r.x0)) as usize;
+                    assert_eq!(full.tri[i], b.tri[j], "({x}, {y}) in {r:?}");
+                    assert_eq!(full.depth[i], b.depth[j]);
+                    assert_eq!(full.bary[i], b.bary[j]);
+                }
+            }
+        }
+        assert!(full.covered() > 0);
     }
 
     proptest::proptest! {

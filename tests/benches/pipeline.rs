@@ -94,6 +94,13 @@ fn render(c: &mut Criterion) {
     g.bench_function("rasterise", |b| {
         b.iter(|| ViewGeometry::new(&cam, topo, &f.positions).expect("geometry"))
     });
+    g.bench_function("rasterise_3x3", |b| {
+        b.iter(|| ViewGeometry::with_samples(&cam, topo, &f.positions, 3).expect("geometry"))
+    });
+    let geom3 = ViewGeometry::with_samples(&cam, topo, &f.positions, 3).expect("geometry");
+    g.bench_function("natural_3x3", |b| {
+        b.iter(|| render_view(&geom3, &stack, &f.cams, &RenderParams::default()).expect("render"))
+    });
     for (name, mode, blend) in [
         ("blend_k3", BlendMode::Blend, BlendRule::default()),
         ("paper_k3", BlendMode::Blend, BlendRule::Paper),
