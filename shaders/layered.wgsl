@@ -1,33 +1,66 @@
-// Layered free-viewpoint rendering (Eq. 1) per fragment, the GPU twin of
+// Layered free-viewpoint rendering per fragment, the GPU twin of
 // fvv_core::render::render_view: the proxy mesh rasterised into the
-// viewer, each fragment blending the k capture cameras nearest the viewer
-// from the λ texture layers (colour in an sRGB format, plain or
-// block-compressed, so reads return linear light) and their camera maps
-// (1-based camera index, 0 = no data), packed four layers to a texel of an
-// Rgba8Uint array: slice s holds layers 4s..4s+3 in x, y, z, w. Each tap
-// loads its ids once for every camera blended.
+// viewer, each fragment blending capture cameras from the λ texture layers
+// (colour in an sRGB format, plain or block-compressed, so reads return
+// linear light) and their camera maps (1-based camera index, 0 = no data),
+// packed four layers to a texel of an Rgba8Uint array: slice s holds
+// layers 4s..4s+3 in x, y, z, w.
 //
-// R(x) = Σ_c I_c(x)·(N·D_c)·exp(−angle(c)²/γ²) / α, with I_c found by
-// searching the camera maps at each bilinear tap (one lookup per layer),
-// a camera counted only where it covers half the tap footprint, and the
-// top layer as the fallback where none of the k cameras has data, and
-// transparent black where no layer has any.
+// Three rules, as fvv_core::blend defines them (`counts.w`):
+// - Eq. 1 (the paper): R(x) = Σ_c I_c(x)·(N·D_c)·exp(−angle(c)²/γ²) / α
+//   over the k cameras nearest the viewer (chosen on the CPU per view),
+//   I_c found by searching the camera maps at each bilinear tap (one lookup
+//   per layer), each tap's ids loaded once for every camera blended.
+// - Unstructured lumigraph: every camera the 4 taps × λ layers name is
+//   gathered once (colour and bilinear footprint summed over the taps that
+//   hold it, as fvv_core::render's `Gathered`); those covering half the
+//   footprint and facing the sample weigh (1 − θ/θ_t)/θ by the angle θ
+//   between the viewing ray and the direction to the camera, θ_t the
+//   (k+1)-th smallest such angle (π with at most k), a camera at the
+//   viewer taking all.
+// - Natural neighbour: the same gathered cameras, weighted by their
+//   per-view natural-neighbour weights (computed on the CPU, `cams[c].w`)
+//   and renormalised; unstructured-lumigraph weights where none weighs.
+// A camera counts only where it covers half the tap footprint; the top
+// layer is the fallback where no blended camera has data, and transparent
+// black where no layer has any.
 // Everything is linear light; the target (Rgba8UnormSrgb) encodes.
 // WebGL2-class: textureLoad only, no storage buffers, no compute.
 
 const MAX_K: u32 = 16u;
+// Layers searched at most (the texture arrays' depth).
+const MAX_LAYERS: u32 = 8u;
+// Distinct cameras the taps of one fragment can name: 4 taps × λ layers.
+const MAX_GATHERED: u32 = 32u;
+// Entries of the camera table (camera maps hold a u8 index, 1-based).
+const MAX_CAMERAS: u32 = 256u;
+// Below this angle (radians) the viewer stands at a camera
+// (fvv_core::blend::AT_CAMERA).
+const AT_CAMERA: f32 = 1.0e-6;
+const PI: f32 = 3.14159265358979;
+
+// What `counts.w` selects.
+const SHADE_PAPER: u32 = 0u;
+const SHADE_BEST: u32 = 1u;
+const SHADE_ULR: u32 = 2u;
+const SHADE_NATURAL: u32 = 3u;
 
 struct View {
     clip_from_world: mat4x4<f32>,
     // xyz: the viewer's centre of projection.
     eye: vec4<f32>,
-    // x: k cameras in `near`, y: layers searched (λ), z: atlas size,
-    // w: 1 = best camera only (the top layer), 0 = Eq. 1.
+    // x: k (cameras in `near` for Eq. 1, the k of the unstructured
+    // lumigraph), y: layers searched (λ), z: atlas size, w: SHADE_PAPER,
+    // SHADE_BEST (the top layer only), SHADE_ULR or SHADE_NATURAL.
     counts: vec4<u32>,
     // Per nearest camera j: xyz its centre, w its angular weight.
     near: array<vec4<f32>, 16>,
     // Camera j's 1-based index in the camera maps: near_ids[j / 4][j % 4].
     near_ids: array<vec4<u32>, 4>,
+    // Per capture camera c (0-based, camera-map value c + 1): xyz its
+    // centre, w its natural-neighbour weight for this view (0 unless
+    // SHADE_NATURAL).
+    cams: array<vec4<f32>, MAX_CAMERAS>,
 };
 
 @group(0) @binding(0) var<uniform> view: View;
@@ -173,6 +206,161 @@ fn top_layer(t: Taps, ids: TapIds) -> Sample {
     return s;
 }
 
+// The cameras the taps name, gathered once per fragment (per-invocation
+// memory): 1-based id, colour summed by tap weight, and that weight.
+var<private> g_n: u32;
+var<private> g_id: array<u32, MAX_GATHERED>;
+var<private> g_rgb: array<vec3<f32>, MAX_GATHERED>;
+var<private> g_w: array<f32, MAX_GATHERED>;
+
+// Adds the λ layers of one tap (`ids0`: its layers 0..3) to the gathered
+// cameras.
+fn gather_tap(xy: vec2<i32>, w: f32, ids0: vec4<u32>) {
+    var ids = ids0;
+    let nl = min(view.counts.y, MAX_LAYERS);
+    for (var l = 0u; l < nl; l++) {
+        if (l == 4u) {
+            ids = slice_ids(xy, 1u);
+        }
+        let id = ids[l % 4u];
+        if (id != 0u) {
+            var j = 0u;
+            while (j < g_n && g_id[j] != id) {
+                j++;
+            }
+            if (j == g_n && j < MAX_GATHERED) {
+                g_id[j] = id;
+                g_rgb[j] = vec3<f32>(0.0);
+                g_w[j] = 0.0;
+                g_n++;
+            }
+            if (j < MAX_GATHERED) {
+                g_rgb[j] += textureLoad(layers, xy, i32(l), 0).rgb * w;
+                g_w[j] += w;
+            }
+        }
+    }
+}
+
+fn gather(t: Taps, ids: TapIds) {
+    g_n = 0u;
+    gather_tap(t.xy[0], t.w.x, ids.a);
+    gather_tap(t.xy[1], t.w.y, ids.b);
+    gather_tap(t.xy[2], t.w.z, ids.c);
+    gather_tap(t.xy[3], t.w.w, ids.d);
+}
+
+// Direction from `p` to gathered camera j's centre where the camera has
+// data there (half the footprint) and faces the sample (n·d > 0); zero
+// otherwise.
+fn usable_dir(j: u32, p: vec3<f32>, n: vec3<f32>) -> vec3<f32> {
+    if (g_w[j] < 0.5) {
+        return vec3<f32>(0.0);
+    }
+    let d = normalize_or_zero(view.cams[min(g_id[j] - 1u, MAX_CAMERAS - 1u)].xyz - p);
+    if (dot(n, d) > 0.0) {
+        return d;
+    }
+    return vec3<f32>(0.0);
+}
+
+// fvv_core::blend::angle_between: atan2 keeps precision where acos does not.
+fn angle_between(a: vec3<f32>, b: vec3<f32>) -> f32 {
+    return atan2(length(cross(a, b)), dot(a, b));
+}
+
+// Unstructured-lumigraph blend of the gathered cameras
+// (fvv_core::blend::ulr_weights); not ok where no camera is usable.
+fn blend_ulr(p: vec3<f32>, n: vec3<f32>) -> Sample {
+    var s: Sample;
+    s.ok = false;
+    s.rgb = vec3<f32>(0.0);
+    let ray = normalize_or_zero(view.eye.xyz - p);
+    // Angle per gathered camera, −1 where it is not usable.
+    var theta: array<f32, MAX_GATHERED>;
+    var usable = 0u;
+    var at = NONE;
+    var at_theta = AT_CAMERA;
+    for (var j = 0u; j < g_n; j++) {
+        theta[j] = -1.0;
+        let d = usable_dir(j, p, n);
+        if (any(d != vec3<f32>(0.0))) {
+            let th = angle_between(ray, d);
+            theta[j] = th;
+            usable++;
+            if (th < at_theta) {
+                at = j;
+                at_theta = th;
+            }
+        }
+    }
+    // The viewer at a camera: all of it.
+    if (at != NONE) {
+        s.ok = true;
+        s.rgb = g_rgb[at] / g_w[at];
+        return s;
+    }
+    // θ_t: the (k+1)-th smallest angle, ties by gathering order.
+    let k = view.counts.x;
+    var thresh = PI;
+    if (usable > k) {
+        for (var j = 0u; j < g_n; j++) {
+            if (theta[j] >= 0.0) {
+                var rank = 0u;
+                for (var i = 0u; i < g_n; i++) {
+                    if (theta[i] >= 0.0 && (theta[i] < theta[j] || (theta[i] == theta[j] && i < j))) {
+                        rank++;
+                    }
+                }
+                if (rank == k) {
+                    thresh = theta[j];
+                }
+            }
+        }
+    }
+    var sum = vec3<f32>(0.0);
+    var alpha = 0.0;
+    for (var j = 0u; j < g_n; j++) {
+        let th = theta[j];
+        if (th >= 0.0 && th < thresh) {
+            let w = (1.0 - th / thresh) / th;
+            if (w > 0.0 && w < 3.0e38) {
+                sum += g_rgb[j] / g_w[j] * w;
+                alpha += w;
+            }
+        }
+    }
+    if (alpha > 0.0 && alpha < 3.0e38) {
+        s.ok = true;
+        s.rgb = sum / alpha;
+    }
+    return s;
+}
+
+// Natural-neighbour blend of the gathered cameras, renormalised over
+// those usable here; the unstructured lumigraph where none of them weighs.
+fn blend_natural(p: vec3<f32>, n: vec3<f32>) -> Sample {
+    var sum = vec3<f32>(0.0);
+    var alpha = 0.0;
+    for (var j = 0u; j < g_n; j++) {
+        let d = usable_dir(j, p, n);
+        if (any(d != vec3<f32>(0.0))) {
+            let w = view.cams[min(g_id[j] - 1u, MAX_CAMERAS - 1u)].w;
+            if (w > 0.0 && w < 3.0e38) {
+                sum += g_rgb[j] / g_w[j] * w;
+                alpha += w;
+            }
+        }
+    }
+    if (alpha > 0.0) {
+        var s: Sample;
+        s.ok = alpha < 3.0e38;
+        s.rgb = sum / alpha;
+        return s;
+    }
+    return blend_ulr(p, n);
+}
+
 @fragment
 fn fs_main(f: VertexOut) -> @location(0) vec4<f32> {
     let size = view.counts.z;
@@ -195,7 +383,8 @@ fn fs_main(f: VertexOut) -> @location(0) vec4<f32> {
     ids.b = slice_ids(t.xy[1], 0u);
     ids.c = slice_ids(t.xy[2], 0u);
     ids.d = slice_ids(t.xy[3], 0u);
-    if (view.counts.w == 0u) {
+    let shade = view.counts.w;
+    if (shade == SHADE_PAPER) {
         // Σ_j w_j·I_j and α = Σ_j w_j in one pass (no per-camera arrays,
         // which software rasterisers keep in memory).
         var sum = vec3<f32>(0.0);
@@ -217,6 +406,17 @@ fn fs_main(f: VertexOut) -> @location(0) vec4<f32> {
         }
         if (alpha > 0.0 && alpha < 3.0e38) {
             return vec4<f32>(sum / alpha, 1.0);
+        }
+    } else if (shade == SHADE_ULR || shade == SHADE_NATURAL) {
+        gather(t, ids);
+        var b: Sample;
+        if (shade == SHADE_NATURAL) {
+            b = blend_natural(p, n);
+        } else {
+            b = blend_ulr(p, n);
+        }
+        if (b.ok) {
+            return vec4<f32>(b.rgb, 1.0);
         }
     }
     let s = top_layer(t, ids);

@@ -1,10 +1,13 @@
-//! Layered free-viewpoint rendering (Eq. 1) on the GPU: the proxy mesh
-//! drawn into the viewer with `shaders/layered.wgsl`, which blends the k
-//! capture cameras nearest the viewer from the λ texture layers, the camera
-//! map read from each layer's alpha (one lookup per layer and tap). The
-//! GPU twin of `fvv_core::render::render_view`; the nearest cameras and
-//! their angular weights are chosen on the CPU with the same
-//! `fvv_core::render::nearest_cameras`, once per view.
+//! Layered free-viewpoint rendering on the GPU: the proxy mesh drawn into
+//! the viewer with `shaders/layered.wgsl`, which blends capture cameras
+//! from the λ texture layers and their camera maps by any of the rules of
+//! `fvv_core::blend`. The GPU twin of `fvv_core::render::render_view`:
+//! what depends on the view alone is computed on the CPU by the same
+//! functions, once per view (Eq. 1's nearest cameras and angular weights,
+//! `fvv_core::render::nearest_cameras`; the natural-neighbour weights,
+//! `fvv_core::blend::natural_weights`), and the per-pixel part (the
+//! unstructured-lumigraph weights, the gather of the cameras the taps name)
+//! in the shader.
 
 use std::num::NonZeroU64;
 
@@ -12,6 +15,7 @@ use bytemuck::{Pod, Zeroable};
 use glam::Vec3;
 use thiserror::Error;
 
+use fvv_core::blend::{BlendRule, natural_weights};
 use fvv_core::camera::Camera;
 use fvv_core::layers::LayerStack;
 use fvv_core::mesh::{Topology, centroid, vertex_normals};
@@ -24,6 +28,12 @@ const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 pub const MAX_LAYERS: u32 = 8;
 /// Slices of the packed camera-map array (four layers each).
 const MAP_SLICES: u32 = MAX_LAYERS / 4;
+/// Entries of the shader's camera table (`View::cams`): 4 KiB of the
+/// 16 KiB a WebGL2-class uniform block may hold, one per value a camera
+/// map can name.
+const CAMERA_TABLE: usize = 256;
+/// Most capture cameras the pass blends: camera maps hold a 1-based u8.
+pub const MAX_CAMERAS: usize = 255;
 
 /// Why a [`LayeredPass`] call was refused.
 #[derive(Debug, Error, PartialEq)]
@@ -63,9 +73,9 @@ pub enum LayeredPassError {
         /// Positions expected.
         want: usize,
     },
-    /// The shader blends by Eq. 1 only.
-    #[error("the GPU pass blends by the paper's Eq. 1, not by `{0}`")]
-    UnsupportedBlend(fvv_core::blend::BlendRule),
+    /// More capture cameras than a camera map can name.
+    #[error("{0} capture cameras, the pass blends at most {MAX_CAMERAS}")]
+    TooManyCameras(usize),
     /// k must be at least 1 and γ positive and finite.
     #[error("k must be at least 1 and gamma positive (k {k}, gamma {gamma})")]
     BadParams {
@@ -99,6 +109,12 @@ pub enum LayeredPassError {
     Target(wgpu::TextureFormat),
 }
 
+/// `View::counts.w` of `shaders/layered.wgsl`: how fragments are shaded.
+const SHADE_PAPER: u32 = 0;
+const SHADE_BEST: u32 = 1;
+const SHADE_ULR: u32 = 2;
+const SHADE_NATURAL: u32 = 3;
+
 /// Mirrors `View` in `shaders/layered.wgsl`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
@@ -108,6 +124,7 @@ pub struct ViewBlock {
     counts: [u32; 4],
     near: [[f32; 4]; MAX_K],
     near_ids: [[u32; 4]; MAX_K / 4],
+    cams: [[f32; 4]; CAMERA_TABLE],
 }
 
 /// One layer of a frame as a package holds it.
@@ -141,7 +158,7 @@ struct Vertex {
     uv: [f32; 2],
 }
 
-/// Eq. 1 on the GPU with the layers, mesh and view resident.
+/// The layered view on the GPU with the layers, mesh and view resident.
 #[derive(Debug)]
 pub struct LayeredPass {
     device: wgpu::Device,
@@ -665,8 +682,8 @@ impl LayeredPass {
                 gamma: params.gamma,
             });
         }
-        if params.mode == BlendMode::Blend && params.blend != fvv_core::blend::BlendRule::Paper {
-            return Err(LayeredPassError::UnsupportedBlend(params.blend));
+        if cameras.len() > MAX_CAMERAS {
+            return Err(LayeredPassError::TooManyCameras(cameras.len()));
         }
         let eye = viewer.centre();
         // Near and far planes that hold the whole mesh.
@@ -676,18 +693,38 @@ impl LayeredPass {
         let mut block = ViewBlock::zeroed();
         block.clip_from_world = viewer.clip_from_world(near, far).to_cols_array_2d();
         block.eye = eye.extend(1.0).to_array();
-        let chosen = nearest_cameras(eye, self.target, cameras, params.k.min(MAX_K), params.gamma);
-        for (j, &(c, w)) in chosen.iter().enumerate() {
-            block.near[j] = cameras[c].centre().extend(w).to_array();
-            block.near_ids[j / 4][j % 4] = c as u32 + 1;
+        let k = params.k.min(MAX_K);
+        let centres: Vec<Vec3> = cameras.iter().map(Camera::centre).collect();
+        for (entry, c) in block.cams.iter_mut().zip(&centres) {
+            *entry = c.extend(0.0).to_array();
         }
+        let (shade, k) = match (params.mode, params.blend) {
+            (BlendMode::BestCamera, _) => (SHADE_BEST, k),
+            (BlendMode::Blend, BlendRule::Paper) => {
+                let chosen = nearest_cameras(eye, self.target, cameras, k, params.gamma);
+                for (j, &(c, w)) in chosen.iter().enumerate() {
+                    block.near[j] = centres[c].extend(w).to_array();
+                    block.near_ids[j / 4][j % 4] = c as u32 + 1;
+                }
+                (SHADE_PAPER, chosen.len())
+            }
+            (BlendMode::Blend, BlendRule::Ulr) => (SHADE_ULR, k),
+            (BlendMode::Blend, BlendRule::Natural) => {
+                // As render_view: directions from the centroid, the viewer's included.
+                let dirs: Vec<Vec3> = centres
+                    .iter()
+                    .map(|c| (*c - self.target).normalize_or_zero())
+                    .collect();
+                for (c, w) in natural_weights(eye - self.target, &dirs) {
+                    if let Some(entry) = block.cams.get_mut(c) {
+                        entry[3] += w;
+                    }
+                }
+                (SHADE_NATURAL, k)
+            }
+        };
         let layers = params.layers.clamp(1, self.layer_count.max(1) as usize) as u32;
-        block.counts = [
-            chosen.len() as u32,
-            layers,
-            self.size,
-            u32::from(params.mode == BlendMode::BestCamera),
-        ];
+        block.counts = [k as u32, layers, self.size, shade];
         Ok(block)
     }
 

@@ -7,10 +7,11 @@
 //!   the surface, labels, detail map, materials, lights and shadow maps on
 //!   the GPU and draws the relit UV texture a renderer samples.
 //!
-//! - [`layered`]: Eq. 1 per fragment (`shaders/layered.wgsl`), the GPU
-//!   twin of `fvv_core::render::render_view`: a [`LayeredPass`] draws the
-//!   proxy into a viewer, blending the k nearest capture cameras from the
-//!   λ layers with the camera map read from their alpha.
+//! - [`layered`]: the layered view per fragment (`shaders/layered.wgsl`),
+//!   the GPU twin of `fvv_core::render::render_view`: a [`LayeredPass`]
+//!   draws the proxy into a viewer, blending capture cameras from the λ
+//!   layers and their camera maps by Eq. 1, unstructured-lumigraph or
+//!   natural-neighbour weights (`fvv_core::blend::BlendRule`).
 //!
 //! - [`player`]: a [`Player`] plays a layered package: a [`stream`]
 //!   loading frames ahead on a thread into a small ring, uploaded in the

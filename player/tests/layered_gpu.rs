@@ -1,11 +1,12 @@
-//! The GPU layered pass (`shaders/layered.wgsl`, Eq. 1 per fragment)
-//! against the CPU reference `fvv_core::render::render`, pixel for pixel in
-//! 8-bit sRGB, on the built-in sample's held-out cameras. Needs a Vulkan
-//! or GL driver; CI installs Mesa's lavapipe (Debian package
-//! mesa-vulkan-drivers).
+//! The GPU layered pass (`shaders/layered.wgsl`) against the CPU reference
+//! `fvv_core::render::render`, pixel for pixel in 8-bit sRGB, for every
+//! blend rule, on the built-in sample's held-out cameras and at a capture
+//! camera. Needs a Vulkan or GL driver; CI installs Mesa's lavapipe
+//! (Debian package mesa-vulkan-drivers).
 
 mod support;
 
+use fvv_core::blend::BlendRule;
 use fvv_core::color::encode_u8;
 use fvv_core::render::{BlendMode, RenderParams, render};
 use fvv_core::sequence::{Sequence, SequenceParams};
@@ -42,6 +43,31 @@ fn gpu_view(
     relight::read_rgba8(device, queue, &target).expect("read back")
 }
 
+/// Mean and max difference in /255 over pixels both cover, coverage IoU,
+/// and the pixels both cover.
+fn compare(gpu: &[u8], cpu: &fvv_core::texture::LinearImage) -> (f64, u8, f64, usize) {
+    let (mut both, mut either, mut sum, mut max) = (0usize, 0usize, 0u64, 0u8);
+    for (i, px) in cpu.data.iter().enumerate() {
+        let g = &gpu[4 * i..4 * i + 4];
+        let (gc, cc) = (g[3] > 0, px.w > 0.0);
+        either += usize::from(gc || cc);
+        if gc && cc {
+            both += 1;
+            for k in 0..3 {
+                let d = g[k].abs_diff(encode_u8(px[k]));
+                sum += u64::from(d);
+                max = max.max(d);
+            }
+        }
+    }
+    (
+        sum as f64 / (3 * both.max(1)) as f64,
+        max,
+        both as f64 / either.max(1) as f64,
+        both,
+    )
+}
+
 #[test]
 fn the_gpu_layered_render_matches_the_cpu_reference() {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -60,59 +86,68 @@ fn the_gpu_layered_render_matches_the_cpu_reference() {
     let positions = seq.positions(0).expect("positions");
     let cameras = seq.cameras().to_vec();
     let mut checked = 0;
+    // (rule, view, GPU vs CPU by that rule, GPU vs CPU by Eq. 1)
+    let mut distinct = Vec::new();
     for (device, queue, adapter) in support::devices() {
         let mut pass = LayeredPass::new(&device, 256).expect("pass");
         pass.set_mesh(&queue, &scene.topology, &positions)
             .expect("mesh");
-        for (mode, k, layers) in [
-            (BlendMode::Blend, 3, 3),
-            (BlendMode::BestCamera, 3, 3),
-            (BlendMode::Blend, 6, 3),
-            (BlendMode::Blend, 6, 6),
-        ] {
+        // Every rule at k 3 and λ 3 and 6 (λ 6 also reads the second
+        // slice of the packed camera maps); Eq. 1 also at k 6 λ 3, and the
+        // best camera alone.
+        let mut cases = vec![(BlendMode::BestCamera, BlendRule::Paper, 3, 3)];
+        for rule in BlendRule::ALL {
+            cases.push((BlendMode::Blend, rule, 3, 3));
+            cases.push((BlendMode::Blend, rule, 6, 6));
+        }
+        cases.push((BlendMode::Blend, BlendRule::Paper, 6, 3));
+        // The held-out views, and a capture view (where the unstructured
+        // lumigraph and natural neighbours give that camera all the weight).
+        let mut views: Vec<usize> = scene.heldout.clone();
+        views.extend(scene.capture.first().copied());
+        for (mode, blend, k, layers) in cases {
             let stack = if layers == 6 { &deep } else { &stack };
             pass.set_layers(&queue, stack).expect("layers");
             let rp = RenderParams {
                 mode,
                 k,
                 layers,
-                blend: fvv_core::blend::BlendRule::Paper,
+                blend,
                 ..RenderParams::default()
             };
-            for &h in &scene.heldout {
+            for &h in &views {
                 let cam = &scene.cameras[h];
                 let gpu = gpu_view(&device, &queue, &mut pass, cam, &cameras, &rp);
                 let cpu = render(cam, &scene.topology, &positions, stack, &cameras, &rp)
                     .expect("cpu render");
-                let (mut both, mut either, mut sum, mut max) = (0usize, 0usize, 0u64, 0u8);
-                for (i, px) in cpu.data.iter().enumerate() {
-                    let g = &gpu[4 * i..4 * i + 4];
-                    let (gc, cc) = (g[3] > 0, px.w > 0.0);
-                    if gc || cc {
-                        either += 1;
-                    }
-                    if gc && cc {
-                        both += 1;
-                        for k in 0..3 {
-                            let d = g[k].abs_diff(encode_u8(px[k]));
-                            sum += u64::from(d);
-                            max = max.max(d);
-                        }
-                    }
-                }
-                let mean = sum as f64 / (3 * both.max(1)) as f64;
-                let iou = both as f64 / either.max(1) as f64;
+                let (mean, max, iou, both) = compare(&gpu, &cpu);
+                // The rule is told apart: the same view by Eq. 1 on the CPU
+                // is farther from this GPU view than its own rule's.
+                let paper = RenderParams {
+                    blend: BlendRule::Paper,
+                    ..rp.clone()
+                };
+                let other = render(cam, &scene.topology, &positions, stack, &cameras, &paper)
+                    .expect("cpu render");
+                let (vs_paper, ..) = compare(&gpu, &other);
                 eprintln!(
-                    "{adapter} {mode:?} k {k} λ {layers} {}: GPU vs CPU over {both} px: mean {mean:.3}/255, max {max}/255, coverage IoU {iou:.4}",
+                    "{adapter} {mode:?} {blend} k {k} λ {layers} {}: GPU vs CPU over {both} px: mean {mean:.3}/255, max {max}/255, coverage IoU {iou:.4}; vs the CPU's Eq. 1 mean {vs_paper:.3}/255",
                     cam.name
                 );
+                if mode == BlendMode::Blend && blend != BlendRule::Paper {
+                    distinct.push((blend, cam.name.clone(), mean, vs_paper));
+                }
                 assert!(
                     both > 1000,
                     "{}: the figure covers the view ({both} px)",
                     cam.name
                 );
-                assert!(iou > 0.98, "{}: coverage IoU {iou}", cam.name);
-                assert!(mean <= 2.0, "{}: mean difference {mean}/255", cam.name);
+                assert!(iou > 0.98, "{blend} {}: coverage IoU {iou}", cam.name);
+                assert!(
+                    mean <= 2.0,
+                    "{blend} {}: mean difference {mean}/255",
+                    cam.name
+                );
                 checked += 1;
             }
         }
@@ -128,5 +163,17 @@ fn the_gpu_layered_render_matches_the_cpu_reference() {
             })
         );
     }
-    assert!(checked >= 2, "held-out cameras rendered: {checked}");
+    assert!(checked >= 3 * 8, "views rendered: {checked}");
+    // Over the views, each rule's GPU image is nearer its own CPU reference
+    // than Eq. 1's, so a pass that blended every rule by Eq. 1 would fail.
+    for rule in [BlendRule::Ulr, BlendRule::Natural] {
+        let (own, paper) = distinct
+            .iter()
+            .filter(|d| d.0 == rule)
+            .fold((0.0, 0.0), |acc, d| (acc.0 + d.2, acc.1 + d.3));
+        eprintln!(
+            "{rule}: summed mean difference to its own reference {own:.3}, to Eq. 1's {paper:.3}"
+        );
+        assert!(paper > 1.5 * own, "{rule}: {own} vs Eq. 1 {paper}");
+    }
 }
