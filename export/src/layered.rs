@@ -25,7 +25,9 @@ use fvv_package::codec::normals::encode_normals;
 use fvv_package::codec::positions::{QuantBounds, encode_positions};
 use fvv_package::format::max_mip_count;
 use fvv_package::ktx2::Supercompression;
-use fvv_package::manifest::{BlendParams, DefaultLights, Geometry, Modes, RuntimeCamera, Skipped};
+use fvv_package::manifest::{
+    BlendParams, BlendRule, DefaultLights, Geometry, Modes, RuntimeCamera, Skipped,
+};
 use fvv_package::{ChunkKind, Manifest, PackageFile, TextureFormat};
 
 use crate::camera::{fill_unread, readable_texels, split_layer};
@@ -50,7 +52,8 @@ pub struct LayeredParams {
     pub frames: Option<Range<usize>>,
     /// Frames per second the player plays at.
     pub frame_rate: f32,
-    /// Cameras blended per pixel (k of Eq. 1) and the angular fall-off γ.
+    /// Cameras blended (k), the angular fall-off γ of Eq. 1 and the rule
+    /// the player blends by.
     pub blend: BlendParams,
     /// How the layers' KTX2 levels are stored. With zlib, the colour of
     /// texels no camera map names is first made constant per block
@@ -68,9 +71,24 @@ impl Default for LayeredParams {
             encode: EncodeParams::default(),
             frames: None,
             frame_rate: 30.0,
-            blend: BlendParams { k: 3, gamma: 0.7 },
+            blend: BlendParams {
+                k: 3,
+                gamma: 0.7,
+                rule: stored_blend_rule(fvv_core::blend::BlendRule::default()),
+            },
             supercompression: Supercompression::Zlib,
         }
+    }
+}
+
+/// How a manifest spells the renderer's blend rule `rule`.
+#[must_use]
+pub fn stored_blend_rule(rule: fvv_core::blend::BlendRule) -> BlendRule {
+    use fvv_core::blend::BlendRule as Render;
+    match rule {
+        Render::Paper => BlendRule::Paper,
+        Render::Ulr => BlendRule::Ulr,
+        Render::Natural => BlendRule::Natural,
     }
 }
 

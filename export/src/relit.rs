@@ -362,7 +362,12 @@ pub fn export_relit(
         frame_rate: params.frame_rate,
         frame_count: frames.len() as u32,
         cameras: seq.cameras().iter().map(runtime_camera).collect(),
-        blend: BlendParams { k: 1, gamma: 0.7 },
+        // The relit player draws the best camera (its relit texture) only.
+        blend: BlendParams {
+            k: 1,
+            gamma: 0.7,
+            rule: fvv_package::manifest::BlendRule::Paper,
+        },
         layers: 0,
         modes: Modes {
             layered: false,

@@ -108,13 +108,34 @@ pub struct RuntimeCamera {
     pub cy: f32,
 }
 
-/// Eq. 1's blend parameters.
+/// How the layered view blends the capture cameras.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct BlendParams {
-    /// Nearest cameras blended per view, `1..=cameras.len()`.
+    /// Cameras blended: the nearest per view for Eq. 1, per pixel for the
+    /// unstructured lumigraph; `1..=cameras.len()`.
     pub k: u32,
-    /// Angular fall-off γ in radians, positive.
+    /// Angular fall-off γ of Eq. 1 in radians, positive.
     pub gamma: f32,
+    /// The rule the package was made and checked with. Packages written
+    /// before the field existed were played by Eq. 1, so it defaults to
+    /// [`BlendRule::Paper`].
+    #[serde(default)]
+    pub rule: BlendRule,
+}
+
+/// The blend rules of `fvv_core::blend::BlendRule`, as a manifest spells
+/// them (`"paper"`, `"ulr"`, `"natural"`); the package format knows nothing
+/// of how they are computed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BlendRule {
+    /// Eq. 1 of the method: the k cameras nearest the viewer.
+    #[default]
+    Paper,
+    /// Unstructured-lumigraph weights per pixel.
+    Ulr,
+    /// Natural-neighbour weights over the camera directions.
+    Natural,
 }
 
 /// Ways of drawing a package; at least one is set.

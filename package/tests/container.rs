@@ -732,6 +732,33 @@ fn forward_compatible_additions_are_ignored() {
     assert_eq!(report.chunks, pkg.manifest().chunks.len());
 }
 
+#[test]
+fn the_blend_rule_round_trips_and_defaults_to_the_paper() {
+    use fvv_package::manifest::BlendRule;
+    let file = sample_package();
+    // The sample writes the unstructured lumigraph, spelt as the CLI does.
+    assert_eq!(manifest_json(&file)["blend"]["rule"], json!("ulr"));
+    assert_eq!(
+        open(file.clone()).expect("opens").manifest().blend.rule,
+        BlendRule::Ulr
+    );
+    let natural = edit_manifest(&file, |m| m["blend"]["rule"] = json!("natural"));
+    assert_eq!(
+        open(natural).expect("opens").manifest().blend.rule,
+        BlendRule::Natural
+    );
+    // Written before the field existed: played by Eq. 1, as then.
+    let old = edit_manifest(&file, |m| {
+        m["blend"].as_object_mut().expect("object").remove("rule");
+    });
+    assert_eq!(
+        open(old).expect("opens").manifest().blend.rule,
+        BlendRule::Paper
+    );
+    let unknown = edit_manifest(&file, |m| m["blend"]["rule"] = json!("eq1"));
+    assert!(matches!(open_err(unknown), PackageError::ManifestJson(_)));
+}
+
 /// The sample package with each layer's camera map as a deflated chunk
 /// instead of an R8Uint texture (None: without camera maps).
 fn package_with_deflated_maps(maps: Option<&[Vec<u8>]>) -> Result<Vec<u8>, PackageError> {

@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 use glam::{Mat4, Vec2};
 use thiserror::Error;
 
+use fvv_core::blend::BlendRule;
 use fvv_core::camera::Camera;
 use fvv_core::render::RenderParams;
 use fvv_package::manifest::RuntimeCamera;
@@ -63,6 +64,17 @@ pub fn runtime_camera(c: &RuntimeCamera) -> Result<Camera, PlayerError> {
     })
 }
 
+/// The renderer's blend rule for a manifest's `blend.rule`.
+#[must_use]
+pub fn blend_rule(rule: fvv_package::manifest::BlendRule) -> BlendRule {
+    use fvv_package::manifest::BlendRule as Stored;
+    match rule {
+        Stored::Paper => BlendRule::Paper,
+        Stored::Ulr => BlendRule::Ulr,
+        Stored::Natural => BlendRule::Natural,
+    }
+}
+
 /// What showing a frame cost.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ShowStats {
@@ -112,7 +124,7 @@ pub struct Player {
     uvs: Vec<Vec2>,
     upload: Upload,
     shown: Option<Arc<LoadedFrame>>,
-    /// k, γ and λ of the manifest.
+    /// k, γ, the blend rule and λ of the manifest.
     pub params: RenderParams,
 }
 
@@ -171,8 +183,7 @@ impl Player {
             k: info.manifest.blend.k as usize,
             gamma: info.manifest.blend.gamma,
             layers: info.manifest.layers as usize,
-            // Packages record k and γ of Eq. 1, the rule the GPU pass blends by.
-            blend: fvv_core::blend::BlendRule::Paper,
+            blend: blend_rule(info.manifest.blend.rule),
             ..RenderParams::default()
         };
         Ok(Self {

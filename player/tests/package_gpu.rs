@@ -9,10 +9,12 @@ mod support;
 
 use std::time::Duration;
 
+use fvv_core::blend::BlendRule;
 use fvv_core::color::encode_u8;
 use fvv_core::progress::Progress;
 use fvv_core::render::{RenderParams, render};
 use fvv_core::sequence::{Sequence, SequenceParams};
+use fvv_export::layered::stored_blend_rule;
 use fvv_export::{LayeredParams, LayeredReadback, export_layered};
 use fvv_package::TextureFormat;
 use fvv_player::formats::Upload;
@@ -25,6 +27,18 @@ fn sample_package(
     frames: usize,
     format: TextureFormat,
 ) -> (Sequence, std::path::PathBuf) {
+    sample_package_blended(dir, frames, format, &[BlendRule::default()])
+        .pop()
+        .expect("one package")
+}
+
+/// The sample as one package per blend rule in `rules` (the same scene).
+fn sample_package_blended(
+    dir: &std::path::Path,
+    frames: usize,
+    format: TextureFormat,
+    rules: &[BlendRule],
+) -> Vec<(Sequence, std::path::PathBuf)> {
     let params = fvv_samples::SampleParams {
         frames,
         image_size: 160,
@@ -32,18 +46,23 @@ fn sample_package(
         ..Default::default()
     };
     fvv_samples::write_sample(&dir.join("scene"), &params, &|_, _| {}).expect("sample");
-    let seq = Sequence::open(&dir.join("scene"), SequenceParams::default()).expect("sequence");
-    let out = dir.join("sample.fvvpkg");
-    let p = LayeredParams {
-        uv_size: UV,
-        layers: 3,
-        format,
-        ..LayeredParams::default()
-    };
-    export_layered(&seq, &out, &p, &Progress::new())
-        .expect("export")
-        .expect("not cancelled");
-    (seq, out)
+    let mut out = Vec::new();
+    for &rule in rules {
+        let seq = Sequence::open(&dir.join("scene"), SequenceParams::default()).expect("sequence");
+        let path = dir.join(format!("sample_{rule}.fvvpkg"));
+        let mut p = LayeredParams {
+            uv_size: UV,
+            layers: 3,
+            format,
+            ..LayeredParams::default()
+        };
+        p.blend.rule = stored_blend_rule(rule);
+        export_layered(&seq, &path, &p, &Progress::new())
+            .expect("export")
+            .expect("not cancelled");
+        out.push((seq, path));
+    }
+    out
 }
 
 fn target(device: &wgpu::Device, cam: &fvv_core::camera::Camera) -> wgpu::Texture {
@@ -104,82 +123,95 @@ fn gpu_view(
 #[test]
 fn the_player_renders_a_package_as_the_cpu_reference_does() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let (seq, pkg) = sample_package(dir.path(), 2, TextureFormat::Astc8x8Srgb);
-    let scene = seq.scene();
-    let mut readback = LayeredReadback::open(&pkg, &seq).expect("readback");
+    let packages =
+        sample_package_blended(dir.path(), 2, TextureFormat::Astc8x8Srgb, &BlendRule::ALL);
     let mut checked = 0;
     let mut paths = Vec::new();
-    for (device, queue, adapter) in support::devices() {
-        let native = device
-            .features()
-            .contains(wgpu::Features::TEXTURE_COMPRESSION_ASTC);
-        // The chosen path (native where the device samples ASTC), and the
-        // decoded one forced where it does.
-        let mut choices = vec![None];
-        if native {
-            choices.push(Some(Upload::Decoded));
-        } else {
-            assert!(
-                Player::open_with(
-                    &device,
-                    &pkg,
-                    2,
-                    Some(Upload::Native(wgpu::TextureFormat::Bc7RgbaUnormSrgb))
-                )
-                .is_err(),
-                "{adapter}: no ASTC, no native path"
-            );
-        }
-        for choice in choices {
-            let mut player = Player::open_with(&device, &pkg, 2, choice).expect("player");
-            if choice.is_none() {
-                assert_eq!(
-                    matches!(player.upload(), Upload::Native(_)),
-                    native,
-                    "{adapter}: the upload path follows the device's features"
+    let devices = support::devices();
+    for (rule, (seq, pkg)) in BlendRule::ALL.into_iter().zip(&packages) {
+        let scene = seq.scene();
+        let mut readback = LayeredReadback::open(pkg, seq).expect("readback");
+        for (device, queue, adapter) in &devices {
+            let native = device
+                .features()
+                .contains(wgpu::Features::TEXTURE_COMPRESSION_ASTC);
+            // The chosen path (native where the device samples ASTC), and the
+            // decoded one forced where it does.
+            let mut choices = vec![None];
+            if native {
+                choices.push(Some(Upload::Decoded));
+            } else {
+                assert!(
+                    Player::open_with(
+                        device,
+                        pkg,
+                        2,
+                        Some(Upload::Native(wgpu::TextureFormat::Bc7RgbaUnormSrgb))
+                    )
+                    .is_err(),
+                    "{adapter}: no ASTC, no native path"
                 );
             }
-            paths.push(player.upload());
-            let cameras = player.cameras().to_vec();
-            assert_eq!(cameras.len(), seq.cameras().len());
-            // The manifest's cameras are the capture's.
-            for (a, b) in cameras.iter().zip(seq.cameras()) {
-                assert!(a.centre().distance(b.centre()) < 1e-5);
-                let p = b.centre() + glam::Vec3::new(0.1, 0.2, 0.0);
-                let (pa, pb) = (a.project(p), b.project(p));
-                assert_eq!(pa.is_some(), pb.is_some());
-            }
-            for frame in [1u32, 0] {
-                player
-                    .show(&queue, frame, Duration::from_secs(60))
-                    .expect("show")
-                    .expect("loaded in time");
-                let base = seq.positions(frame as usize).expect("positions");
-                let (positions, stack) = readback.frame(frame, base).expect("package frame");
-                let rp = RenderParams {
-                    layers: 3,
-                    ..player.params.clone()
-                };
-                for &h in &scene.heldout {
-                    let cam = &scene.cameras[h];
-                    let gpu = gpu_view(&device, &queue, &mut player, cam);
-                    let cpu = render(cam, &scene.topology, &positions, &stack, seq.cameras(), &rp)
-                        .expect("cpu render");
-                    let (mean, max, iou, both) = compare(&gpu, &cpu);
-                    eprintln!(
-                        "{adapter} {:?} frame {frame} {}: player vs CPU on the package over {both} px: mean {mean:.3}/255, max {max}/255, IoU {iou:.4}",
-                        player.upload(),
-                        cam.name
+            for choice in choices {
+                let mut player = Player::open_with(device, pkg, 2, choice).expect("player");
+                assert_eq!(
+                    player.params.blend, rule,
+                    "the player blends by the manifest's rule"
+                );
+                if choice.is_none() {
+                    assert_eq!(
+                        matches!(player.upload(), Upload::Native(_)),
+                        native,
+                        "{adapter}: the upload path follows the device's features"
                     );
-                    assert!(both > 1000, "{}: the figure covers the view", cam.name);
-                    assert!(iou > 0.98, "{}: coverage IoU {iou}", cam.name);
-                    assert!(mean <= 2.0, "{}: mean difference {mean}/255", cam.name);
-                    checked += 1;
+                }
+                paths.push(player.upload());
+                let cameras = player.cameras().to_vec();
+                assert_eq!(cameras.len(), seq.cameras().len());
+                // The manifest's cameras are the capture's.
+                for (a, b) in cameras.iter().zip(seq.cameras()) {
+                    assert!(a.centre().distance(b.centre()) < 1e-5);
+                    let p = b.centre() + glam::Vec3::new(0.1, 0.2, 0.0);
+                    let (pa, pb) = (a.project(p), b.project(p));
+                    assert_eq!(pa.is_some(), pb.is_some());
+                }
+                for frame in [1u32, 0] {
+                    player
+                        .show(queue, frame, Duration::from_secs(60))
+                        .expect("show")
+                        .expect("loaded in time");
+                    let base = seq.positions(frame as usize).expect("positions");
+                    let (positions, stack) = readback.frame(frame, base).expect("package frame");
+                    let rp = RenderParams {
+                        layers: 3,
+                        ..player.params.clone()
+                    };
+                    for &h in &scene.heldout {
+                        let cam = &scene.cameras[h];
+                        let gpu = gpu_view(device, queue, &mut player, cam);
+                        let cpu =
+                            render(cam, &scene.topology, &positions, &stack, seq.cameras(), &rp)
+                                .expect("cpu render");
+                        let (mean, max, iou, both) = compare(&gpu, &cpu);
+                        eprintln!(
+                            "{adapter} {rule} {:?} frame {frame} {}: player vs CPU on the package over {both} px: mean {mean:.3}/255, max {max}/255, IoU {iou:.4}",
+                            player.upload(),
+                            cam.name
+                        );
+                        assert!(both > 1000, "{}: the figure covers the view", cam.name);
+                        assert!(iou > 0.98, "{rule} {}: coverage IoU {iou}", cam.name);
+                        assert!(
+                            mean <= 2.0,
+                            "{rule} {}: mean difference {mean}/255",
+                            cam.name
+                        );
+                        checked += 1;
+                    }
                 }
             }
         }
     }
-    assert!(checked >= 4, "views compared: {checked}");
+    assert!(checked >= 3 * 4, "views compared: {checked}");
     eprintln!("upload paths exercised: {paths:?}");
 }
 

@@ -123,7 +123,7 @@ pub(super) struct PackageScore {
 }
 
 /// Evaluates `path` (a layered package of `seq`) and the uncompressed
-/// layers with the package's λ, texture size, k and γ, on the frames the
+/// layers with the package's λ, texture size, k, γ and blend rule, on the frames the
 /// package holds; returns the package's report and what it loses.
 fn eval_package(
     seq: &Sequence,
@@ -136,7 +136,7 @@ fn eval_package(
     params.uv_size = m.texture_size;
     params.render.k = m.blend.k as usize;
     params.render.gamma = m.blend.gamma;
-    params.render.blend = fvv_core::blend::BlendRule::Paper;
+    params.render.blend = fvv_player::player::blend_rule(m.blend.rule);
     // Frames 0, step, 2·step, … below the package's frame count.
     let step = params.frame_step.max(1);
     let held = (m.frame_count as usize).div_ceil(step);

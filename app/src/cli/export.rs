@@ -81,7 +81,7 @@ pub struct ExportArgs {
     /// Frames per second the player plays at.
     #[arg(long, default_value_t = 30.0)]
     pub fps: f32,
-    /// k and γ the player blends with (stored in the manifest).
+    /// k, γ and the rule the player blends with (stored in the manifest).
     #[command(flatten)]
     pub blend: BlendArgs,
     /// Relit: label maps per frame (`frame_NNNN.png`, as `fvv propagate`
@@ -151,6 +151,7 @@ pub(super) fn run(a: &ExportArgs) -> Result<()> {
         blend: BlendParams {
             k: a.blend.k as u32,
             gamma: a.blend.gamma,
+            rule: fvv_export::layered::stored_blend_rule(a.blend.blend),
         },
         supercompression: if a.no_supercompression {
             Supercompression::None

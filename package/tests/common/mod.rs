@@ -9,7 +9,8 @@ use fvv_package::codec::positions::{QuantBounds, encode_positions};
 use fvv_package::container::FOOTER_MAGIC;
 use fvv_package::ktx2::write_ktx2;
 use fvv_package::manifest::{
-    BlendParams, DefaultLights, Geometry, Manifest, Material, Modes, RuntimeCamera, Skipped,
+    BlendParams, BlendRule, DefaultLights, Geometry, Manifest, Material, Modes, RuntimeCamera,
+    Skipped,
 };
 use fvv_package::{ChunkKind, PackageWriter, TextureFormat, crc32};
 use glam::{Vec2, Vec3};
@@ -118,7 +119,11 @@ pub fn manifest() -> Manifest {
         frame_rate: 30.0,
         frame_count: FRAMES,
         cameras: cams,
-        blend: BlendParams { k: 2, gamma: 0.7 },
+        blend: BlendParams {
+            k: 2,
+            gamma: 0.7,
+            rule: BlendRule::Ulr,
+        },
         layers: LAYERS,
         modes: Modes {
             layered: true,
