@@ -76,11 +76,14 @@ struct VertexIn {
     @location(2) uv: vec2<f32>,
 };
 
+// Centroid interpolation: multisampled, a silhouette pixel is shaded at a
+// point the triangle covers, not at a pixel centre outside it (which would
+// extrapolate the UV off the chart); single-sampled it is the centre.
 struct VertexOut {
     @builtin(position) clip: vec4<f32>,
-    @location(0) uv: vec2<f32>,
-    @location(1) normal: vec3<f32>,
-    @location(2) world: vec3<f32>,
+    @location(0) @interpolate(perspective, centroid) uv: vec2<f32>,
+    @location(1) @interpolate(perspective, centroid) normal: vec3<f32>,
+    @location(2) @interpolate(perspective, centroid) world: vec3<f32>,
 };
 
 @vertex

@@ -26,6 +26,8 @@ pub const LAYERED_TARGET_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba
 const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 /// Layers the shader searches at most (the texture array's depth).
 pub const MAX_LAYERS: u32 = 8;
+/// Samples per pixel of the multisampled view ([`LayeredPass::set_samples`]).
+pub const MSAA_SAMPLES: u32 = 4;
 /// Slices of the packed camera-map array (four layers each).
 const MAP_SLICES: u32 = MAX_LAYERS / 4;
 /// Entries of the shader's camera table (`View::cams`): 4 KiB of the
@@ -104,6 +106,11 @@ pub enum LayeredPassError {
         /// Colour and map bytes expected.
         want: (usize, usize),
     },
+    /// Samples per pixel other than 1 or [`MSAA_SAMPLES`], or a
+    /// multisampled view drawn over a backdrop (the backdrop is in the
+    /// single-sampled target, not in the multisampled one).
+    #[error("{0} samples per pixel: the pass draws 1, or {MSAA_SAMPLES} into a cleared target")]
+    Samples(u32),
     /// The target is not a [`LAYERED_TARGET_FORMAT`] texture.
     #[error("target format {0:?}, the pass draws {LAYERED_TARGET_FORMAT:?}")]
     Target(wgpu::TextureFormat),
@@ -166,6 +173,11 @@ pub struct LayeredPass {
     layer_count: u32,
     /// Cameras the sent stack's camera maps name.
     stack_cameras: usize,
+    module: wgpu::ShaderModule,
+    pipeline_layout: wgpu::PipelineLayout,
+    /// Samples per pixel of the colour and depth targets (1 or
+    /// [`MSAA_SAMPLES`]).
+    samples: u32,
     pipeline: wgpu::RenderPipeline,
     pipeline_over: wgpu::RenderPipeline,
     uniform: wgpu::Buffer,
@@ -182,6 +194,75 @@ pub struct LayeredPass {
     target: Vec3,
     radius: f32,
     depth: Option<(wgpu::Texture, wgpu::TextureView)>,
+    /// The multisampled colour target, resolved into the caller's.
+    msaa: Option<(wgpu::Texture, wgpu::TextureView)>,
+}
+
+/// The pass's pipelines at `samples` per pixel: drawing over a cleared
+/// target, and over a backdrop (fragments without data, alpha 0, keep it).
+fn pipelines(
+    device: &wgpu::Device,
+    module: &wgpu::ShaderModule,
+    layout: &wgpu::PipelineLayout,
+    samples: u32,
+) -> (wgpu::RenderPipeline, wgpu::RenderPipeline) {
+    let make = |blend: Option<wgpu::BlendState>| {
+        device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("layered"),
+            layout: Some(layout),
+            vertex: wgpu::VertexState {
+                module,
+                entry_point: Some("vs_main"),
+                compilation_options: wgpu::PipelineCompilationOptions::default(),
+                buffers: &[Some(wgpu::VertexBufferLayout {
+                    array_stride: std::mem::size_of::<Vertex>() as u64,
+                    step_mode: wgpu::VertexStepMode::Vertex,
+                    attributes: &wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3, 2 => Float32x2],
+                })],
+            },
+            // Open sheets are seen from both sides: no culling.
+            primitive: wgpu::PrimitiveState::default(),
+            depth_stencil: Some(wgpu::DepthStencilState {
+                format: DEPTH_FORMAT,
+                depth_write_enabled: Some(true),
+                depth_compare: Some(wgpu::CompareFunction::Less),
+                stencil: wgpu::StencilState::default(),
+                bias: wgpu::DepthBiasState::default(),
+            }),
+            multisample: wgpu::MultisampleState {
+                count: samples,
+                ..wgpu::MultisampleState::default()
+            },
+            fragment: Some(wgpu::FragmentState {
+                module,
+                entry_point: Some("fs_main"),
+                compilation_options: wgpu::PipelineCompilationOptions::default(),
+                targets: &[Some(wgpu::ColorTargetState {
+                    format: LAYERED_TARGET_FORMAT,
+                    blend,
+                    write_mask: wgpu::ColorWrites::ALL,
+                })],
+            }),
+            multiview_mask: None,
+            cache: None,
+        })
+    };
+    (make(None), make(Some(wgpu::BlendState::ALPHA_BLENDING)))
+}
+
+/// Whether `adapter` renders and resolves [`MSAA_SAMPLES`]× multisampled
+/// [`LAYERED_TARGET_FORMAT`] colour and the pass's depth (WebGPU
+/// guarantees it for both; a device limited to the guaranteed format
+/// features gets exactly those).
+#[must_use]
+pub fn msaa_supported(adapter: &wgpu::Adapter) -> bool {
+    let colour = adapter.get_texture_format_features(LAYERED_TARGET_FORMAT);
+    let depth = adapter.get_texture_format_features(DEPTH_FORMAT);
+    colour.flags.sample_count_supported(MSAA_SAMPLES)
+        && colour
+            .flags
+            .contains(wgpu::TextureFormatFeatureFlags::MULTISAMPLE_RESOLVE)
+        && depth.flags.sample_count_supported(MSAA_SAMPLES)
 }
 
 impl LayeredPass {
@@ -259,47 +340,7 @@ impl LayeredPass {
             bind_group_layouts: &[Some(&layout)],
             immediate_size: 0,
         });
-        let make = |blend: Option<wgpu::BlendState>| {
-            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("layered"),
-            layout: Some(&pipeline_layout),
-            vertex: wgpu::VertexState {
-                module: &module,
-                entry_point: Some("vs_main"),
-                compilation_options: wgpu::PipelineCompilationOptions::default(),
-                buffers: &[Some(wgpu::VertexBufferLayout {
-                    array_stride: std::mem::size_of::<Vertex>() as u64,
-                    step_mode: wgpu::VertexStepMode::Vertex,
-                    attributes: &wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3, 2 => Float32x2],
-                })],
-            },
-            // Open sheets are seen from both sides: no culling.
-            primitive: wgpu::PrimitiveState::default(),
-            depth_stencil: Some(wgpu::DepthStencilState {
-                format: DEPTH_FORMAT,
-                depth_write_enabled: Some(true),
-                depth_compare: Some(wgpu::CompareFunction::Less),
-                stencil: wgpu::StencilState::default(),
-                bias: wgpu::DepthBiasState::default(),
-            }),
-            multisample: wgpu::MultisampleState::default(),
-            fragment: Some(wgpu::FragmentState {
-                module: &module,
-                entry_point: Some("fs_main"),
-                compilation_options: wgpu::PipelineCompilationOptions::default(),
-                targets: &[Some(wgpu::ColorTargetState {
-                    format: LAYERED_TARGET_FORMAT,
-                    blend,
-                    write_mask: wgpu::ColorWrites::ALL,
-                })],
-            }),
-            multiview_mask: None,
-            cache: None,
-        })
-        };
-        let pipeline = make(None);
-        // Over a backdrop: fragments without data (alpha 0) keep it.
-        let pipeline_over = make(Some(wgpu::BlendState::ALPHA_BLENDING));
+        let (pipeline, pipeline_over) = pipelines(device, &module, &pipeline_layout, 1);
         let uniform = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("layered_view"),
             size: std::mem::size_of::<ViewBlock>() as u64,
@@ -357,6 +398,9 @@ impl LayeredPass {
             size,
             layer_count: 0,
             stack_cameras: 0,
+            module,
+            pipeline_layout,
+            samples: 1,
             pipeline,
             pipeline_over,
             uniform,
@@ -368,6 +412,7 @@ impl LayeredPass {
             target: Vec3::ZERO,
             radius: 1.0,
             depth: None,
+            msaa: None,
         })
     }
 
@@ -669,6 +714,32 @@ impl LayeredPass {
             .max(1e-3);
     }
 
+    /// Draws the view at `samples` per pixel: 1, or [`MSAA_SAMPLES`] into a
+    /// multisampled target resolved into the caller's (check
+    /// [`msaa_supported`] first), so a silhouette pixel's alpha is its
+    /// coverage. Fragments are still shaded once per pixel and triangle,
+    /// at a covered point (centroid interpolation), so the interior is as
+    /// at 1 sample. Rebuilds the pipelines when the count changes.
+    pub fn set_samples(&mut self, samples: u32) -> Result<(), LayeredPassError> {
+        if samples != 1 && samples != MSAA_SAMPLES {
+            return Err(LayeredPassError::Samples(samples));
+        }
+        if samples != self.samples {
+            (self.pipeline, self.pipeline_over) =
+                pipelines(&self.device, &self.module, &self.pipeline_layout, samples);
+            self.samples = samples;
+            self.depth = None;
+            self.msaa = None;
+        }
+        Ok(())
+    }
+
+    /// Samples per pixel the view is drawn at.
+    #[must_use]
+    pub fn samples(&self) -> u32 {
+        self.samples
+    }
+
     /// What the shader reads for a view from `viewer`.
     pub fn view_block(
         &self,
@@ -785,46 +856,65 @@ impl LayeredPass {
         let Some((vertices, count)) = &self.vertices else {
             return Err(LayeredPassError::NoMesh);
         };
+        if !clear && self.samples > 1 {
+            return Err(LayeredPassError::Samples(self.samples));
+        }
         let block = self.view_block(viewer, cameras, params)?;
         queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&block));
         let (w, h) = (t.width(), t.height());
-        let depth_fits = self
-            .depth
-            .as_ref()
-            .is_some_and(|(d, _)| d.width() == w && d.height() == h);
-        if !depth_fits {
+        let fits = |t: &Option<(wgpu::Texture, wgpu::TextureView)>| {
+            t.as_ref()
+                .is_some_and(|(d, _)| d.width() == w && d.height() == h)
+        };
+        let attachment = |label, format| {
             let d = self.device.create_texture(&wgpu::TextureDescriptor {
-                label: Some("layered_depth"),
+                label: Some(label),
                 size: wgpu::Extent3d {
                     width: w,
                     height: h,
                     depth_or_array_layers: 1,
                 },
                 mip_level_count: 1,
-                sample_count: 1,
+                sample_count: self.samples,
                 dimension: wgpu::TextureDimension::D2,
-                format: DEPTH_FORMAT,
+                format,
                 usage: wgpu::TextureUsages::RENDER_ATTACHMENT,
                 view_formats: &[],
             });
             let v = d.create_view(&wgpu::TextureViewDescriptor::default());
-            self.depth = Some((d, v));
+            (d, v)
+        };
+        if !fits(&self.depth) {
+            self.depth = Some(attachment("layered_depth", DEPTH_FORMAT));
+        }
+        if self.samples > 1 && !fits(&self.msaa) {
+            self.msaa = Some(attachment("layered_msaa", LAYERED_TARGET_FORMAT));
         }
         let Some((_, depth)) = &self.depth else {
             return Err(LayeredPassError::NoMesh);
         };
+        // Multisampled: drawn into the samples, resolved into `target`.
+        let (view, resolve_target) = match (&self.msaa, self.samples > 1) {
+            (Some((_, m)), true) => (m, Some(target)),
+            _ => (target, None),
+        };
         let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
             label: Some("layered"),
             color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                view: target,
-                resolve_target: None,
+                view,
+                resolve_target,
                 ops: wgpu::Operations {
                     load: if clear {
                         wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT)
                     } else {
                         wgpu::LoadOp::Load
                     },
-                    store: wgpu::StoreOp::Store,
+                    // The samples are needed only until they are resolved.
+                    store: if resolve_target.is_some() {
+                        wgpu::StoreOp::Discard
+                    } else {
+                        wgpu::StoreOp::Store
+                    },
                 },
                 depth_slice: None,
             })],

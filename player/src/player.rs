@@ -268,6 +268,15 @@ impl Player {
         Ok(Some(stats))
     }
 
+    /// Draws the view at `samples` per pixel: 1, or
+    /// [`crate::layered::MSAA_SAMPLES`] multisampled and resolved (see
+    /// [`LayeredPass::set_samples`]; [`crate::layered::msaa_supported`]
+    /// says whether an adapter can).
+    pub fn set_samples(&mut self, samples: u32) -> Result<(), PlayerError> {
+        self.pass.set_samples(samples)?;
+        Ok(())
+    }
+
     /// Records the shown frame seen from `viewer` into `target` (a
     /// [`crate::LAYERED_TARGET_FORMAT`] view), with [`Player::params`].
     pub fn encode(

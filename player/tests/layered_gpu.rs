@@ -7,9 +7,10 @@
 mod support;
 
 use fvv_core::blend::BlendRule;
-use fvv_core::color::encode_u8;
-use fvv_core::render::{BlendMode, RenderParams, render};
+use fvv_core::color::{decode_u8, encode_u8};
+use fvv_core::render::{BlendMode, RenderParams, ViewGeometry, render, render_view};
 use fvv_core::sequence::{Sequence, SequenceParams};
+use fvv_player::layered::{MSAA_SAMPLES, msaa_supported};
 use fvv_player::{LAYERED_TARGET_FORMAT, LayeredPass, LayeredPassError, relight};
 
 /// Renders `cam` on the GPU and returns RGBA8 sRGB bytes.
@@ -176,4 +177,102 @@ fn the_gpu_layered_render_matches_the_cpu_reference() {
         );
         assert!(paper > 1.5 * own, "{rule}: {own} vs Eq. 1 {paper}");
     }
+}
+
+/// Multisampled (4×) view against the CPU's coverage-aware 3×3
+/// supersampling: on silhouette pixels (partly covered on either side) the
+/// alpha and premultiplied colour stay close to the reference, much closer
+/// than the single-sampled view's all-or-nothing alpha; inside, the colour
+/// is as at one sample.
+#[test]
+fn the_multisampled_view_matches_the_supersampled_cpu_reference() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let params = fvv_samples::SampleParams {
+        frames: 1,
+        image_size: 160,
+        uv_size: 256,
+        ..Default::default()
+    };
+    fvv_samples::write_sample(dir.path(), &params, &|_, _| {}).expect("sample");
+    let seq = Sequence::open(dir.path(), SequenceParams::default()).expect("sequence");
+    let scene = seq.scene();
+    let stack = seq.layer_stack(0, 256, 3).expect("layers");
+    let positions = seq.positions(0).expect("positions");
+    let cameras = seq.cameras().to_vec();
+    let rp = RenderParams {
+        layers: 3,
+        ..RenderParams::default()
+    };
+    let mut checked = 0;
+    for (adapter, device, queue, name) in support::adapters_and_devices() {
+        assert!(
+            msaa_supported(&adapter),
+            "{name}: WebGPU guarantees 4× for the target and depth formats"
+        );
+        let mut pass = LayeredPass::new(&device, 256).expect("pass");
+        pass.set_mesh(&queue, &scene.topology, &positions)
+            .expect("mesh");
+        pass.set_layers(&queue, &stack).expect("layers");
+        assert_eq!(pass.set_samples(2), Err(LayeredPassError::Samples(2)));
+        let (mut edge_px, mut a1_sum, mut a4_sum) = (0usize, 0.0f64, 0.0f64);
+        let (mut c1_sum, mut c4_sum, mut c4_max) = (0.0f64, 0.0f64, 0.0f64);
+        let (mut inner_px, mut inner_sum, mut inner1_sum) = (0usize, 0u64, 0u64);
+        for &h in &scene.heldout {
+            let cam = &scene.cameras[h];
+            pass.set_samples(1).expect("1 sample");
+            let one = gpu_view(&device, &queue, &mut pass, cam, &cameras, &rp);
+            pass.set_samples(MSAA_SAMPLES).expect("4 samples");
+            let four = gpu_view(&device, &queue, &mut pass, cam, &cameras, &rp);
+            let geo =
+                ViewGeometry::with_samples(cam, &scene.topology, &positions, 3).expect("geometry");
+            let cpu = render_view(&geo, &stack, &cameras, &rp).expect("cpu render");
+            for (i, px) in cpu.data.iter().enumerate() {
+                let g = &four[4 * i..4 * i + 4];
+                let partial_cpu = px.w > 0.0 && px.w < 0.999;
+                let partial_gpu = g[3] > 0 && g[3] < 255;
+                if partial_cpu || partial_gpu {
+                    edge_px += 1;
+                    a1_sum += (f64::from(one[4 * i + 3]) / 255.0 - f64::from(px.w)).abs();
+                    a4_sum += (f64::from(g[3]) / 255.0 - f64::from(px.w)).abs();
+                    // Premultiplied linear light, as both hold it (in sRGB the
+                    // steep curve near black magnifies faint edges).
+                    for k in 0..3 {
+                        let d = f64::from((decode_u8(g[k]) - px[k]).abs()) * 255.0;
+                        c4_sum += d;
+                        c4_max = c4_max.max(d);
+                        c1_sum += f64::from((decode_u8(one[4 * i + k]) - px[k]).abs()) * 255.0;
+                    }
+                } else if g[3] == 255 && px.w >= 0.999 {
+                    inner_px += 1;
+                    for k in 0..3 {
+                        let c = encode_u8(px[k] / px.w);
+                        inner_sum += u64::from(g[k].abs_diff(c));
+                        inner1_sum += u64::from(one[4 * i + k].abs_diff(c));
+                    }
+                }
+            }
+            checked += 1;
+        }
+        let n = edge_px.max(1) as f64;
+        let (a1, a4) = (a1_sum / n, a4_sum / n);
+        let (c1, c4) = (c1_sum / (3.0 * n), c4_sum / (3.0 * n));
+        let inner = inner_sum as f64 / (3 * inner_px.max(1)) as f64;
+        let inner1 = inner1_sum as f64 / (3 * inner_px.max(1)) as f64;
+        eprintln!(
+            "{name}: {edge_px} silhouette px over {} views: alpha vs CPU 3×3 mean {a4:.3} at {MSAA_SAMPLES}× (1 sample: {a1:.3}), premultiplied linear colour mean {c4:.2}/255 max {c4_max:.0}/255 (1 sample: {c1:.2}/255); {inner_px} interior px mean {inner:.3}/255 (1 sample: {inner1:.3}/255, sRGB)",
+            scene.heldout.len()
+        );
+        assert!(edge_px > 500, "{name}: silhouettes found ({edge_px} px)");
+        // 4 samples against 9 quantise coverage differently (steps of 1/4
+        // and 1/9); the tolerance holds that, not a systematic error.
+        assert!(a4 <= 0.15, "{name}: edge alpha mean difference {a4}");
+        assert!(a4 < 0.6 * a1, "{name}: MSAA alpha {a4} vs one sample {a1}");
+        assert!(
+            c4 < 0.6 * c1,
+            "{name}: MSAA edge colour {c4} vs one sample {c1}"
+        );
+        assert!(c4 <= 12.0, "{name}: edge colour mean difference {c4}/255");
+        assert!(inner <= 2.0, "{name}: interior colour {inner}/255");
+    }
+    assert!(checked >= 2, "views: {checked}");
 }

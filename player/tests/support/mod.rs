@@ -38,6 +38,14 @@ pub fn device() -> (wgpu::Device, wgpu::Queue) {
 /// (Mesa's lavapipe and llvmpipe), under the same limits and with the
 /// texture-compression features the adapter has; the name says which. At least one, or the test cannot run.
 pub fn devices() -> Vec<(wgpu::Device, wgpu::Queue, String)> {
+    adapters_and_devices()
+        .into_iter()
+        .map(|(_, d, q, name)| (d, q, name))
+        .collect()
+}
+
+/// [`devices`] with the adapter each came from (for its format features).
+pub fn adapters_and_devices() -> Vec<(wgpu::Adapter, wgpu::Device, wgpu::Queue, String)> {
     let mut out = Vec::new();
     for backends in [wgpu::Backends::VULKAN, wgpu::Backends::GL] {
         let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
@@ -65,7 +73,12 @@ pub fn devices() -> Vec<(wgpu::Device, wgpu::Queue, String)> {
             );
             continue;
         };
-        out.push((device, queue, format!("{} ({:?})", info.name, info.backend)));
+        out.push((
+            adapter,
+            device,
+            queue,
+            format!("{} ({:?})", info.name, info.backend),
+        ));
     }
     assert!(
         !out.is_empty(),
