@@ -45,7 +45,7 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = EvalParams::default().samples)]
     pub samples: u32,
     /// Render from this layered package of the scene (decoded textures,
-    /// quantised positions; its λ, size, k and γ) as well as from the
+    /// quantised positions; its λ, size, k, γ and blend rule) as well as from the
     /// uncompressed layers, and report the PSNR the package loses.
     #[arg(long)]
     pub package: Option<PathBuf>,
