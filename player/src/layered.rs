@@ -1,10 +1,13 @@
-//! Layered free-viewpoint rendering (Eq. 1) on the GPU: the proxy mesh
-//! drawn into the viewer with `shaders/layered.wgsl`, which blends the k
-//! capture cameras nearest the viewer from the λ texture layers, the camera
-//! map read from each layer's alpha (one lookup per layer and tap). The
-//! GPU twin of `fvv_core::render::render_view`; the nearest cameras and
-//! their angular weights are chosen on the CPU with the same
-//! `fvv_core::render::nearest_cameras`, once per view.
+//! Layered free-viewpoint rendering on the GPU: the proxy mesh drawn into
+//! the viewer with `shaders/layered.wgsl`, which blends capture cameras
+//! from the λ texture layers and their camera maps by any of the rules of
+//! `fvv_core::blend`. The GPU twin of `fvv_core::render::render_view`:
+//! what depends on the view alone is computed on the CPU by the same
+//! functions, once per view (Eq. 1's nearest cameras and angular weights,
+//! `fvv_core::render::nearest_cameras`; the natural-neighbour weights,
+//! `fvv_core::blend::natural_weights`), and the per-pixel part (the
+//! unstructured-lumigraph weights, the gather of the cameras the taps name)
+//! in the shader.
 
 use std::num::NonZeroU64;
 
@@ -12,6 +15,7 @@ use bytemuck::{Pod, Zeroable};
 use glam::Vec3;
 use thiserror::Error;
 
+use fvv_core::blend::{BlendRule, natural_weights};
 use fvv_core::camera::Camera;
 use fvv_core::layers::LayerStack;
 use fvv_core::mesh::{Topology, centroid, vertex_normals};
@@ -22,8 +26,16 @@ pub const LAYERED_TARGET_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba
 const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 /// Layers the shader searches at most (the texture array's depth).
 pub const MAX_LAYERS: u32 = 8;
+/// Samples per pixel of the multisampled view ([`LayeredPass::set_samples`]).
+pub const MSAA_SAMPLES: u32 = 4;
 /// Slices of the packed camera-map array (four layers each).
 const MAP_SLICES: u32 = MAX_LAYERS / 4;
+/// Entries of the shader's camera table (`View::cams`): 4 KiB of the
+/// 16 KiB a WebGL2-class uniform block may hold, one per value a camera
+/// map can name.
+const CAMERA_TABLE: usize = 256;
+/// Most capture cameras the pass blends: camera maps hold a 1-based u8.
+pub const MAX_CAMERAS: usize = 255;
 
 /// Why a [`LayeredPass`] call was refused.
 #[derive(Debug, Error, PartialEq)]
@@ -63,9 +75,9 @@ pub enum LayeredPassError {
         /// Positions expected.
         want: usize,
     },
-    /// The shader blends by Eq. 1 only.
-    #[error("the GPU pass blends by the paper's Eq. 1, not by `{0}`")]
-    UnsupportedBlend(fvv_core::blend::BlendRule),
+    /// More capture cameras than a camera map can name.
+    #[error("{0} capture cameras, the pass blends at most {MAX_CAMERAS}")]
+    TooManyCameras(usize),
     /// k must be at least 1 and γ positive and finite.
     #[error("k must be at least 1 and gamma positive (k {k}, gamma {gamma})")]
     BadParams {
@@ -94,10 +106,21 @@ pub enum LayeredPassError {
         /// Colour and map bytes expected.
         want: (usize, usize),
     },
+    /// Samples per pixel other than 1 or [`MSAA_SAMPLES`], or a
+    /// multisampled view drawn over a backdrop (the backdrop is in the
+    /// single-sampled target, not in the multisampled one).
+    #[error("{0} samples per pixel: the pass draws 1, or {MSAA_SAMPLES} into a cleared target")]
+    Samples(u32),
     /// The target is not a [`LAYERED_TARGET_FORMAT`] texture.
     #[error("target format {0:?}, the pass draws {LAYERED_TARGET_FORMAT:?}")]
     Target(wgpu::TextureFormat),
 }
+
+/// `View::counts.w` of `shaders/layered.wgsl`: how fragments are shaded.
+const SHADE_PAPER: u32 = 0;
+const SHADE_BEST: u32 = 1;
+const SHADE_ULR: u32 = 2;
+const SHADE_NATURAL: u32 = 3;
 
 /// Mirrors `View` in `shaders/layered.wgsl`.
 #[repr(C)]
@@ -108,6 +131,7 @@ pub struct ViewBlock {
     counts: [u32; 4],
     near: [[f32; 4]; MAX_K],
     near_ids: [[u32; 4]; MAX_K / 4],
+    cams: [[f32; 4]; CAMERA_TABLE],
 }
 
 /// One layer of a frame as a package holds it.
@@ -141,7 +165,7 @@ struct Vertex {
     uv: [f32; 2],
 }
 
-/// Eq. 1 on the GPU with the layers, mesh and view resident.
+/// The layered view on the GPU with the layers, mesh and view resident.
 #[derive(Debug)]
 pub struct LayeredPass {
     device: wgpu::Device,
@@ -149,6 +173,11 @@ pub struct LayeredPass {
     layer_count: u32,
     /// Cameras the sent stack's camera maps name.
     stack_cameras: usize,
+    module: wgpu::ShaderModule,
+    pipeline_layout: wgpu::PipelineLayout,
+    /// Samples per pixel of the colour and depth targets (1 or
+    /// [`MSAA_SAMPLES`]).
+    samples: u32,
     pipeline: wgpu::RenderPipeline,
     pipeline_over: wgpu::RenderPipeline,
     uniform: wgpu::Buffer,
@@ -165,6 +194,75 @@ pub struct LayeredPass {
     target: Vec3,
     radius: f32,
     depth: Option<(wgpu::Texture, wgpu::TextureView)>,
+    /// The multisampled colour target, resolved into the caller's.
+    msaa: Option<(wgpu::Texture, wgpu::TextureView)>,
+}
+
+/// The pass's pipelines at `samples` per pixel: drawing over a cleared
+/// target, and over a backdrop (fragments without data, alpha 0, keep it).
+fn pipelines(
+    device: &wgpu::Device,
+    module: &wgpu::ShaderModule,
+    layout: &wgpu::PipelineLayout,
+    samples: u32,
+) -> (wgpu::RenderPipeline, wgpu::RenderPipeline) {
+    let make = |blend: Option<wgpu::BlendState>| {
+        device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("layered"),
+            layout: Some(layout),
+            vertex: wgpu::VertexState {
+                module,
+                entry_point: Some("vs_main"),
+                compilation_options: wgpu::PipelineCompilationOptions::default(),
+                buffers: &[Some(wgpu::VertexBufferLayout {
+                    array_stride: std::mem::size_of::<Vertex>() as u64,
+                    step_mode: wgpu::VertexStepMode::Vertex,
+                    attributes: &wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3, 2 => Float32x2],
+                })],
+            },
+            // Open sheets are seen from both sides: no culling.
+            primitive: wgpu::PrimitiveState::default(),
+            depth_stencil: Some(wgpu::DepthStencilState {
+                format: DEPTH_FORMAT,
+                depth_write_enabled: Some(true),
+                depth_compare: Some(wgpu::CompareFunction::Less),
+                stencil: wgpu::StencilState::default(),
+                bias: wgpu::DepthBiasState::default(),
+            }),
+            multisample: wgpu::MultisampleState {
+                count: samples,
+                ..wgpu::MultisampleState::default()
+            },
+            fragment: Some(wgpu::FragmentState {
+                module,
+                entry_point: Some("fs_main"),
+                compilation_options: wgpu::PipelineCompilationOptions::default(),
+                targets: &[Some(wgpu::ColorTargetState {
+                    format: LAYERED_TARGET_FORMAT,
+                    blend,
+                    write_mask: wgpu::ColorWrites::ALL,
+                })],
+            }),
+            multiview_mask: None,
+            cache: None,
+        })
+    };
+    (make(None), make(Some(wgpu::BlendState::ALPHA_BLENDING)))
+}
+
+/// Whether `adapter` renders and resolves [`MSAA_SAMPLES`]× multisampled
+/// [`LAYERED_TARGET_FORMAT`] colour and the pass's depth (WebGPU
+/// guarantees it for both; a device limited to the guaranteed format
+/// features gets exactly those).
+#[must_use]
+pub fn msaa_supported(adapter: &wgpu::Adapter) -> bool {
+    let colour = adapter.get_texture_format_features(LAYERED_TARGET_FORMAT);
+    let depth = adapter.get_texture_format_features(DEPTH_FORMAT);
+    colour.flags.sample_count_supported(MSAA_SAMPLES)
+        && colour
+            .flags
+            .contains(wgpu::TextureFormatFeatureFlags::MULTISAMPLE_RESOLVE)
+        && depth.flags.sample_count_supported(MSAA_SAMPLES)
 }
 
 impl LayeredPass {
@@ -242,47 +340,7 @@ impl LayeredPass {
             bind_group_layouts: &[Some(&layout)],
             immediate_size: 0,
         });
-        let make = |blend: Option<wgpu::BlendState>| {
-            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("layered"),
-            layout: Some(&pipeline_layout),
-            vertex: wgpu::VertexState {
-                module: &module,
-                entry_point: Some("vs_main"),
-                compilation_options: wgpu::PipelineCompilationOptions::default(),
-                buffers: &[Some(wgpu::VertexBufferLayout {
-                    array_stride: std::mem::size_of::<Vertex>() as u64,
-                    step_mode: wgpu::VertexStepMode::Vertex,
-                    attributes: &wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3, 2 => Float32x2],
-                })],
-            },
-            // Open sheets are seen from both sides: no culling.
-            primitive: wgpu::PrimitiveState::default(),
-            depth_stencil: Some(wgpu::DepthStencilState {
-                format: DEPTH_FORMAT,
-                depth_write_enabled: Some(true),
-                depth_compare: Some(wgpu::CompareFunction::Less),
-                stencil: wgpu::StencilState::default(),
-                bias: wgpu::DepthBiasState::default(),
-            }),
-            multisample: wgpu::MultisampleState::default(),
-            fragment: Some(wgpu::FragmentState {
-                module: &module,
-                entry_point: Some("fs_main"),
-                compilation_options: wgpu::PipelineCompilationOptions::default(),
-                targets: &[Some(wgpu::ColorTargetState {
-                    format: LAYERED_TARGET_FORMAT,
-                    blend,
-                    write_mask: wgpu::ColorWrites::ALL,
-                })],
-            }),
-            multiview_mask: None,
-            cache: None,
-        })
-        };
-        let pipeline = make(None);
-        // Over a backdrop: fragments without data (alpha 0) keep it.
-        let pipeline_over = make(Some(wgpu::BlendState::ALPHA_BLENDING));
+        let (pipeline, pipeline_over) = pipelines(device, &module, &pipeline_layout, 1);
         let uniform = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("layered_view"),
             size: std::mem::size_of::<ViewBlock>() as u64,
@@ -340,6 +398,9 @@ impl LayeredPass {
             size,
             layer_count: 0,
             stack_cameras: 0,
+            module,
+            pipeline_layout,
+            samples: 1,
             pipeline,
             pipeline_over,
             uniform,
@@ -351,6 +412,7 @@ impl LayeredPass {
             target: Vec3::ZERO,
             radius: 1.0,
             depth: None,
+            msaa: None,
         })
     }
 
@@ -652,6 +714,32 @@ impl LayeredPass {
             .max(1e-3);
     }
 
+    /// Draws the view at `samples` per pixel: 1, or [`MSAA_SAMPLES`] into a
+    /// multisampled target resolved into the caller's (check
+    /// [`msaa_supported`] first), so a silhouette pixel's alpha is its
+    /// coverage. Fragments are still shaded once per pixel and triangle,
+    /// at a covered point (centroid interpolation), so the interior is as
+    /// at 1 sample. Rebuilds the pipelines when the count changes.
+    pub fn set_samples(&mut self, samples: u32) -> Result<(), LayeredPassError> {
+        if samples != 1 && samples != MSAA_SAMPLES {
+            return Err(LayeredPassError::Samples(samples));
+        }
+        if samples != self.samples {
+            (self.pipeline, self.pipeline_over) =
+                pipelines(&self.device, &self.module, &self.pipeline_layout, samples);
+            self.samples = samples;
+            self.depth = None;
+            self.msaa = None;
+        }
+        Ok(())
+    }
+
+    /// Samples per pixel the view is drawn at.
+    #[must_use]
+    pub fn samples(&self) -> u32 {
+        self.samples
+    }
+
     /// What the shader reads for a view from `viewer`.
     pub fn view_block(
         &self,
@@ -665,8 +753,8 @@ impl LayeredPass {
                 gamma: params.gamma,
             });
         }
-        if params.mode == BlendMode::Blend && params.blend != fvv_core::blend::BlendRule::Paper {
-            return Err(LayeredPassError::UnsupportedBlend(params.blend));
+        if cameras.len() > MAX_CAMERAS {
+            return Err(LayeredPassError::TooManyCameras(cameras.len()));
         }
         let eye = viewer.centre();
         // Near and far planes that hold the whole mesh.
@@ -676,18 +764,38 @@ impl LayeredPass {
         let mut block = ViewBlock::zeroed();
         block.clip_from_world = viewer.clip_from_world(near, far).to_cols_array_2d();
         block.eye = eye.extend(1.0).to_array();
-        let chosen = nearest_cameras(eye, self.target, cameras, params.k.min(MAX_K), params.gamma);
-        for (j, &(c, w)) in chosen.iter().enumerate() {
-            block.near[j] = cameras[c].centre().extend(w).to_array();
-            block.near_ids[j / 4][j % 4] = c as u32 + 1;
+        let k = params.k.min(MAX_K);
+        let centres: Vec<Vec3> = cameras.iter().map(Camera::centre).collect();
+        for (entry, c) in block.cams.iter_mut().zip(&centres) {
+            *entry = c.extend(0.0).to_array();
         }
+        let (shade, k) = match (params.mode, params.blend) {
+            (BlendMode::BestCamera, _) => (SHADE_BEST, k),
+            (BlendMode::Blend, BlendRule::Paper) => {
+                let chosen = nearest_cameras(eye, self.target, cameras, k, params.gamma);
+                for (j, &(c, w)) in chosen.iter().enumerate() {
+                    block.near[j] = centres[c].extend(w).to_array();
+                    block.near_ids[j / 4][j % 4] = c as u32 + 1;
+                }
+                (SHADE_PAPER, chosen.len())
+            }
+            (BlendMode::Blend, BlendRule::Ulr) => (SHADE_ULR, k),
+            (BlendMode::Blend, BlendRule::Natural) => {
+                // As render_view: directions from the centroid, the viewer's included.
+                let dirs: Vec<Vec3> = centres
+                    .iter()
+                    .map(|c| (*c - self.target).normalize_or_zero())
+                    .collect();
+                for (c, w) in natural_weights(eye - self.target, &dirs) {
+                    if let Some(entry) = block.cams.get_mut(c) {
+                        entry[3] += w;
+                    }
+                }
+                (SHADE_NATURAL, k)
+            }
+        };
         let layers = params.layers.clamp(1, self.layer_count.max(1) as usize) as u32;
-        block.counts = [
-            chosen.len() as u32,
-            layers,
-            self.size,
-            u32::from(params.mode == BlendMode::BestCamera),
-        ];
+        block.counts = [k as u32, layers, self.size, shade];
         Ok(block)
     }
 
@@ -748,46 +856,65 @@ impl LayeredPass {
         let Some((vertices, count)) = &self.vertices else {
             return Err(LayeredPassError::NoMesh);
         };
+        if !clear && self.samples > 1 {
+            return Err(LayeredPassError::Samples(self.samples));
+        }
         let block = self.view_block(viewer, cameras, params)?;
         queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&block));
         let (w, h) = (t.width(), t.height());
-        let depth_fits = self
-            .depth
-            .as_ref()
-            .is_some_and(|(d, _)| d.width() == w && d.height() == h);
-        if !depth_fits {
+        let fits = |t: &Option<(wgpu::Texture, wgpu::TextureView)>| {
+            t.as_ref()
+                .is_some_and(|(d, _)| d.width() == w && d.height() == h)
+        };
+        let attachment = |label, format| {
             let d = self.device.create_texture(&wgpu::TextureDescriptor {
-                label: Some("layered_depth"),
+                label: Some(label),
                 size: wgpu::Extent3d {
                     width: w,
                     height: h,
                     depth_or_array_layers: 1,
                 },
                 mip_level_count: 1,
-                sample_count: 1,
+                sample_count: self.samples,
                 dimension: wgpu::TextureDimension::D2,
-                format: DEPTH_FORMAT,
+                format,
                 usage: wgpu::TextureUsages::RENDER_ATTACHMENT,
                 view_formats: &[],
             });
             let v = d.create_view(&wgpu::TextureViewDescriptor::default());
-            self.depth = Some((d, v));
+            (d, v)
+        };
+        if !fits(&self.depth) {
+            self.depth = Some(attachment("layered_depth", DEPTH_FORMAT));
+        }
+        if self.samples > 1 && !fits(&self.msaa) {
+            self.msaa = Some(attachment("layered_msaa", LAYERED_TARGET_FORMAT));
         }
         let Some((_, depth)) = &self.depth else {
             return Err(LayeredPassError::NoMesh);
         };
+        // Multisampled: drawn into the samples, resolved into `target`.
+        let (view, resolve_target) = match (&self.msaa, self.samples > 1) {
+            (Some((_, m)), true) => (m, Some(target)),
+            _ => (target, None),
+        };
         let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
             label: Some("layered"),
             color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                view: target,
-                resolve_target: None,
+                view,
+                resolve_target,
                 ops: wgpu::Operations {
                     load: if clear {
                         wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT)
                     } else {
                         wgpu::LoadOp::Load
                     },
-                    store: wgpu::StoreOp::Store,
+                    // The samples are needed only until they are resolved.
+                    store: if resolve_target.is_some() {
+                        wgpu::StoreOp::Discard
+                    } else {
+                        wgpu::StoreOp::Store
+                    },
                 },
                 depth_slice: None,
             })],
