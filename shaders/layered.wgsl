@@ -14,13 +14,14 @@
 // - Unstructured lumigraph: every camera the 4 taps × λ layers name is
 //   gathered once (colour and bilinear footprint summed over the taps that
 //   hold it, as fvv_core::render's `Gathered`); those covering half the
-//   footprint and facing the sample weigh (1 − θ/θ_t)/θ by the angle θ
-//   between the viewing ray and the direction to the camera, θ_t the
-//   (k+1)-th smallest such angle (π with at most k), a camera at the
-//   viewer taking all.
+//   footprint and facing the sample weigh (1 − θ/θ_t)/θ by the penalty θ
+//   between the viewing ray and the direction to the camera (the chord
+//   between the unit directions), θ_t the (k+1)-th smallest such (π with
+//   at most k), a camera at the viewer taking all.
 // - Natural neighbour: the same gathered cameras, weighted by their
 //   per-view natural-neighbour weights (computed on the CPU, `cams[c].w`)
-//   and renormalised; unstructured-lumigraph weights where none weighs.
+//   times N·D and renormalised; unstructured-lumigraph weights where none
+//   weighs.
 // A camera counts only where it covers half the tap footprint; the top
 // layer is the fallback where no blended camera has data, and transparent
 // black where no layer has any.
@@ -267,9 +268,10 @@ fn usable_dir(j: u32, p: vec3<f32>, n: vec3<f32>) -> vec3<f32> {
     return vec3<f32>(0.0);
 }
 
-// fvv_core::blend::angle_between: atan2 keeps precision where acos does not.
-fn angle_between(a: vec3<f32>, b: vec3<f32>) -> f32 {
-    return atan2(length(cross(a, b)), dot(a, b));
+// The unstructured lumigraph's angular penalty, as fvv_core::render: the
+// chord between unit directions, 2·sin(θ/2), monotone in the angle.
+fn penalty(a: vec3<f32>, b: vec3<f32>) -> f32 {
+    return length(a - b);
 }
 
 // Unstructured-lumigraph blend of the gathered cameras
@@ -288,7 +290,7 @@ fn blend_ulr(p: vec3<f32>, n: vec3<f32>) -> Sample {
         theta[j] = -1.0;
         let d = usable_dir(j, p, n);
         if (any(d != vec3<f32>(0.0))) {
-            let th = angle_between(ray, d);
+            let th = penalty(ray, d);
             theta[j] = th;
             usable++;
             if (th < at_theta) {
@@ -348,7 +350,8 @@ fn blend_natural(p: vec3<f32>, n: vec3<f32>) -> Sample {
     for (var j = 0u; j < g_n; j++) {
         let d = usable_dir(j, p, n);
         if (any(d != vec3<f32>(0.0))) {
-            let w = view.cams[min(g_id[j] - 1u, MAX_CAMERAS - 1u)].w;
+            // Times N·D, Eq. 1's foreshortening term.
+            let w = view.cams[min(g_id[j] - 1u, MAX_CAMERAS - 1u)].w * dot(n, d);
             if (w > 0.0 && w < 3.0e38) {
                 sum += g_rgb[j] / g_w[j] * w;
                 alpha += w;
