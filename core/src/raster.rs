@@ -230,6 +230,23 @@ fn screen_tris(cam: &Camera, pcs: &[Vec3], ti: usize, t: &[u32; 3], out: &mut Ve
     }
 }
 
+/// Every triangle's pieces in front of `cam`, projected (in parallel; the
+/// order of pieces is not the triangles' order).
+fn project_pieces(cam: &Camera, positions: &[Vec3], tris: &[[u32; 3]]) -> Vec<ScreenTri> {
+    use rayon::prelude::*;
+    let pcs: Vec<Vec3> = positions.iter().map(|&p| cam.to_camera(p)).collect();
+    tris.par_iter()
+        .enumerate()
+        .fold(Vec::new, |mut acc, (ti, t)| {
+            screen_tris(cam, &pcs, ti, t, &mut acc);
+            acc
+        })
+        .reduce(Vec::new, |mut a, mut b| {
+            a.append(&mut b);
+            a
+        })
+}
+
 /// Rows per band of the parallel rasteriser.
 const BAND_ROWS: u32 = 32;
 
@@ -242,18 +259,7 @@ const BAND_ROWS: u32 = 32;
 pub fn rasterize_camera(cam: &Camera, positions: &[Vec3], tris: &[[u32; 3]]) -> VisBuffer {
     use rayon::prelude::*;
     let mut buf = VisBuffer::new(cam.width, cam.height);
-    let pcs: Vec<Vec3> = positions.iter().map(|&p| cam.to_camera(p)).collect();
-    let pieces: Vec<ScreenTri> = tris
-        .par_iter()
-        .enumerate()
-        .fold(Vec::new, |mut acc, (ti, t)| {
-            screen_tris(cam, &pcs, ti, t, &mut acc);
-            acc
-        })
-        .reduce(Vec::new, |mut a, mut b| {
-            a.append(&mut b);
-            a
-        });
+    let pieces = project_pieces(cam, positions, tris);
     // The bands each piece's bounding box reaches.
     let bands = cam.height.div_ceil(BAND_ROWS) as usize;
     let mut binned: Vec<Vec<u32>> = vec![Vec::new(); bands];
@@ -338,11 +344,7 @@ pub fn rasterize_rects(
     rects: &[Rect],
 ) -> Vec<VisBuffer> {
     use rayon::prelude::*;
-    let pcs: Vec<Vec3> = positions.iter().map(|&p| cam.to_camera(p)).collect();
-    let mut pieces = Vec::new();
-    for (ti, t) in tris.iter().enumerate() {
-        screen_tris(cam, &pcs, ti, t, &mut pieces);
-    }
+    let pieces = project_pieces(cam, positions, tris);
     // Bin by a coarse grid over the rects' bounding boxes.
     const CELL: u32 = 32;
     let (gw, gh) = (

@@ -15,11 +15,11 @@
 //! top layer (the best camera there), and to transparent black where no
 //! layer has data: never a division by zero.
 //!
-//! Anti-aliasing is coverage-aware ([`ViewGeometry::with_samples`]): the
-//! proxy is rasterised at s×s samples per pixel, but only pixels on a
-//! silhouette or a depth discontinuity are shaded per sample; the others
-//! are shaded once at the pixel centre, so the interior of a capture view
-//! is not blurred and the cost grows with the edge length, not with s².
+//! Anti-aliasing is coverage-aware ([`ViewGeometry::with_samples`]): only
+//! pixels on a silhouette or a depth discontinuity are rasterised and
+//! shaded at s×s samples; the others are shaded once at the pixel centre,
+//! so the interior of a capture view is not blurred and the cost grows
+//! with the edges' length, not with s².
 
 use glam::{Vec2, Vec3};
 use rayon::prelude::*;
@@ -31,7 +31,7 @@ use crate::camera::Camera;
 use crate::color;
 use crate::layers::{LayerStack, MAX_LAYERS};
 use crate::mesh::{Topology, centroid, vertex_normals};
-use crate::raster::{NO_TRI, VisBuffer, rasterize_camera, uv_to_texel};
+use crate::raster::{NO_TRI, Rect, VisBuffer, rasterize_camera, rasterize_rects, uv_to_texel};
 use crate::texture::{LinearImage, taps};
 
 /// How pixels are coloured.
@@ -159,11 +159,13 @@ impl ViewGeometry {
         Self::with_samples(cam, topo, positions, 1)
     }
 
-    /// Rasterises the proxy into `cam` at `samples`×`samples` per pixel
-    /// (odd, so one falls on the pixel centre). A pixel whose samples all
-    /// hit the surface within [`EDGE_DEPTH_STEP`] footprints of the centre
-    /// sample's depth keeps that one sample; an edge pixel keeps each
-    /// covered sample at weight 1/samples², so its coverage becomes alpha.
+    /// Rasterises the proxy into `cam` with `samples`×`samples` per edge
+    /// pixel (odd). Pixels off the edges of the one-sample raster (silhouettes
+    /// and occlusion edges) keep their one sample at
+    /// the centre, exactly as [`ViewGeometry::new`] has them; an edge pixel
+    /// keeps each covered sample at weight 1/samples², so its coverage
+    /// becomes alpha. Only the tiles holding edges are rasterised at the
+    /// fine resolution, so the cost grows with the edges' length.
     pub fn with_samples(
         cam: &Camera,
         topo: &Topology,
@@ -180,14 +182,8 @@ impl ViewGeometry {
             return Err(RenderError::BadSamples(samples));
         }
         let normals = vertex_normals(positions, &topo.tris);
-        let fine = if samples == 1 {
-            cam.clone()
-        } else {
-            cam.scaled(samples)
-                .map_err(|_| RenderError::BadSamples(samples))?
-        };
-        let vb = rasterize_camera(&fine, positions, &topo.tris);
-        let sample = |i: usize, pixel: u32, weight: f32| -> ViewSample {
+        let vb = rasterize_camera(cam, positions, &topo.tris);
+        let sample = |vb: &VisBuffer, i: usize, pixel: u32, weight: f32| -> ViewSample {
             let t = vb.tri[i] as usize;
             let b = vb.bary3(i);
             let tv = topo.tris[t];
@@ -220,17 +216,58 @@ impl ViewGeometry {
             (0..vb.tri.len())
                 .into_par_iter()
                 .filter(|&i| vb.tri[i] != NO_TRI)
-                .map(|i| sample(i, i as u32, 1.0))
+                .map(|i| sample(&vb, i, i as u32, 1.0))
                 .collect()
         } else {
+            let edges = edge_pixels(&vb, cam.fx.max(cam.fy));
+            // Tiles of the view holding an edge pixel, rasterised at the
+            // fine resolution alone.
+            let (tw, th) = (w.div_ceil(EDGE_TILE), h.div_ceil(EDGE_TILE));
+            let mut tile_of = vec![u32::MAX; tw * th];
+            let mut rects = Vec::new();
+            for (i, _) in edges.iter().enumerate().filter(|(_, e)| **e) {
+                let t = (i / w / EDGE_TILE) * tw + (i % w) / EDGE_TILE;
+                if tile_of[t] == u32::MAX {
+                    tile_of[t] = rects.len() as u32;
+                    let (x0, y0) = ((t % tw * EDGE_TILE) as u32, (t / tw * EDGE_TILE) as u32);
+                    rects.push(Rect {
+                        x0: x0 * samples,
+                        y0: y0 * samples,
+                        x1: (x0 + EDGE_TILE as u32).min(cam.width) * samples,
+                        y1: (y0 + EDGE_TILE as u32).min(cam.height) * samples,
+                    });
+                }
+            }
+            let fine_cam = cam
+                .scaled(samples)
+                .map_err(|_| RenderError::BadSamples(samples))?;
+            let fine = rasterize_rects(&fine_cam, positions, &topo.tris, &rects);
+            let s = samples as usize;
+            let wt = 1.0 / (s * s) as f32;
             let rows: Vec<Vec<ViewSample>> = (0..h)
                 .into_par_iter()
                 .map(|y| {
                     let mut row = Vec::new();
                     for x in 0..w {
-                        edge_aware_pixel(&vb, x, y, samples, cam.fx.max(cam.fy), |i, wt| {
-                            row.push(sample(i, (y * w + x) as u32, wt));
-                        });
+                        let i = y * w + x;
+                        if !edges[i] {
+                            if vb.tri[i] != NO_TRI {
+                                row.push(sample(&vb, i, i as u32, 1.0));
+                            }
+                            continue;
+                        }
+                        let t = tile_of[(y / EDGE_TILE) * tw + x / EDGE_TILE] as usize;
+                        let (r, fb) = (&rects[t], &fine[t]);
+                        let rw = (r.x1 - r.x0) as usize;
+                        for b in 0..s {
+                            for a in 0..s {
+                                let j =
+                                    (y * s + b - r.y0 as usize) * rw + (x * s + a - r.x0 as usize);
+                                if fb.tri[j] != NO_TRI {
+                                    row.push(sample(fb, j, i as u32, wt));
+                                }
+                            }
+                        }
                     }
                     row
                 })
@@ -248,51 +285,34 @@ impl ViewGeometry {
     }
 }
 
-/// Emits the samples of output pixel (x, y) of a buffer rasterised at `s`
-/// samples per side: the centre alone (weight 1) inside the surface, every
-/// covered sample (weight 1/s²) on an edge.
-fn edge_aware_pixel(
-    vb: &VisBuffer,
-    x: usize,
-    y: usize,
-    s: u32,
-    focal: f32,
-    mut emit: impl FnMut(usize, f32),
-) {
-    let s = s as usize;
-    let fw = vb.width as usize;
-    let at = |a: usize, b: usize| (y * s + b) * fw + x * s + a;
-    let centre = at(s / 2, s / 2);
-    let mut covered = 0;
-    let mut interior = vb.tri[centre] != NO_TRI;
-    // Depth step allowed between samples, in units of the centre's depth.
-    let d0 = vb.depth[centre];
-    let step = EDGE_DEPTH_STEP * d0 / focal;
-    for b in 0..s {
-        for a in 0..s {
-            let i = at(a, b);
-            if vb.tri[i] != NO_TRI {
-                covered += 1;
-                interior &= (vb.depth[i] - d0).abs() <= step;
+/// Side in pixels of the tiles [`ViewGeometry::with_samples`] rasterises
+/// at the fine resolution (those holding an edge pixel).
+const EDGE_TILE: usize = 8;
+
+/// Pixels on an edge of a one-sample buffer: those whose coverage differs
+/// from one of their 8 neighbours' (a silhouette passes between their
+/// centres), or whose depth differs from a covered neighbour's by more than
+/// [`EDGE_DEPTH_STEP`] pixel footprints (an occlusion edge).
+fn edge_pixels(vb: &VisBuffer, focal: f32) -> Vec<bool> {
+    let (w, h) = (vb.width as usize, vb.height as usize);
+    (0..w * h)
+        .into_par_iter()
+        .map(|i| {
+            let (x, y) = (i % w, i / w);
+            let d = vb.depth[i];
+            let covered = d.is_finite();
+            let step = EDGE_DEPTH_STEP * d / focal;
+            for ny in y.saturating_sub(1)..=(y + 1).min(h - 1) {
+                for nx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
+                    let dn = vb.depth[ny * w + nx];
+                    if dn.is_finite() != covered || (covered && (dn - d).abs() > step) {
+                        return true;
+                    }
+                }
             }
-        }
-    }
-    if covered == 0 {
-        return;
-    }
-    if interior && covered == s * s {
-        emit(centre, 1.0);
-        return;
-    }
-    let wt = 1.0 / (s * s) as f32;
-    for b in 0..s {
-        for a in 0..s {
-            let i = at(a, b);
-            if vb.tri[i] != NO_TRI {
-                emit(i, wt);
-            }
-        }
-    }
+            false
+        })
+        .collect()
 }
 
 /// Most cameras blended per pixel.
