@@ -221,6 +221,10 @@ pub struct PlayArgs {
     /// Print one JSON object (headless).
     #[arg(long)]
     pub json: bool,
+    /// Headless, layered: draw with 4× multisampling (anti-aliased
+    /// silhouettes), where the device supports it.
+    #[arg(long)]
+    pub msaa: bool,
 }
 
 /// Distribution of a per-frame cost, milliseconds.
@@ -293,7 +297,7 @@ pub(super) fn peak_rss_bytes() -> Option<u64> {
     Some(kb * 1024)
 }
 
-fn headless_device(backend: BackendArg) -> Result<(wgpu::Device, wgpu::Queue, String)> {
+fn headless_device(backend: BackendArg) -> Result<(wgpu::Device, wgpu::Queue, String, bool)> {
     let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
     match backend {
         BackendArg::Auto => {}
@@ -313,7 +317,13 @@ fn headless_device(backend: BackendArg) -> Result<(wgpu::Device, wgpu::Queue, St
         ..Default::default()
     }))
     .context("no device under the WebGL2 limits")?;
-    Ok((device, queue, format!("{} ({:?})", info.name, info.backend)))
+    let msaa = fvv_player::layered::msaa_supported(&adapter);
+    Ok((
+        device,
+        queue,
+        format!("{} ({:?})", info.name, info.backend),
+        msaa,
+    ))
 }
 
 /// The viewer: a named camera, or a novel view between the first two
@@ -362,7 +372,7 @@ pub(super) fn run(a: &PlayArgs) -> Result<()> {
     if !a.headless {
         return super::play_window::run(a);
     }
-    let (device, queue, adapter) = headless_device(a.backend)?;
+    let (device, queue, adapter, msaa) = headless_device(a.backend)?;
     let mut player = AnyPlayer::open(
         &device,
         &a.package,
@@ -371,6 +381,13 @@ pub(super) fn run(a: &PlayArgs) -> Result<()> {
         a.upload,
         !a.no_backdrop,
     )?;
+    if a.msaa {
+        match &mut player {
+            AnyPlayer::Layered(p) if msaa => p.set_samples(fvv_player::layered::MSAA_SAMPLES)?,
+            AnyPlayer::Layered(_) => bail!("{adapter} cannot multisample the player's target"),
+            AnyPlayer::Relit(_) => bail!("--msaa applies to layered playback"),
+        }
+    }
     let count = player.info().manifest.frame_count as usize;
     let frames = a
         .frames

@@ -259,6 +259,7 @@ pub(super) fn run(a: &PlayArgs) -> Result<()> {
         loops: 1,
         backend: a.backend,
         upload: a.upload,
+        msaa: false,
         mode: a.mode,
         no_backdrop: a.no_backdrop,
         json: false,
