@@ -63,17 +63,7 @@ impl VisBuffer {
 /// inside the screen-space triangle `p`, with linear barycentrics `b`.
 /// Pixel (x, y) has its centre at (x + 0.5, y + 0.5).
 pub fn for_each_pixel(p: [Vec2; 3], width: u32, height: u32, f: impl FnMut(u32, u32, [f32; 3])) {
-    for_each_pixel_in_rows(p, width, 0..height, f);
-}
-
-/// [`for_each_pixel`] restricted to the rows in `rows`.
-pub fn for_each_pixel_in_rows(
-    p: [Vec2; 3],
-    width: u32,
-    rows: std::ops::Range<u32>,
-    f: impl FnMut(u32, u32, [f32; 3]),
-) {
-    for_each_pixel_in_rect(p, 0..width, rows, f);
+    for_each_pixel_in_rect(p, 0..width, 0..height, f);
 }
 
 /// [`for_each_pixel`] restricted to the pixels in `cols` × `rows`.
@@ -247,6 +237,46 @@ fn project_pieces(cam: &Camera, positions: &[Vec3], tris: &[[u32; 3]]) -> Vec<Sc
         })
 }
 
+/// Where [`draw_piece`] writes: buffers holding a `w`-pixel-wide
+/// rectangle of the view whose first pixel is (`x0`, `y0`).
+struct Target<'a> {
+    x0: u32,
+    y0: u32,
+    w: usize,
+    tri: &'a mut [u32],
+    bary: &'a mut [[f32; 2]],
+    depth: &'a mut [f32],
+}
+
+/// Draws piece `p` into the pixels `cols` × `rows` of `t`: nearest surface
+/// wins, with perspective-correct barycentrics.
+fn draw_piece(
+    p: &ScreenTri,
+    cols: std::ops::Range<u32>,
+    rows: std::ops::Range<u32>,
+    t: &mut Target,
+) {
+    let inv_w = p.inv_w;
+    for_each_pixel_in_rect(p.screen, cols, rows, |x, y, b| {
+        // Perspective-correct interpolation: attributes over w are linear on screen.
+        let s = b[0] * inv_w[0] + b[1] * inv_w[1] + b[2] * inv_w[2];
+        if s <= 0.0 {
+            return;
+        }
+        let d = 1.0 / s;
+        let i = (y - t.y0) as usize * t.w + (x - t.x0) as usize;
+        if d < t.depth[i] {
+            let bc = (p.bary[0] * (b[0] * inv_w[0])
+                + p.bary[1] * (b[1] * inv_w[1])
+                + p.bary[2] * (b[2] * inv_w[2]))
+                * d;
+            t.depth[i] = d;
+            t.tri[i] = p.tri;
+            t.bary[i] = [bc.y, bc.z];
+        }
+    });
+}
+
 /// Rows per band of the parallel rasteriser.
 const BAND_ROWS: u32 = 32;
 
@@ -293,27 +323,21 @@ pub fn rasterize_camera(cam: &Camera, positions: &[Vec3], tris: &[[u32; 3]]) -> 
             list.sort_unstable_by_key(|&pi| (pieces[pi as usize].tri, pi));
             let y0 = band as u32 * BAND_ROWS;
             let rows = y0..(y0 + BAND_ROWS).min(cam.height);
+            let mut target = Target {
+                x0: 0,
+                y0,
+                w,
+                tri,
+                bary,
+                depth,
+            };
             for &pi in list.iter() {
-                let p = &pieces[pi as usize];
-                let inv_w = p.inv_w;
-                for_each_pixel_in_rows(p.screen, cam.width, rows.clone(), |x, y, b| {
-                    // Perspective-correct interpolation: attributes over w are linear on screen.
-                    let s = b[0] * inv_w[0] + b[1] * inv_w[1] + b[2] * inv_w[2];
-                    if s <= 0.0 {
-                        return;
-                    }
-                    let d = 1.0 / s;
-                    let i = (y - y0) as usize * w + x as usize;
-                    if d < depth[i] {
-                        let bc = (p.bary[0] * (b[0] * inv_w[0])
-                            + p.bary[1] * (b[1] * inv_w[1])
-                            + p.bary[2] * (b[2] * inv_w[2]))
-                            * d;
-                        depth[i] = d;
-                        tri[i] = p.tri;
-                        bary[i] = [bc.y, bc.z];
-                    }
-                });
+                draw_piece(
+                    &pieces[pi as usize],
+                    0..cam.width,
+                    rows.clone(),
+                    &mut target,
+                );
             }
         });
     buf
@@ -389,26 +413,16 @@ pub fn rasterize_rects(
             }
             list.sort_unstable_by_key(|&pi| (pieces[pi as usize].tri, pi));
             list.dedup();
+            let mut target = Target {
+                x0: r.x0,
+                y0: r.y0,
+                w: w as usize,
+                tri: &mut buf.tri,
+                bary: &mut buf.bary,
+                depth: &mut buf.depth,
+            };
             for &pi in &list {
-                let p = &pieces[pi as usize];
-                let inv_w = p.inv_w;
-                for_each_pixel_in_rect(p.screen, r.x0..r.x1, r.y0..r.y1, |x, y, b| {
-                    let s = b[0] * inv_w[0] + b[1] * inv_w[1] + b[2] * inv_w[2];
-                    if s <= 0.0 {
-                        return;
-                    }
-                    let d = 1.0 / s;
-                    let i = (y - r.y0) as usize * w as usize + (x - r.x0) as usize;
-                    if d < buf.depth[i] {
-                        let bc = (p.bary[0] * (b[0] * inv_w[0])
-                            + p.bary[1] * (b[1] * inv_w[1])
-                            + p.bary[2] * (b[2] * inv_w[2]))
-                            * d;
-                        buf.depth[i] = d;
-                        buf.tri[i] = p.tri;
-                        buf.bary[i] = [bc.y, bc.z];
-                    }
-                });
+                draw_piece(&pieces[pi as usize], r.x0..r.x1, r.y0..r.y1, &mut target);
             }
             buf
         })
