@@ -6,7 +6,9 @@
 //! Per frame and camera group, the errors of all the group's views are
 //! pooled into one PSNR; the report gives avg, max and min over frames (as
 //! the method's Table 3), the same for λ = 1..λ_max (Table 1) and for the
-//! best-camera baseline (Fig. 3), and the λ chosen by the held-out rule.
+//! best-camera baseline (Fig. 3), and the λ chosen by the held-out rule;
+//! and where the error lies (silhouette band or interior, material,
+//! camera), pooled over frames.
 
 use std::time::Instant;
 

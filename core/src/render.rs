@@ -377,7 +377,7 @@ impl Gathered {
         Some(g)
     }
 
-    /// Camera `cam_id`'s (1-based) colour, if its taps cover half the
+    /// The colour of the j-th gathered camera, if its taps cover half the
     /// footprint: below that the sample is mostly extrapolation across an
     /// edge of the camera's coverage.
     #[inline]
@@ -385,6 +385,7 @@ impl Gathered {
         (self.w[j] >= 0.5).then(|| self.rgb[j] / self.w[j])
     }
 
+    /// Where camera `cam_id` (1-based) was gathered, if it was.
     #[inline]
     fn find(&self, cam_id: u8) -> Option<usize> {
         self.id[..self.n].iter().position(|&c| c == cam_id)
