@@ -5,8 +5,8 @@
 //! (PSNR of capture and held-out views, with the silhouette band and the
 //! interior apart). Run time: one free 800×600 view (or as asked) of frame
 //! 0 at λ = `layers_max`, rasterised and shaded, the median of `runs`,
-//! beside the best-camera render at one sample timed in the same run, so
-//! the ratio survives a noisy machine.
+//! each run alternated with one of the best-camera render at one sample,
+//! so the ratio survives a noisy machine.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -62,7 +62,8 @@ pub struct ViewsRow {
     pub per_layers: Vec<LayerScores>,
     /// Median ms per free view at λ = `layers_max` (rasterise + shade).
     pub render_ms: f64,
-    /// `render_ms` over the best-camera, one-sample render's.
+    /// `render_ms` over the best-camera, one-sample render's, timed
+    /// alternately with it.
     pub render_ratio: f64,
 }
 
@@ -92,7 +93,8 @@ pub struct ViewsBench {
     pub best_camera_capture: Option<f64>,
     /// … and held-out.
     pub best_camera_heldout: Option<f64>,
-    /// Median ms of the best-camera render (the time baseline).
+    /// Median ms of the best-camera render (the time baseline), over the
+    /// medians timed beside each setting.
     pub best_camera_ms: f64,
     /// Timed view size.
     pub width: u32,
@@ -121,15 +123,25 @@ fn free_camera(seq: &Sequence, positions: &[Vec3], w: u32, h: u32) -> Result<Cam
     )?)
 }
 
-fn time(runs: usize, f: &mut dyn FnMut() -> Result<()>) -> Result<f64> {
+/// Median ms of `f` and of `base` over `runs` runs each, alternated so
+/// both see the same machine.
+fn time_beside(
+    runs: usize,
+    f: &mut dyn FnMut() -> Result<()>,
+    base: &mut dyn FnMut() -> Result<()>,
+) -> Result<(f64, f64)> {
     f()?;
-    let mut ms = Vec::with_capacity(runs);
+    base()?;
+    let (mut a, mut b) = (Vec::with_capacity(runs), Vec::with_capacity(runs));
     for _ in 0..runs.max(1) {
         let t = Instant::now();
         f()?;
-        ms.push(t.elapsed().as_secs_f64() * 1e3);
+        a.push(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        base()?;
+        b.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    Ok(median(&ms))
+    Ok((median(&a), median(&b)))
 }
 
 /// Runs the benchmark and writes `results.json`, `table.md` and
@@ -162,7 +174,7 @@ pub fn run(p: &ViewsParams, out: &Path) -> Result<ViewsBench> {
         mode: BlendMode::BestCamera,
         ..RenderParams::default()
     };
-    let best_ms = time(p.runs, &mut || draw(&best, 1))?;
+    let mut best_times = Vec::new();
     let mut rows = Vec::new();
     let mut frames = Vec::new();
     let mut best_scores = (None, None);
@@ -191,7 +203,9 @@ pub fn run(p: &ViewsParams, out: &Path) -> Result<ViewsBench> {
                 blend: rule,
                 ..RenderParams::default()
             };
-            let ms = time(p.runs, &mut || draw(&rp, samples))?;
+            let (ms, base_ms) =
+                time_beside(p.runs, &mut || draw(&rp, samples), &mut || draw(&best, 1))?;
+            best_times.push(base_ms);
             rows.push(ViewsRow {
                 blend: rule.name().into(),
                 samples,
@@ -207,10 +221,11 @@ pub fn run(p: &ViewsParams, out: &Path) -> Result<ViewsBench> {
                     })
                     .collect(),
                 render_ms: ms,
-                render_ratio: ms / best_ms,
+                render_ratio: ms / base_ms,
             });
         }
     }
+    let best_ms = median(&best_times);
     let bench = ViewsBench {
         scene: p
             .scene
@@ -243,7 +258,8 @@ pub fn table(b: &ViewsBench) -> String {
     let mut s = format!(
         "View synthesis on {} (frames {:?}): PSNR (dB) per blend rule, samples per pixel side and λ; \
          band = within 2 px of a silhouette, pooled over frames; render = median ms of one {}×{} free view \
-         at the largest λ ({} threads), and its ratio to the best-camera render ({:.1} ms).\n\n",
+         at the largest λ ({} threads), and its ratio to the best-camera render timed alternately with it \
+         ({:.1} ms, median).\n\n",
         b.scene, b.frames, b.width, b.height, b.threads, b.best_camera_ms
     );
     s += "| blend | samples | λ | capture | held-out | held-out band | held-out interior | render ms | ratio |\n";
