@@ -83,6 +83,85 @@ fn eval_json_carries_the_contract_fields() {
         "frames 0 and 2"
     );
     assert_eq!(v["capture"]["per_frame"].as_array().map(Vec::len), Some(2));
+    // Where the error is: the default rule, samples matched to the sample's
+    // hard-edged photographs, and the pooled PSNR between band and interior.
+    assert_eq!(v["blend"].as_str(), Some("natural"));
+    assert_eq!(v["samples"].as_u64(), Some(1));
+    for group in ["capture", "heldout"] {
+        let b = &v["breakdown"][group];
+        let (all, band, interior) = (
+            b["psnr"].as_f64().expect("psnr"),
+            b["band"].as_f64().expect("band"),
+            b["interior"].as_f64().expect("interior"),
+        );
+        assert!(band < interior, "{group}: band {band} interior {interior}");
+        assert!(
+            band <= all && all <= interior,
+            "{group}: {band} {all} {interior}"
+        );
+        let share = b["band_share"].as_f64().expect("band_share");
+        assert!(share > 0.0 && share < 1.0, "{share}");
+        let materials = b["per_material"].as_array().expect("per_material");
+        assert!(materials.len() >= 3, "{materials:?}");
+        let total: f64 = materials.iter().filter_map(|m| m["share"].as_f64()).sum();
+        assert!((total - 1.0).abs() < 1e-9, "{total}");
+    }
+    let cams = v["breakdown"]["per_camera"].as_array().expect("per_camera");
+    assert_eq!(cams.len(), 16, "8 capture and 8 held-out cameras");
+    assert!(
+        v["per_layers"][0]["breakdown"]["heldout"]["band"]
+            .as_f64()
+            .is_some()
+    );
+    assert!(
+        v["best_camera_breakdown"]["heldout"]["psnr"]
+            .as_f64()
+            .is_some()
+    );
+
+    // The same scene through `fvv bench views`: three rules, its files.
+    let out_dir = tmp.path().join("views");
+    let (ok, out, err) = fvv(&[
+        "bench",
+        "views",
+        "--scene",
+        scene.to_str().expect("utf8"),
+        "--uv-size",
+        "256",
+        "--samples",
+        "1",
+        "--runs",
+        "1",
+        "--frame-step",
+        "2",
+        "--width",
+        "160",
+        "--height",
+        "120",
+        "--json",
+        "--out",
+        out_dir.to_str().expect("utf8"),
+    ]);
+    assert!(ok, "bench views failed: {err}");
+    let b: serde_json::Value = serde_json::from_str(&out).expect("one JSON object");
+    let rows = b["rows"].as_array().expect("rows");
+    assert_eq!(rows.len(), 3);
+    let natural = rows
+        .iter()
+        .find(|r| r["blend"] == "natural")
+        .expect("natural row");
+    // The natural row at λ = 4 is the evaluation above.
+    let row4 = &natural["per_layers"][3];
+    assert!(
+        (row4["heldout"].as_f64().expect("held-out")
+            - table[3]["heldout"]["psnr_avg"].as_f64().expect("psnr"))
+        .abs()
+            < 1e-9
+    );
+    assert!(natural["render_ms"].as_f64().expect("ms") > 0.0);
+    for f in ["results.json", "table.md", "plot.png"] {
+        assert!(out_dir.join(f).is_file(), "{f}");
+    }
 }
 
 #[test]
