@@ -12,8 +12,9 @@
 //!   ray and the direction to each camera that has data there; the k
 //!   nearest weigh `(1 − θ/θ_k+1) / θ`, relative to the (k+1)-th nearest.
 //!   A camera the viewer coincides with gets all the weight, and a camera
-//!   reaches weight zero exactly where it leaves the k, so the weights are
-//!   continuous in the viewpoint.
+//!   reaches weight zero exactly where it leaves the k, so for k ≥ 2 the
+//!   weights are continuous in the viewpoint (k = 1 is the nearest camera
+//!   alone, which jumps where the nearest changes).
 //! - [`BlendRule::Natural`], natural-neighbour (Sibson) coordinates of the
 //!   viewing direction among the capture cameras' directions, as seen from
 //!   the mesh centroid, in a stereographic map of the rig
@@ -478,7 +479,9 @@ mod tests {
             el in -1.2f32..1.4,
             turn in 0.0f32..std::f32::consts::TAU,
             n in 2usize..12,
-            k in 1usize..5,
+            // k = 1 is the nearest camera alone, which jumps where the
+            // nearest changes; from k = 2 the weights are continuous.
+            k in 2usize..5,
         ) {
             let dirs = ring_dirs(n, 0.15);
             let v = dir(az, el);
