@@ -44,33 +44,9 @@ fn gpu_view(
     relight::read_rgba8(device, queue, &target).expect("read back")
 }
 
-/// Mean and max difference in /255 over pixels both cover, coverage IoU,
-/// and the pixels both cover.
-fn compare(gpu: &[u8], cpu: &fvv_core::texture::LinearImage) -> (f64, u8, f64, usize) {
-    let (mut both, mut either, mut sum, mut max) = (0usize, 0usize, 0u64, 0u8);
-    for (i, px) in cpu.data.iter().enumerate() {
-        let g = &gpu[4 * i..4 * i + 4];
-        let (gc, cc) = (g[3] > 0, px.w > 0.0);
-        either += usize::from(gc || cc);
-        if gc && cc {
-            both += 1;
-            for k in 0..3 {
-                let d = g[k].abs_diff(encode_u8(px[k]));
-                sum += u64::from(d);
-                max = max.max(d);
-            }
-        }
-    }
-    (
-        sum as f64 / (3 * both.max(1)) as f64,
-        max,
-        both as f64 / either.max(1) as f64,
-        both,
-    )
-}
-
-#[test]
-fn the_gpu_layered_render_matches_the_cpu_reference() {
+/// A one-frame sample at 160² images (the folder lives as long as the
+/// returned guard).
+fn small_sample() -> (tempfile::TempDir, Sequence) {
     let dir = tempfile::tempdir().expect("tempdir");
     let params = fvv_samples::SampleParams {
         frames: 1,
@@ -80,6 +56,12 @@ fn the_gpu_layered_render_matches_the_cpu_reference() {
     };
     fvv_samples::write_sample(dir.path(), &params, &|_, _| {}).expect("sample");
     let seq = Sequence::open(dir.path(), SequenceParams::default()).expect("sequence");
+    (dir, seq)
+}
+
+#[test]
+fn the_gpu_layered_render_matches_the_cpu_reference() {
+    let (_dir, seq) = small_sample();
     let scene = seq.scene();
     let stack = seq.layer_stack(0, 256, 3).expect("layers");
     // λ = 6 also reads the second slice of the packed camera maps.
@@ -121,7 +103,7 @@ fn the_gpu_layered_render_matches_the_cpu_reference() {
                 let gpu = gpu_view(&device, &queue, &mut pass, cam, &cameras, &rp);
                 let cpu = render(cam, &scene.topology, &positions, stack, &cameras, &rp)
                     .expect("cpu render");
-                let (mean, max, iou, both) = compare(&gpu, &cpu);
+                let (mean, max, iou, both) = support::compare_view(&gpu, &cpu);
                 // The rule is told apart: the same view by Eq. 1 on the CPU
                 // is farther from this GPU view than its own rule's.
                 let paper = RenderParams {
@@ -130,7 +112,7 @@ fn the_gpu_layered_render_matches_the_cpu_reference() {
                 };
                 let other = render(cam, &scene.topology, &positions, stack, &cameras, &paper)
                     .expect("cpu render");
-                let (vs_paper, ..) = compare(&gpu, &other);
+                let (vs_paper, ..) = support::compare_view(&gpu, &other);
                 eprintln!(
                     "{adapter} {mode:?} {blend} k {k} λ {layers} {}: GPU vs CPU over {both} px: mean {mean:.3}/255, max {max}/255, coverage IoU {iou:.4}; vs the CPU's Eq. 1 mean {vs_paper:.3}/255",
                     cam.name
@@ -186,15 +168,7 @@ fn the_gpu_layered_render_matches_the_cpu_reference() {
 /// is as at one sample.
 #[test]
 fn the_multisampled_view_matches_the_supersampled_cpu_reference() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let params = fvv_samples::SampleParams {
-        frames: 1,
-        image_size: 160,
-        uv_size: 256,
-        ..Default::default()
-    };
-    fvv_samples::write_sample(dir.path(), &params, &|_, _| {}).expect("sample");
-    let seq = Sequence::open(dir.path(), SequenceParams::default()).expect("sequence");
+    let (_dir, seq) = small_sample();
     let scene = seq.scene();
     let stack = seq.layer_stack(0, 256, 3).expect("layers");
     let positions = seq.positions(0).expect("positions");

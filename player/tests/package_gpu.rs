@@ -82,30 +82,6 @@ fn target(device: &wgpu::Device, cam: &fvv_core::camera::Camera) -> wgpu::Textur
     })
 }
 
-/// Mean and max difference over pixels both cover, and the coverage IoU.
-fn compare(gpu: &[u8], cpu: &fvv_core::texture::LinearImage) -> (f64, u8, f64, usize) {
-    let (mut both, mut either, mut sum, mut max) = (0usize, 0usize, 0u64, 0u8);
-    for (i, px) in cpu.data.iter().enumerate() {
-        let g = &gpu[4 * i..4 * i + 4];
-        let (gc, cc) = (g[3] > 0, px.w > 0.0);
-        either += usize::from(gc || cc);
-        if gc && cc {
-            both += 1;
-            for k in 0..3 {
-                let d = g[k].abs_diff(encode_u8(px[k]));
-                sum += u64::from(d);
-                max = max.max(d);
-            }
-        }
-    }
-    (
-        sum as f64 / (3 * both.max(1)) as f64,
-        max,
-        both as f64 / either.max(1) as f64,
-        both,
-    )
-}
-
 fn gpu_view(
     device: &wgpu::Device,
     queue: &wgpu::Queue,
@@ -192,7 +168,7 @@ fn the_player_renders_a_package_as_the_cpu_reference_does() {
                         let cpu =
                             render(cam, &scene.topology, &positions, &stack, seq.cameras(), &rp)
                                 .expect("cpu render");
-                        let (mean, max, iou, both) = compare(&gpu, &cpu);
+                        let (mean, max, iou, both) = support::compare_view(&gpu, &cpu);
                         eprintln!(
                             "{adapter} {rule} {:?} frame {frame} {}: player vs CPU on the package over {both} px: mean {mean:.3}/255, max {max}/255, IoU {iou:.4}",
                             player.upload(),
@@ -311,7 +287,7 @@ fn the_relit_player_renders_a_package_as_the_cpu_reference_does() {
                 let geom = fvv_core::render::ViewGeometry::new(cam, &ctx.topology, &r.positions)
                     .expect("geometry");
                 let cpu = fvv_core::relight::texture_view(&geom, &texels, UV);
-                let (mean, max, iou, both) = compare(&gpu, &cpu);
+                let (mean, max, iou, both) = support::compare_view(&gpu, &cpu);
                 eprintln!(
                     "{adapter} relit frame {frame} {}: player vs CPU over {both} px: mean {mean:.3}/255, max {max}/255, IoU {iou:.4}",
                     cam.name

@@ -296,3 +296,29 @@ pub fn compare(gpu: &[u8], cpu: &[Option<Vec3>]) -> Diff {
         not_opaque,
     }
 }
+
+/// A layered view read back from the GPU (RGBA8 sRGB) against the CPU
+/// reference: mean and max difference in /255 over pixels both cover,
+/// coverage IoU, and the pixels both cover.
+pub fn compare_view(gpu: &[u8], cpu: &fvv_core::texture::LinearImage) -> (f64, u8, f64, usize) {
+    let (mut both, mut either, mut sum, mut max) = (0usize, 0usize, 0u64, 0u8);
+    for (i, px) in cpu.data.iter().enumerate() {
+        let g = &gpu[4 * i..4 * i + 4];
+        let (gc, cc) = (g[3] > 0, px.w > 0.0);
+        either += usize::from(gc || cc);
+        if gc && cc {
+            both += 1;
+            for k in 0..3 {
+                let d = g[k].abs_diff(encode_u8(px[k]));
+                sum += u64::from(d);
+                max = max.max(d);
+            }
+        }
+    }
+    (
+        sum as f64 / (3 * both.max(1)) as f64,
+        max,
+        both as f64 / either.max(1) as f64,
+        both,
+    )
+}
