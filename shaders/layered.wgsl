@@ -268,7 +268,7 @@ fn usable_dir(j: u32, p: vec3<f32>, n: vec3<f32>) -> vec3<f32> {
     return vec3<f32>(0.0);
 }
 
-// The unstructured lumigraph's angular penalty, as fvv_core::render: the
+// The unstructured lumigraph's angular penalty, fvv_core::blend::ulr_penalty: the
 // chord between unit directions, 2·sin(θ/2), monotone in the angle.
 fn penalty(a: vec3<f32>, b: vec3<f32>) -> f32 {
     return length(a - b);

@@ -127,10 +127,11 @@ pub fn normalise_weights(w: &mut [f32]) -> bool {
 /// used, instead of dividing by an angle that rounds to zero.
 pub const AT_CAMERA: f32 = 1e-6;
 
-/// Unstructured-lumigraph weights, normalised, for cameras at angles
-/// `theta` (radians, any order) from the viewing ray: the `k` nearest weigh
-/// `(1 − θ/θ_t) / θ` with θ_t the (k+1)-th smallest angle, or π when there
-/// are at most k cameras; the others weigh zero. Writes `w` (as long as
+/// Unstructured-lumigraph weights, normalised, for cameras at angular
+/// penalties `theta` (any order; the renderer's is [`ulr_penalty`]) from
+/// the viewing ray: the `k` nearest weigh `(1 − θ/θ_t) / θ` with θ_t the
+/// (k+1)-th smallest, or π when there are at most k cameras; the others
+/// weigh zero. Writes `w` (as long as
 /// `theta`) and returns `false`, all zero, when no angle is finite.
 pub fn ulr_weights(theta: &[f32], k: usize, w: &mut [f32]) -> bool {
     let w = &mut w[..theta.len()];
@@ -182,12 +183,13 @@ fn kth_smallest(v: &[f32], k: usize) -> Option<f32> {
     Some(s[k])
 }
 
-/// Angle between two unit directions, robust near 0 and π.
+/// The unstructured-lumigraph penalty between two unit directions: their
+/// chord, 2·sin(θ/2), monotone in the angle θ and within 1% of it below
+/// 28°, at one square root.
 #[inline]
 #[must_use]
-pub fn angle_between(a: Vec3, b: Vec3) -> f32 {
-    // atan2 of |a×b| and a·b keeps precision where acos does not.
-    a.cross(b).length().atan2(a.dot(b))
+pub fn ulr_penalty(a: Vec3, b: Vec3) -> f32 {
+    (a - b).length()
 }
 
 /// The axis of a rig: the mean of its camera directions, or where they
@@ -461,7 +463,7 @@ mod tests {
     }
 
     fn ulr_at(view: Vec3, dirs: &[Vec3], k: usize) -> Vec<f32> {
-        let theta: Vec<f32> = dirs.iter().map(|d| angle_between(view, *d)).collect();
+        let theta: Vec<f32> = dirs.iter().map(|d| ulr_penalty(view, *d)).collect();
         let mut w = vec![0.0; dirs.len()];
         ulr_weights(&theta, k, &mut w);
         w

@@ -26,7 +26,7 @@ use rayon::prelude::*;
 use thiserror::Error;
 
 pub use crate::blend::{BlendRule, nearest_cameras, normalise_weights};
-use crate::blend::{natural_weights, ulr_weights};
+use crate::blend::{natural_weights, ulr_penalty, ulr_weights};
 use crate::camera::Camera;
 use crate::color;
 use crate::layers::{LayerStack, MAX_LAYERS};
@@ -470,9 +470,7 @@ fn blend_sample(
                     && let Some(v) = g.view(j)
                 {
                     rgb[j] = v;
-                    // The chord between unit directions, 2·sin(θ/2): monotone in
-                    // the angle and within 1% of it below 28°, at one square root.
-                    theta[j] = (ray - d).length();
+                    theta[j] = ulr_penalty(ray, d);
                 }
             }
             if !ulr_weights(&theta[..m], k, &mut w[..m]) {
