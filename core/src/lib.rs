@@ -20,6 +20,7 @@ pub mod layer_files;
 pub mod layers;
 pub mod maxflow;
 pub mod mesh;
+pub mod meshflow;
 pub mod metrics;
 pub mod paint;
 pub mod progress;

@@ -101,6 +101,9 @@ pub struct UvGrid {
     pub covered: Vec<bool>,
     /// Texel pairs that are neighbours on the surface across a UV seam.
     pub seams: Vec<(u32, u32)>,
+    /// The UV triangles of the charts, when the grid comes from a mesh:
+    /// motion in UV space is linear inside each of them.
+    pub mesh: Option<crate::meshflow::UvMotionMesh>,
 }
 
 impl UvGrid {
@@ -281,6 +284,10 @@ impl Sequence {
             height,
             covered,
             seams: seam_pairs(topo, width, height),
+            mesh: Some(crate::meshflow::UvMotionMesh {
+                uvs: topo.uvs.clone(),
+                tris: topo.tri_uvs.clone(),
+            }),
         })
     }
 
@@ -548,6 +555,7 @@ mod tests {
             height: 2,
             covered: vec![true; 4],
             seams: Vec::new(),
+            mesh: None,
         };
         let top = frames.top_layer(0, &grid).expect("frame 0");
         assert_eq!(top.dimensions(), (2, 2));

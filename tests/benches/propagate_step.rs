@@ -68,6 +68,7 @@ fn step(c: &mut Criterion) {
             height: w,
             covered: a.pixels().map(|p| p.0[3] > 0).collect(),
             seams: Vec::new(),
+            mesh: None,
         };
         let tops = vec![a, b];
         let keyframes = BTreeMap::from([(0, key)]);

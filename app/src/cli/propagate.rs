@@ -10,7 +10,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 
 use fvv_core::labels::{read_label_png, write_label_png};
-use fvv_core::propagate::PropagateParams;
+use fvv_core::propagate::{MatchFeatures, PropagateParams};
 
 use super::{PresetArg, open_sequence};
 
@@ -56,6 +56,32 @@ pub struct PropagateArgs {
     /// preset's (0 = never).
     #[arg(long)]
     pub anchor_every: Option<usize>,
+    /// How the motion straight to the keyframe is estimated instead of the
+    /// preset's.
+    #[arg(long, value_enum)]
+    pub key_motion: Option<KeyMotionArg>,
+    /// What the motion to the keyframe matches instead of the preset's.
+    #[arg(long = "match", value_enum)]
+    pub matching: Option<MatchArg>,
+}
+
+/// `--key-motion`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum KeyMotionArg {
+    /// Vertex displacements of the UV mesh, linear inside each triangle.
+    Mesh,
+    /// A dense DIS flow.
+    Dis,
+}
+
+/// `--match`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum MatchArg {
+    /// Luma of the sRGB code values.
+    Luma,
+    /// Local log-luminance contrast and chromaticity, which smooth shading
+    /// changes do not alter.
+    ShadingFree,
 }
 
 pub(super) fn run(a: &PropagateArgs) -> Result<()> {
@@ -70,6 +96,15 @@ pub(super) fn run(a: &PropagateArgs) -> Result<()> {
     }
     if let Some(n) = a.anchor_every {
         params.anchor_every = n;
+    }
+    if a.key_motion == Some(KeyMotionArg::Dis) {
+        params.key_motion = None;
+    }
+    if let Some(f) = a.matching {
+        params.key_features = match f {
+            MatchArg::Luma => MatchFeatures::Luma,
+            MatchArg::ShadingFree => MatchFeatures::ShadingFree,
+        };
     }
     let preset = format!("{:?}", a.preset).to_lowercase();
     let (results, report) = crate::report::propagation::run(

@@ -31,11 +31,13 @@ use thiserror::Error;
 use crate::flow::{FlowError, FlowParams, Gray, Preset};
 use crate::graphcut::{ExpansionParams, GraphCutError};
 use crate::labels::LabelMap;
+use crate::meshflow::{Coverage, Features, MeshFlowError, MeshFlowParams, UvMotionMesh, mesh_flow};
 use crate::progress::Progress;
 use crate::sequence::{SequenceError, TopLayers, UvGrid};
 
 pub use model::{Appearance, Probs};
-use motion::luma;
+pub use motion::MatchFeatures;
+use motion::{box_sum, luma, match_features};
 pub use score::{
     MethodScores, PropagationScores, ScoreError, ScoreRequest, hard_warp, score_propagation,
 };
@@ -105,6 +107,9 @@ pub enum PropagateError {
     /// Motion estimation failed.
     #[error(transparent)]
     Flow(#[from] FlowError),
+    /// The motion to the keyframe failed.
+    #[error(transparent)]
+    MeshFlow(#[from] MeshFlowError),
     /// The graph cut failed.
     #[error(transparent)]
     GraphCut(#[from] GraphCutError),
@@ -156,6 +161,19 @@ pub struct PropagateParams {
     pub carry_cut: f32,
     /// Alpha-expansion settings.
     pub expansion: ExpansionParams,
+    /// The motion straight to the keyframe (the anchor), estimated on the
+    /// grid's UV mesh and started from the previous frame's; `None`
+    /// estimates it as a DIS flow instead.
+    pub key_motion: Option<MeshFlowParams>,
+    /// What the motion to the keyframe matches.
+    pub key_features: MatchFeatures,
+    /// Radius in label texels of the local mean that
+    /// [`MatchFeatures::ShadingFree`] takes from the log luminance.
+    pub feature_radius: usize,
+    /// The motion to the keyframe runs at the finest halving of the label
+    /// grid whose longer side is at most this many texels (its cost grows
+    /// with the texels it matches, its accuracy hardly beyond this).
+    pub key_motion_size: u32,
 }
 
 impl PropagateParams {
@@ -174,8 +192,8 @@ impl PropagateParams {
             motion_levels: 1,
             motion_window: 3,
             diffusion: 0.5,
-            anchor: 0.2,
-            anchor_every: 4,
+            anchor: 0.7,
+            anchor_every: 1,
             appearance: 0.25,
             band: 0.95,
             band_dilate: 1,
@@ -183,6 +201,10 @@ impl PropagateParams {
             smooth_sigma: 0.1,
             carry_cut: 0.5,
             expansion: ExpansionParams::default(),
+            key_motion: Some(MeshFlowParams::default()),
+            key_features: MatchFeatures::ShadingFree,
+            feature_radius: 4,
+            key_motion_size: 512,
         };
         match p {
             Preset::UltraFast | Preset::Fast => Self {
@@ -190,7 +212,6 @@ impl PropagateParams {
                     coarsest_scale: Some(3),
                     ..FlowParams::preset(Preset::UltraFast)
                 },
-                anchor_every: 8,
                 expansion: ExpansionParams {
                     max_cycles: 1,
                     ..ExpansionParams::default()
@@ -210,7 +231,6 @@ impl PropagateParams {
                     ..FlowParams::preset(Preset::Medium)
                 },
                 motion_levels: 0,
-                anchor_every: 2,
                 band_dilate: 2,
                 ..base
             },
@@ -235,11 +255,162 @@ pub struct FrameResult {
     pub band_share: f32,
 }
 
-/// A keyframe as tracking uses it: its luma at the motion resolution and
-/// its labels as probabilities.
+/// A keyframe as tracking uses it: its luma at the motion resolution, its
+/// labels as probabilities, and what the motion straight to it on a mesh
+/// needs.
 struct Keyframe {
     gray: (Gray, Vec<bool>),
     probs: Probs,
+    track: Option<KeyTrack>,
+}
+
+/// The motion of later frames straight to a keyframe, on the grid's UV
+/// mesh (or a lattice where the grid has none).
+struct KeyTrack {
+    /// The keyframe's features at the motion resolution.
+    features: Features,
+    /// Their per-channel scaling, which later frames reuse.
+    scales: Vec<f32>,
+    mesh: UvMotionMesh,
+    /// Where each label texel lies on the mesh.
+    cover: Coverage,
+    /// Label texels per motion texel, per axis.
+    scale: [f32; 2],
+    params: MeshFlowParams,
+}
+
+/// Halvings that bring `side` to at most `size` texels.
+fn key_levels(side: u32, size: u32) -> u32 {
+    let mut l = 0;
+    while (side >> l) > size.max(1) {
+        l += 1;
+    }
+    l
+}
+
+/// A frame's motion straight to its keyframe.
+struct KeyMotion {
+    /// Per mesh vertex, in label texels.
+    displacements: Vec<[f32; 2]>,
+    /// Per motion texel, how much of the windowed difference between the
+    /// frame and the keyframe the motion removes against standing still
+    /// (0 where it does no better, or either has no data): where nothing
+    /// moves, the keyframe's labels stay where they are.
+    trust: Vec<f32>,
+    /// Width of `trust`.
+    width: usize,
+    /// Label texels per motion texel, per axis.
+    scale: [f32; 2],
+}
+
+impl KeyMotion {
+    fn trust_at(&self, x: usize, y: usize) -> f32 {
+        let h = self.trust.len() / self.width.max(1);
+        let xm = ((x as f32 + 0.5) / self.scale[0]) as usize;
+        let ym = ((y as f32 + 0.5) / self.scale[1]) as usize;
+        self.trust[ym.min(h - 1) * self.width + xm.min(self.width - 1)]
+    }
+}
+
+impl KeyTrack {
+    fn new(top: &RgbaImage, grid: &UvGrid, params: &PropagateParams) -> Option<Self> {
+        let mp = params.key_motion.clone()?;
+        let (features, scales) = match_features(
+            top,
+            params.key_features,
+            params.feature_radius,
+            key_levels(grid.width.max(grid.height), params.key_motion_size),
+            None,
+        );
+        let mesh = grid.mesh.clone().unwrap_or_else(|| {
+            // About one lattice cell per 16 label texels.
+            UvMotionMesh::lattice((grid.width.max(grid.height) / 16).max(1))
+        });
+        let cover = Coverage::of(&mesh, grid.width, grid.height);
+        let scale = [
+            grid.width as f32 / features.width as f32,
+            grid.height as f32 / features.height as f32,
+        ];
+        Some(Self {
+            features,
+            scales,
+            mesh,
+            cover,
+            scale,
+            params: mp,
+        })
+    }
+
+    /// Motion from `cur` to the keyframe per mesh vertex, in label texels,
+    /// started from `start`.
+    fn motion(
+        &self,
+        cur: &RgbaImage,
+        start: Option<&[[f32; 2]]>,
+        params: &PropagateParams,
+    ) -> Result<KeyMotion, PropagateError> {
+        let (f, _) = match_features(
+            cur,
+            params.key_features,
+            params.feature_radius,
+            key_levels(cur.width().max(cur.height()), params.key_motion_size),
+            Some(&self.scales),
+        );
+        let [sx, sy] = self.scale;
+        let start: Option<Vec<[f32; 2]>> =
+            start.map(|s| s.iter().map(|d| [d[0] / sx, d[1] / sy]).collect());
+        let m = mesh_flow(
+            &self.features,
+            &f,
+            &self.mesh,
+            start.as_deref(),
+            &self.params,
+        )?;
+        // Squared differences moved and still, windowed.
+        let c = f.channels;
+        let (w, h) = (f.width as usize, f.height as usize);
+        let key = &self.features;
+        let still: Vec<f32> = (0..w * h)
+            .map(|i| {
+                if m.residual[i].is_none() || !key.valid[i] {
+                    return 0.0;
+                }
+                let (a, b) = (&f.data[i * c..(i + 1) * c], &key.data[i * c..(i + 1) * c]);
+                a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>() / c as f32
+            })
+            .collect();
+        let moved: Vec<f32> = m
+            .residual
+            .iter()
+            .zip(&still)
+            .map(|(r, s)| {
+                if *s > 0.0 || key.valid.is_empty() {
+                    r.unwrap_or(0.0)
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let r = params.motion_window;
+        let (still, moved) = (box_sum(&still, w, h, r), box_sum(&moved, w, h, r));
+        // Noise floor: a hundredth of a feature spread per texel of the window.
+        let eps = ((2 * r + 1) * (2 * r + 1)) as f32 * 0.01;
+        let trust: Vec<f32> = still
+            .iter()
+            .zip(&moved)
+            .map(|(s, m)| ((s - m) / (s + eps)).clamp(0.0, 1.0))
+            .collect();
+        Ok(KeyMotion {
+            displacements: m
+                .displacements
+                .iter()
+                .map(|d| [d[0] * sx, d[1] * sy])
+                .collect(),
+            trust,
+            width: w,
+            scale: self.scale,
+        })
+    }
 }
 
 /// Called with a frame and its final result.
@@ -393,7 +564,7 @@ pub fn propagate(
         if lo >= hi {
             continue;
         }
-        let key = make_key(&key_tops[&kf], &keyframes[&kf], &set, params.motion_levels);
+        let key = make_key(&key_tops[&kf], &keyframes[&kf], &set, grid, params);
         // Forward from kf up to hi; soft results are kept when a backward
         // pass will blend with them.
         let mut forward: Vec<Sparse> = Vec::new();
@@ -408,7 +579,7 @@ pub fn propagate(
             state = t.next;
         }
         let Some(nk) = next else { continue };
-        let nkey = make_key(&key_tops[&nk], &keyframes[&nk], &set, params.motion_levels);
+        let nkey = make_key(&key_tops[&nk], &keyframes[&nk], &set, grid, params);
         let mut state = State::start(&nkey, &keyframes[&nk]);
         for f in (lo..nk).rev() {
             let (back, cur) = advance(state, f, &nkey, nk - f, f < hi)?;
@@ -449,7 +620,7 @@ pub fn propagate(
     // Frames before the first keyframe: backwards from it.
     let kf = keys[0];
     if range.start < kf {
-        let key = make_key(&key_tops[&kf], &keyframes[&kf], &set, params.motion_levels);
+        let key = make_key(&key_tops[&kf], &keyframes[&kf], &set, grid, params);
         let mut state = State::start(&key, &keyframes[&kf]);
         for f in (range.start..kf).rev() {
             let (t, _) = advance(state, f, &key, kf - f, false)?;
@@ -487,10 +658,17 @@ fn label_set(keyframes: &BTreeMap<usize, LabelMap>) -> Result<Vec<u8>, Propagate
     Ok(set)
 }
 
-fn make_key(top: &RgbaImage, labels: &LabelMap, set: &[u8], levels: u32) -> Keyframe {
+fn make_key(
+    top: &RgbaImage,
+    labels: &LabelMap,
+    set: &[u8],
+    grid: &UvGrid,
+    params: &PropagateParams,
+) -> Keyframe {
     Keyframe {
-        gray: luma(top, levels),
+        gray: luma(top, params.motion_levels),
         probs: Probs::one_hot(labels, set),
+        track: KeyTrack::new(top, grid, params),
     }
 }
 

@@ -6,7 +6,9 @@ use image::RgbaImage;
 use rayon::prelude::*;
 
 use super::{PropagateError, PropagateParams};
+use crate::color::decode_u8;
 use crate::flow::{Flow, Gray, dis_flow, gray_from_rgba, warp};
+use crate::meshflow::Features;
 
 /// Largest displacement (label texels per frame) the temporal motion may carry;
 /// longer vectors are not trusted. The texture of a tracked mesh slides
@@ -60,7 +62,7 @@ pub(super) fn luma(img: &RgbaImage, levels: u32) -> (Gray, Vec<bool>) {
 
 /// Motion from one frame to another, estimated at a coarser resolution
 /// than the labels, with a per-texel trust.
-pub(super) struct Motion {
+pub(crate) struct Motion {
     flow: Flow,
     /// Label texels per flow texel.
     scale: usize,
@@ -150,4 +152,120 @@ pub(super) fn box_sum(src: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
         }
     });
     out
+}
+
+/// What the motion to a keyframe is matched on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MatchFeatures {
+    /// Luma of the sRGB code values, as the frame-to-frame flow uses.
+    Luma,
+    /// Features that baked diffuse shading does not change: the log of
+    /// linear luminance less its local mean (a change of shading that is
+    /// smooth over the window only adds a constant to the log), and the
+    /// two chromaticities r/(r+g+b), g/(r+g+b) (which a white light's
+    /// strength does not change).
+    ShadingFree,
+}
+
+/// A top layer as the keyframe motion matches it, at 1/2^`levels` of the
+/// label resolution, each channel divided by `scales` (or, for a
+/// keyframe, by its own robust spread, which is returned so later frames
+/// use the same scaling).
+pub(super) fn match_features(
+    img: &RgbaImage,
+    kind: MatchFeatures,
+    radius: usize,
+    levels: u32,
+    scales: Option<&[f32]>,
+) -> (Features, Vec<f32>) {
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let raw = img.as_raw();
+    let valid: Vec<bool> = raw.chunks(4).map(|p| p[3] > 0).collect();
+    let (channels, mut data) = match kind {
+        MatchFeatures::Luma => (
+            1,
+            raw.chunks(4)
+                .map(|p| {
+                    (0.2126 * f32::from(p[0]) + 0.7152 * f32::from(p[1]) + 0.0722 * f32::from(p[2]))
+                        / 255.0
+                })
+                .collect::<Vec<f32>>(),
+        ),
+        MatchFeatures::ShadingFree => {
+            let lin: Vec<[f32; 3]> = raw
+                .chunks(4)
+                .map(|p| [decode_u8(p[0]), decode_u8(p[1]), decode_u8(p[2])])
+                .collect();
+            // Floor of the log: about the darkest code values' light.
+            let log_y: Vec<f32> = lin
+                .iter()
+                .zip(&valid)
+                .map(|(c, &v)| {
+                    if v {
+                        (0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2] + 0.005).ln()
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            let ones: Vec<f32> = valid.iter().map(|&v| f32::from(u8::from(v))).collect();
+            let sum = box_sum(&log_y, w, h, radius);
+            let n = box_sum(&ones, w, h, radius);
+            let mut out = Vec::with_capacity(w * h * 3);
+            for i in 0..w * h {
+                let c = lin[i];
+                let t = c[0] + c[1] + c[2] + 0.01;
+                let hp = if valid[i] {
+                    log_y[i] - sum[i] / n[i].max(1.0)
+                } else {
+                    0.0
+                };
+                out.extend_from_slice(&[hp, c[0] / t, c[1] / t]);
+            }
+            (3, out)
+        }
+    };
+    let scales = scales.map_or_else(|| spreads(&data, &valid, channels), <[f32]>::to_vec);
+    for px in data.chunks_mut(channels) {
+        for (v, s) in px.iter_mut().zip(&scales) {
+            *v /= s;
+        }
+    }
+    let mut f = Features {
+        width: w as u32,
+        height: h as u32,
+        channels,
+        data,
+        valid,
+    };
+    for _ in 0..levels {
+        f = f.half();
+    }
+    (f, scales)
+}
+
+/// Per channel, the robust spread (1.4826 × median absolute deviation)
+/// over texels with data; 1 where a channel does not vary.
+fn spreads(data: &[f32], valid: &[bool], channels: usize) -> Vec<f32> {
+    (0..channels)
+        .map(|c| {
+            let mut v: Vec<f32> = data
+                .chunks(channels)
+                .zip(valid)
+                .filter(|(_, ok)| **ok)
+                .map(|(p, _)| p[c])
+                .collect();
+            if v.is_empty() {
+                return 1.0;
+            }
+            let mid = v.len() / 2;
+            let median = *v.select_nth_unstable_by(mid, f32::total_cmp).1;
+            for x in &mut v {
+                *x = (*x - median).abs();
+            }
+            let mad = *v.select_nth_unstable_by(mid, f32::total_cmp).1;
+            let s = 1.4826 * mad;
+            if s > 1e-6 { s } else { 1.0 }
+        })
+        .collect()
 }

@@ -242,6 +242,7 @@ mod tests {
             height: 1,
             covered: vec![true; 4],
             seams: Vec::new(),
+            mesh: None,
         };
         let map = |ids: [u8; 4]| LabelMap {
             width: 4,

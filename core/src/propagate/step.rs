@@ -9,7 +9,7 @@ use rayon::prelude::*;
 
 use super::model::{Appearance, Probs, most_probable};
 use super::motion::{MAX_STEP, luma, motion};
-use super::{FrameResult, Keyframe, PropagateError, PropagateParams};
+use super::{FrameResult, KeyMotion, KeyTrack, Keyframe, PropagateError, PropagateParams};
 use crate::flow::Gray;
 use crate::graphcut::{GridProblem, alpha_expansion, contrast_weight};
 use crate::labels::LabelMap;
@@ -22,6 +22,9 @@ pub(super) struct State {
     pub(super) gray: (Gray, Vec<bool>),
     /// The frame's labels (the most probable label of `carry`).
     pub(super) labels: LabelMap,
+    /// The latest motion straight to the keyframe: per mesh vertex, label
+    /// texels (where the keyframe motion runs on a mesh).
+    pub(super) key_motion: Option<KeyMotion>,
 }
 
 impl State {
@@ -30,6 +33,35 @@ impl State {
             carry: key.probs.clone(),
             gray: key.gray.clone(),
             labels: labels.clone(),
+            key_motion: None,
+        }
+    }
+}
+
+/// Motion from the current frame to the keyframe, per label texel.
+enum Anchor<'a> {
+    /// DIS flow at the motion resolution.
+    Dis(super::motion::Motion),
+    /// The mesh's motion.
+    Mesh {
+        track: &'a KeyTrack,
+        motion: &'a KeyMotion,
+    },
+}
+
+impl Anchor<'_> {
+    /// Displacement and trust at label texel (x, y).
+    fn at(&self, x: usize, y: usize) -> ([f32; 2], f32) {
+        match self {
+            Anchor::Dis(m) => m.at(x, y),
+            Anchor::Mesh { track, motion } => track
+                .cover
+                .at(
+                    &track.mesh,
+                    &motion.displacements,
+                    y * track.cover.width + x,
+                )
+                .map_or(([0.0; 2], 0.0), |d| (d, motion.trust_at(x, y))),
         }
     }
 }
@@ -201,6 +233,7 @@ pub(super) fn step(
         carry: mut p,
         gray: prev_gray,
         labels: prev_labels,
+        key_motion: prev_key_motion,
     } = prev;
     let (w, h) = (p.width as usize, p.height as usize);
     let k = p.labels.len();
@@ -209,12 +242,56 @@ pub(super) fn step(
     let use_anchor = params.anchor > 0.0
         && params.anchor_every > 0
         && since_key.is_multiple_of(params.anchor_every);
-    let anchor = if use_anchor {
-        Some(motion(&cur, &key.gray, params)?)
+    let mut key_motion = prev_key_motion;
+    let dis_anchor = if use_anchor && key.track.is_none() {
+        Some(Anchor::Dis(motion(&cur, &key.gray, params)?))
     } else {
         None
     };
-    let active = active_set(&prev_labels, covered);
+    if use_anchor && let Some(track) = &key.track {
+        let start = key_motion.as_ref().map(|m| m.displacements.as_slice());
+        key_motion = Some(track.motion(cur_top, start, params)?);
+    }
+    let anchor = match (&key.track, &key_motion) {
+        (Some(track), Some(m)) => Some(Anchor::Mesh { track, motion: m }),
+        _ => dis_anchor,
+    };
+    let mut active = active_set(&prev_labels, covered);
+    // Where the keyframe's motion puts a boundary further than the
+    // carried labels reach, its texels become active too, so a frame that
+    // fell behind can catch up.
+    if let Some(Anchor::Mesh { .. }) = &anchor
+        && let Some(af) = &anchor
+    {
+        let w = prev_labels.width as usize;
+        let keyed = LabelMap {
+            ids: (0..prev_labels.ids.len())
+                .into_par_iter()
+                .map(|i| {
+                    let ([dx, dy], c) = af.at(i % w, i / w);
+                    let (x, y) = ((i % w) as f32 + dx, (i / w) as f32 + dy);
+                    let (xr, yr) = (x.round() as isize, y.round() as isize);
+                    let inside = c > 0.0
+                        && xr >= 0
+                        && yr >= 0
+                        && (xr as usize) < w
+                        && (yr as usize) < h
+                        && covered[yr as usize * w + xr as usize];
+                    let j = if inside {
+                        yr as usize * w + xr as usize
+                    } else {
+                        i
+                    };
+                    key.probs.labels[most_probable(&key.probs.data[j * k..(j + 1) * k])]
+                })
+                .collect(),
+            ..prev_labels.clone()
+        };
+        let extra = active_set(&keyed, covered);
+        active.extend(extra);
+        active.sort_unstable();
+        active.dedup();
+    }
     // 1. Motion: per texel, moved by the flow (weight: its confidence) or
     //    stayed.
     let vals = compute(&active, k, |i, out| {
@@ -260,6 +337,8 @@ pub(super) fn step(
                 t.copy_from_slice(own);
             }
             let a = params.anchor;
+            // Where the motion explains nothing, the keyframe's own label
+            // at this texel: the carried state may have crept.
             for ((o, t), s) in out.iter_mut().zip(t.iter()).zip(own) {
                 *o = (1.0 - a) * *o + a * (c * t + (1.0 - c) * s);
             }
@@ -330,6 +409,7 @@ pub(super) fn step(
             carry: p,
             gray: cur,
             labels,
+            key_motion,
         },
     })
 }

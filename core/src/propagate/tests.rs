@@ -113,6 +113,7 @@ fn chart_grid(img: &RgbaImage) -> UvGrid {
         height: img.height(),
         covered: img.pixels().map(|p| p.0[3] > 0).collect(),
         seams: Vec::new(),
+        mesh: None,
     }
 }
 
@@ -247,7 +248,8 @@ proptest! {
         let covered: Vec<bool> = (0..(w * w) as usize).map(|i| i % 7 != 3).collect();
         let set = label_set(&BTreeMap::from([(0, labels.clone())])).expect("test input is valid");
         let params = PropagateParams::preset(Preset::Fast);
-        let key = make_key(&a, &labels, &set, params.motion_levels);
+        let grid = UvGrid { width: w, height: w, covered: covered.clone(), seams: Vec::new(), mesh: None };
+        let key = make_key(&a, &labels, &set, &grid, &params);
         let app = Appearance::learn(&[(&a, &labels)], &set);
         let t = step(State::start(&key, &labels), &b, &key, 4, &covered, &[], &app, &params, true).expect("test input is valid");
         let k = set.len();
