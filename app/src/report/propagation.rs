@@ -46,9 +46,95 @@ pub struct PropagationReport {
     pub layers_ms_per_frame: f64,
     /// Propagation's confidence per frame.
     pub confidence: Vec<f32>,
+    /// The mIoU propagation expects of each frame, from its posteriors.
+    pub expected_miou: Vec<f32>,
+    /// How well the expectation and the confidence predict the measured
+    /// mIoU (when scored).
+    pub calibration: Option<Calibration>,
     /// Against ground truth, beside the baselines.
     #[serde(flatten)]
     pub scores: Option<PropagationScores>,
+}
+
+/// Expected against measured mIoU over the frames that are no keyframes.
+#[derive(Debug, Clone, Serialize)]
+pub struct Calibration {
+    /// Frames compared.
+    pub frames: usize,
+    /// Spearman rank correlation of the expected and the measured mIoU.
+    pub spearman_expected: f64,
+    /// Spearman rank correlation of the confidence and the measured mIoU.
+    pub spearman_confidence: f64,
+    /// Largest |expected − measured|.
+    pub max_gap: f64,
+    /// Mean of expected − measured (above 0: too hopeful).
+    pub mean_gap: f64,
+}
+
+/// Spearman's rank correlation (ties get their mean rank); 0 when either
+/// side is constant or there are fewer than two values.
+pub fn spearman(a: &[f64], b: &[f64]) -> f64 {
+    fn ranks(v: &[f64]) -> Vec<f64> {
+        let mut idx: Vec<usize> = (0..v.len()).collect();
+        idx.sort_by(|&i, &j| v[i].total_cmp(&v[j]));
+        let mut r = vec![0.0; v.len()];
+        let mut i = 0;
+        while i < idx.len() {
+            let mut j = i;
+            while j + 1 < idx.len() && v[idx[j + 1]] == v[idx[i]] {
+                j += 1;
+            }
+            for &k in &idx[i..=j] {
+                r[k] = (i + j) as f64 / 2.0;
+            }
+            i = j + 1;
+        }
+        r
+    }
+    if a.len() != b.len() || a.len() < 2 {
+        return 0.0;
+    }
+    let (ra, rb) = (ranks(a), ranks(b));
+    let n = a.len() as f64;
+    let mean = (n - 1.0) / 2.0;
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (x, y) in ra.iter().zip(&rb) {
+        sab += (x - mean) * (y - mean);
+        saa += (x - mean) * (x - mean);
+        sbb += (y - mean) * (y - mean);
+    }
+    if saa == 0.0 || sbb == 0.0 {
+        0.0
+    } else {
+        sab / (saa * sbb).sqrt()
+    }
+}
+
+fn calibration(
+    results: &[FrameResult],
+    scores: &PropagationScores,
+    keyframes: &BTreeMap<usize, LabelMap>,
+) -> Calibration {
+    let (mut exp, mut conf, mut meas) = (Vec::new(), Vec::new(), Vec::new());
+    for s in &scores.ours.per_frame {
+        if keyframes.contains_key(&s.frame) {
+            continue;
+        }
+        let Some(r) = results.get(s.frame) else {
+            continue;
+        };
+        exp.push(f64::from(r.expected_miou));
+        conf.push(f64::from(r.confidence));
+        meas.push(s.miou);
+    }
+    let gaps: Vec<f64> = exp.iter().zip(&meas).map(|(e, m)| e - m).collect();
+    Calibration {
+        frames: meas.len(),
+        spearman_expected: spearman(&exp, &meas),
+        spearman_confidence: spearman(&conf, &meas),
+        max_gap: gaps.iter().fold(0.0f64, |a, g| a.max(g.abs())),
+        mean_gap: gaps.iter().sum::<f64>() / gaps.len().max(1) as f64,
+    }
 }
 
 /// Top layers whose loading time is added up, so it can be reported apart.
@@ -149,6 +235,8 @@ pub fn run(
         ms_per_frame: per_frame(total - layers_s),
         layers_ms_per_frame: per_frame(layers_s),
         confidence: results.iter().map(|r| r.confidence).collect(),
+        expected_miou: results.iter().map(|r| r.expected_miou).collect(),
+        calibration: scores.as_ref().map(|s| calibration(&results, s, keyframes)),
         scores,
     };
     Ok((results, report))
@@ -322,5 +410,22 @@ fn plot_spec(b: &PropagationBench) -> super::plot::Scatter {
             })
             .into_iter()
             .collect(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::spearman;
+
+    #[test]
+    fn spearman_ranks_and_ties() {
+        assert!((spearman(&[1.0, 2.0, 3.0], &[10.0, 20.0, 30.0]) - 1.0).abs() < 1e-12);
+        assert!((spearman(&[1.0, 2.0, 3.0], &[3.0, 2.0, 1.0]) + 1.0).abs() < 1e-12);
+        // Monotone but not linear: still 1.
+        assert!((spearman(&[1.0, 2.0, 3.0, 4.0], &[1.0, 8.0, 27.0, 1000.0]) - 1.0).abs() < 1e-12);
+        assert_eq!(spearman(&[1.0, 1.0, 1.0], &[1.0, 2.0, 3.0]), 0.0);
+        // Ties take the mean rank: ranks (0.5, 0.5, 2) against (0, 1, 2).
+        let r = spearman(&[1.0, 1.0, 2.0], &[1.0, 2.0, 3.0]);
+        assert!((r - 0.866_025_403_784_438_6).abs() < 1e-9, "{r}");
     }
 }

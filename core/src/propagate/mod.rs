@@ -251,6 +251,9 @@ pub struct FrameResult {
     pub labels: LabelMap,
     /// Mean over chart texels of the winning label's probability.
     pub confidence: f32,
+    /// The mean IoU these labels are expected to score, from the per-texel
+    /// posteriors (1 on keyframes).
+    pub expected_miou: f32,
     /// Share of chart texels in the uncertain band.
     pub band_share: f32,
 }
@@ -532,6 +535,7 @@ pub fn propagate(
                 FrameResult {
                     labels: keyframes[&kf].clone(),
                     confidence: 1.0,
+                    expected_miou: 1.0,
                     band_share: 0.0,
                 },
             );

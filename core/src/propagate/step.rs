@@ -467,6 +467,47 @@ pub(super) fn band_of(
     band
 }
 
+/// The mean IoU that `labels` can be expected to score if the truth is
+/// drawn from `post`, texel by texel: per material, the expected overlap
+/// over the expected union, `E[TP] / (|L| + E[|T|] − E[TP])`, averaged
+/// over the materials the truth is expected to hold (at least half a
+/// texel). Texels outside `active` are certain of their label.
+pub(super) fn expected_miou(post: &Probs, labels: &LabelMap, active: &[u32]) -> f32 {
+    let k = post.labels.len();
+    let slot = |id: u8| post.labels.iter().position(|&l| l == id);
+    // Per channel: |L|, E[|T|], E[TP].
+    let mut sums = vec![[0.0f64; 3]; k];
+    let mut is_active = vec![false; labels.ids.len()];
+    for &i in active {
+        is_active[i as usize] = true;
+    }
+    for (i, &id) in labels.ids.iter().enumerate() {
+        let Some(c) = slot(id) else { continue };
+        sums[c][0] += 1.0;
+        if is_active[i] {
+            for (s, p) in sums.iter_mut().zip(&post.data[i * k..(i + 1) * k]) {
+                s[1] += f64::from(*p);
+            }
+            sums[c][2] += f64::from(post.data[i * k + c]);
+        } else {
+            sums[c][1] += 1.0;
+            sums[c][2] += 1.0;
+        }
+    }
+    let ious: Vec<f64> = post
+        .labels
+        .iter()
+        .zip(&sums)
+        .filter(|(id, s)| **id != 0 && s[1] >= 0.5)
+        .map(|(_, [l, t, tp])| tp / (l + t - tp).max(1e-9))
+        .collect();
+    if ious.is_empty() {
+        1.0
+    } else {
+        (ious.iter().sum::<f64>() / ious.len() as f64) as f32
+    }
+}
+
 /// Cuts soft probabilities into labels in `band`, starting from `start`
 /// (whose labels stand outside the band).
 ///
@@ -555,12 +596,14 @@ pub(super) fn cut(
         })
         .sum();
     let band_share = band.iter().filter(|&&b| b).count() as f32 / chart;
+    let labels = LabelMap {
+        width: post.width,
+        height: post.height,
+        ids,
+    };
     Ok(FrameResult {
-        labels: LabelMap {
-            width: post.width,
-            height: post.height,
-            ids,
-        },
+        expected_miou: expected_miou(post, &labels, active),
+        labels,
         confidence: (1.0 - doubt / chart).clamp(0.0, 1.0),
         band_share,
     })

@@ -263,3 +263,27 @@ proptest! {
         prop_assert!(t.result.confidence.is_finite());
     }
 }
+
+#[test]
+fn expected_miou_is_one_when_certain_and_counts_doubt_by_hand() {
+    let labels = LabelMap {
+        width: 4,
+        height: 1,
+        ids: vec![1, 1, 2, 2],
+    };
+    let set = [0u8, 1, 2];
+    let certain = Probs::one_hot(&labels, &set);
+    assert_eq!(
+        super::step::expected_miou(&certain, &labels, &[0, 1, 2, 3]),
+        1.0
+    );
+    // Texel 1 is label 1 with probability 0.5, else 2. Material 1:
+    // E[TP] = 1.5, |L| = 2, E[|T|] = 1.5 → 1.5 / 2 = 0.75. Material 2:
+    // E[TP] = 2, |L| = 2, E[|T|] = 2.5 → 2 / 2.5 = 0.8.
+    let mut soft = certain.clone();
+    soft.data[3..6].copy_from_slice(&[0.0, 0.5, 0.5]);
+    let e = super::step::expected_miou(&soft, &labels, &[1]);
+    assert!((e - 0.775).abs() < 1e-6, "{e}");
+    // Outside the active texels nothing is in doubt.
+    assert_eq!(super::step::expected_miou(&soft, &labels, &[0]), 1.0);
+}
