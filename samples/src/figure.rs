@@ -412,8 +412,14 @@ fn pack_atlas(parts: &[Part]) -> Vec<Chart> {
 
 /// Time-varying tracking error of the proxy: how far it has slid, in
 /// surface parameters, by frame `frame`.
+///
+/// Every function takes the drift `scale` (1 = the sample's own drift). It
+/// multiplies both the rate and the saturation limits, so the offsets are
+/// `scale` times those at scale 1, at every frame, and the field keeps its
+/// shape: smooth, and fold-free while [`max_scale`] allows the scale.
 pub(crate) mod drift {
     use super::*;
+    use glam::Mat2;
 
     /// Drift speed in chart fractions per frame: about 0.03 after 60 frames.
     pub(crate) const RATE: f32 = 0.0005;
@@ -421,16 +427,36 @@ pub(crate) mod drift {
     pub(crate) const MAX_S: f32 = 0.08;
     /// The t drift saturates here (and vanishes at the poles).
     pub(crate) const MAX_T: f32 = 0.05;
-    /// Peak offset along the normal, metres.
+    /// Peak offset along the normal, metres (not scaled: it moves no label).
     pub(crate) const NOISE: f32 = 0.003;
+    /// Smallest eigenvalue [`max_scale`] leaves the symmetric part of the
+    /// warp's Jacobian: the warp stretches or shrinks any direction by at
+    /// most this much less than the identity, so it stays well clear of a
+    /// fold (and the grid [`max_scale`] samples cannot miss one).
+    pub(crate) const MIN_EIGENVALUE: f32 = 0.1;
+    /// Samples per side of each part's (s, t) square where [`max_scale`]
+    /// looks for the warp's strongest compression.
+    const BOUND_GRID: usize = 96;
 
-    /// Grows linearly with the frame index, then saturates smoothly at `max`.
-    fn amplitude(frame: usize, max: f32) -> f32 {
-        max * (RATE * frame as f32 / max).tanh()
+    /// Grows linearly with the frame index, then saturates smoothly at
+    /// `max`; rate and limit both grow with `scale`.
+    fn amplitude(frame: usize, max: f32, scale: f32) -> f32 {
+        // At scale 1 both products are exact, so the offsets are those of
+        // the unscaled field bit for bit.
+        let (rate, max) = (RATE * scale, max * scale);
+        max * (rate * frame as f32 / max).tanh()
+    }
+
+    /// The (s, t) amplitudes at `frame`.
+    fn amplitudes(frame: usize, scale: f32) -> Vec2 {
+        Vec2::new(
+            amplitude(frame, MAX_S, scale),
+            amplitude(frame, MAX_T, scale),
+        )
     }
 
     /// Parameter offset (δs, δt) of the proxy at surface point (s, t) of `part`.
-    pub(crate) fn offset(part: usize, st: Vec2, frame: usize) -> Vec2 {
+    pub(crate) fn offset(part: usize, st: Vec2, frame: usize, scale: f32) -> Vec2 {
         if frame == 0 {
             return Vec2::ZERO;
         }
@@ -441,7 +467,106 @@ pub(crate) mod drift {
         let gs = 0.65 * (th + 1.3 * p).sin() * (1.2 * PI * t + 0.7 * p).cos()
             + 0.35 * (2.0 * th + 0.5 + 2.1 * p).cos();
         let gt = (0.6 * (th + 2.3 * p).cos() + 0.4 * (TAU * t + p).sin()) * (PI * t).sin();
-        Vec2::new(amplitude(frame, MAX_S) * gs, amplitude(frame, MAX_T) * gt)
+        Vec2::new(
+            amplitude(frame, MAX_S, scale) * gs,
+            amplitude(frame, MAX_T, scale) * gt,
+        )
+    }
+
+    /// Jacobian of [`offset`] with respect to (s, t): columns ∂/∂s and ∂/∂t.
+    pub(crate) fn jacobian(part: usize, st: Vec2, frame: usize, scale: f32) -> Mat2 {
+        if frame == 0 {
+            return Mat2::ZERO;
+        }
+        let a = amplitudes(frame, scale);
+        let g = shape_gradient(part, st);
+        Mat2::from_cols(
+            Vec2::new(a.x * g.x_axis.x, a.y * g.x_axis.y),
+            Vec2::new(a.x * g.y_axis.x, a.y * g.y_axis.y),
+        )
+    }
+
+    /// Jacobian of the field's shape (gs, gt) before the amplitudes.
+    fn shape_gradient(part: usize, st: Vec2) -> Mat2 {
+        let p = part as f32;
+        let th = TAU * st.x;
+        let t = st.y;
+        let (sa, ca) = (th + 1.3 * p).sin_cos();
+        let (sb, cb) = (1.2 * PI * t + 0.7 * p).sin_cos();
+        let sc = (2.0 * th + 0.5 + 2.1 * p).sin();
+        let (sd, cd) = (th + 2.3 * p).sin_cos();
+        let (se, ce) = (TAU * t + p).sin_cos();
+        let (sp, cp) = (PI * t).sin_cos();
+        let gs_s = TAU * (0.65 * ca * cb - 0.7 * sc);
+        let gs_t = -0.65 * 1.2 * PI * sa * sb;
+        let gt_s = -0.6 * TAU * sd * sp;
+        let gt_t = 0.4 * TAU * ce * sp + (0.6 * cd + 0.4 * se) * PI * cp;
+        Mat2::from_cols(Vec2::new(gs_s, gt_s), Vec2::new(gs_t, gt_t))
+    }
+
+    /// Smallest eigenvalue of the symmetric part of `m`.
+    pub(crate) fn min_sym_eigenvalue(m: Mat2) -> f32 {
+        let (a, d) = (m.x_axis.x, m.y_axis.y);
+        let b = 0.5 * (m.x_axis.y + m.y_axis.x);
+        0.5 * (a + d) - (0.25 * (a - d) * (a - d) + b * b).sqrt()
+    }
+
+    /// The largest drift scale whose warp `st ↦ st + offset(st)` stays
+    /// fold-free up to frame `last`.
+    ///
+    /// The bound: the symmetric part of the warp's Jacobian `I + ∂offset`
+    /// stays positive-definite, with smallest eigenvalue at least
+    /// [`MIN_EIGENVALUE`], at every (s, t) of every part. On the strip
+    /// (s unwrapped, t ∈ [0, 1], a convex set, the field periodic in s) a
+    /// map whose Jacobian has a positive-definite symmetric part is
+    /// one-to-one (Gale–Nikaido) and keeps its orientation: no fold, no
+    /// texel of the proxy lands on two surface points. The offsets grow
+    /// monotonically with the frame, and linearly with the scale, so the
+    /// last frame decides and the bound is `(1 − MIN_EIGENVALUE) / c` with
+    /// `c` the field's strongest compression at scale 1 there.
+    #[must_use]
+    pub(crate) fn max_scale(last: usize) -> f32 {
+        let worst = (0..PARTS.len())
+            .into_par_iter()
+            .map(|part| {
+                let mut worst = 0.0f32;
+                for j in 0..=BOUND_GRID {
+                    for i in 0..BOUND_GRID {
+                        let st =
+                            Vec2::new(i as f32 / BOUND_GRID as f32, j as f32 / BOUND_GRID as f32);
+                        let e = min_sym_eigenvalue(jacobian(part, st, last, 1.0));
+                        worst = worst.max(-e);
+                    }
+                }
+                worst
+            })
+            .reduce(|| 0.0, f32::max);
+        if worst <= 0.0 {
+            f32::INFINITY
+        } else {
+            (1.0 - MIN_EIGENVALUE) / worst
+        }
+    }
+
+    /// The (s, t) a point of the proxy's texture that shows surface point
+    /// `seen` at frame `frame` has: solves `st + offset(st) = seen` by
+    /// Newton's method (the warp is one-to-one, and its Jacobian close to
+    /// the identity, while the scale is within [`max_scale`]).
+    pub(crate) fn invert(part: usize, seen: Vec2, frame: usize, scale: f32) -> Vec2 {
+        let mut st = seen - offset(part, seen, frame, scale);
+        for _ in 0..16 {
+            let r = st + offset(part, st, frame, scale) - seen;
+            if r.length_squared() < 1e-14 {
+                break;
+            }
+            let j = Mat2::IDENTITY + jacobian(part, st, frame, scale);
+            let det = j.determinant();
+            if !det.is_finite() || det.abs() < 1e-6 {
+                break;
+            }
+            st -= j.inverse() * r;
+        }
+        st
     }
 
     /// Offset along the normal, smooth in (s, t) and time, zero at frame 0.
@@ -465,6 +590,10 @@ pub struct Figure {
     uv_part: Vec<u8>,
     uv_st: Vec<Vec2>,
     tri_part: Vec<u8>,
+    /// Scale of the proxy's drift field (1 = the sample's own).
+    drift: f32,
+    /// Yaw of the whole figure at the last frame, degrees.
+    turn_degrees: f32,
 }
 
 impl Default for Figure {
@@ -613,7 +742,41 @@ impl Figure {
             uv_part: b.uv_part,
             uv_st: b.uv_st,
             tri_part: b.tri_part,
+            drift: 1.0,
+            turn_degrees: 0.0,
         }
+    }
+
+    /// The figure of a sample with `params`: its drift scale and turn,
+    /// refused when the drift could fold the proxy over `params.frames`
+    /// (see [`crate::max_drift_scale`]) or the turn is not finite.
+    pub fn for_sample(params: &crate::SampleParams) -> Result<Self, crate::SampleError> {
+        let max = crate::max_drift_scale(params.frames);
+        let d = params.drift;
+        if !(d.is_finite() && d > 0.0 && d <= max) {
+            return Err(crate::SampleError::Drift {
+                scale: d,
+                frames: params.frames,
+                max,
+            });
+        }
+        if !params.turn_degrees.is_finite() {
+            return Err(crate::SampleError::Invalid(format!(
+                "turn {} degrees is not a finite angle",
+                params.turn_degrees
+            )));
+        }
+        Ok(Self {
+            drift: d,
+            turn_degrees: params.turn_degrees,
+            ..Self::new()
+        })
+    }
+
+    /// Scale of the proxy's drift field (1 = the sample's own).
+    #[must_use]
+    pub fn drift_scale(&self) -> f32 {
+        self.drift
     }
 
     /// Faces and texture coordinates, the same in every frame.
@@ -702,10 +865,28 @@ impl Figure {
                 * Affine3A::from_translation(-pivot);
             global[i] = match part.def.parent {
                 Some(p) => global[p] * l,
-                None => l,
+                None => self.turn(frame, frames) * l,
             };
         }
         global
+    }
+
+    /// The whole figure's yaw at `frame`: about the vertical axis through
+    /// the root's pivot, growing linearly from none at frame 0 to
+    /// `turn_degrees` at the last frame. Cameras and light stay, so the
+    /// figure turns under the capture light.
+    fn turn(&self, frame: usize, frames: usize) -> Affine3A {
+        if self.turn_degrees == 0.0 || frames < 2 {
+            // Exactly the identity: composing with a rotation by 0 about a
+            // shifted axis would round the untouched poses.
+            return Affine3A::IDENTITY;
+        }
+        let yaw = (self.turn_degrees * frame as f32 / (frames - 1) as f32).to_radians();
+        let p = Vec3::from_array(PARTS[0].pivot);
+        let axis = Vec3::new(p.x, 0.0, p.z);
+        Affine3A::from_translation(axis)
+            * Affine3A::from_rotation_y(yaw)
+            * Affine3A::from_translation(-axis)
     }
 
     /// Vertex positions of the true surface at `frame` of a `frames`-long loop.
@@ -730,7 +911,7 @@ impl Figure {
             .map(|(&st, &part)| {
                 let pi = part as usize;
                 let p = &self.parts[pi];
-                let slid = st + drift::offset(pi, st, frame);
+                let slid = st + drift::offset(pi, st, frame, self.drift);
                 let n = drift::noise(pi, st, frame);
                 let q = p.point(slid.x, slid.y) + p.section_normal(slid.x, slid.y) * n;
                 pose[pi].transform_point3(q)
@@ -746,7 +927,7 @@ impl Figure {
             .zip(&self.uv_part)
             .map(|(&st, &part)| {
                 // The seam copy at s = 1 drifts like its vertex at s = 0: the field is periodic.
-                st + drift::offset(part as usize, st, frame)
+                st + drift::offset(part as usize, st, frame, self.drift)
             })
             .collect()
     }
@@ -776,13 +957,9 @@ impl Figure {
                 let st = self.uv_st[tu[0] as usize] * b[0]
                     + self.uv_st[tu[1] as usize] * b[1]
                     + self.uv_st[tu[2] as usize] * b[2];
-                let seen = st + drift::offset(part, st, from);
-                // Solve st' + offset(st', to) = seen; the drift is small and
-                // smooth, so the fixed point converges in a few steps.
-                let mut st2 = seen - drift::offset(part, seen, to);
-                for _ in 0..8 {
-                    st2 = seen - drift::offset(part, st2, to);
-                }
+                let seen = st + drift::offset(part, st, from, self.drift);
+                // Solve st' + offset(st', to) = seen.
+                let st2 = drift::invert(part, seen, to, self.drift);
                 if !(0.0..=1.0).contains(&st2.x) || !(0.0..=1.0).contains(&st2.y) {
                     return None;
                 }
@@ -941,6 +1118,261 @@ mod tests {
         // The loop closes: frame 60 of 60 is frame 0.
         let r = fig.positions(60, 60);
         assert!(p.iter().zip(&r).all(|(a, b)| (*a - *b).length() < 1e-4));
+    }
+
+    /// The drift field as it was before it took a scale, verbatim.
+    fn offset_before_scaling(part: usize, st: Vec2, frame: usize) -> Vec2 {
+        fn amplitude(frame: usize, max: f32) -> f32 {
+            max * (drift::RATE * frame as f32 / max).tanh()
+        }
+        if frame == 0 {
+            return Vec2::ZERO;
+        }
+        let p = part as f32;
+        let th = TAU * st.x;
+        let t = st.y;
+        let gs = 0.65 * (th + 1.3 * p).sin() * (1.2 * PI * t + 0.7 * p).cos()
+            + 0.35 * (2.0 * th + 0.5 + 2.1 * p).cos();
+        let gt = (0.6 * (th + 2.3 * p).cos() + 0.4 * (TAU * t + p).sin()) * (PI * t).sin();
+        Vec2::new(
+            amplitude(frame, drift::MAX_S) * gs,
+            amplitude(frame, drift::MAX_T) * gt,
+        )
+    }
+
+    /// Points of every part's (s, t) square on a grid that does not line
+    /// up with the one `max_scale` searches.
+    fn probe_points() -> impl Iterator<Item = (usize, Vec2)> {
+        (0..13).flat_map(|part| {
+            (0..=73).flat_map(move |j| {
+                (0..131).map(move |i| (part, Vec2::new(i as f32 / 131.0, j as f32 / 73.0)))
+            })
+        })
+    }
+
+    #[test]
+    fn drift_scale_one_is_the_unscaled_field_bit_for_bit() {
+        let fig = Figure::new();
+        for frame in [0, 1, 7, 59, 119, 200, 10_000] {
+            for (part, st) in probe_points().step_by(7) {
+                let a = drift::offset(part, st, frame, 1.0);
+                let b = offset_before_scaling(part, st, frame);
+                assert_eq!(
+                    (a.x.to_bits(), a.y.to_bits()),
+                    (b.x.to_bits(), b.y.to_bits()),
+                    "part {part} at {st} frame {frame}"
+                );
+            }
+            // So the proxy and its labels are today's too.
+            let want: Vec<Vec2> = fig
+                .uv_st
+                .iter()
+                .zip(&fig.uv_part)
+                .map(|(&st, &p)| st + offset_before_scaling(p as usize, st, frame))
+                .collect();
+            assert_eq!(fig.proxy_uv_st(frame), want);
+        }
+    }
+
+    #[test]
+    fn drift_grows_with_the_scale_and_saturates_in_proportion() {
+        for &k in &[0.25f32, 2.0, 2.3] {
+            let mut peak = Vec2::ZERO;
+            for frame in [1, 60, 119, 1000, 100_000] {
+                for (part, st) in probe_points().step_by(11) {
+                    let one = drift::offset(part, st, frame, 1.0);
+                    let scaled = drift::offset(part, st, frame, k);
+                    let err = (scaled - one * k).abs().max_element();
+                    assert!(
+                        err <= 1e-6 * k.max(1.0),
+                        "scale {k} frame {frame}: {scaled} vs {k} × {one}"
+                    );
+                    if frame == 100_000 {
+                        peak = peak.max(scaled.abs());
+                    }
+                }
+            }
+            // Saturated, the offsets reach (nearly) the scaled limits and never pass them.
+            let limit = Vec2::new(drift::MAX_S, drift::MAX_T) * k;
+            assert!(peak.cmple(limit * 1.0001).all(), "{peak} over {limit}");
+            assert!(peak.cmpge(limit * 0.8).all(), "{peak} far below {limit}");
+        }
+        // Linear growth at first: frame 2 slides twice as far as frame 1.
+        let st = Vec2::new(0.3, 0.4);
+        let (a, b) = (drift::offset(0, st, 1, 2.0), drift::offset(0, st, 2, 2.0));
+        assert!((b - 2.0 * a).length() < 1e-3 * b.length(), "{a} {b}");
+    }
+
+    #[test]
+    fn drift_jacobian_matches_finite_differences() {
+        let h = 1e-3f32;
+        for (part, st) in probe_points().step_by(37) {
+            if st.y < h || st.y > 1.0 - h {
+                continue;
+            }
+            let j = drift::jacobian(part, st, 90, 2.0);
+            let f = |d: Vec2| drift::offset(part, st + d, 90, 2.0);
+            let ds = (f(Vec2::new(h, 0.0)) - f(Vec2::new(-h, 0.0))) / (2.0 * h);
+            let dt = (f(Vec2::new(0.0, h)) - f(Vec2::new(0.0, -h))) / (2.0 * h);
+            assert!((j.x_axis - ds).abs().max_element() < 2e-3, "{j} vs {ds}");
+            assert!((j.y_axis - dt).abs().max_element() < 2e-3, "{j} vs {dt}");
+        }
+        assert_eq!(
+            drift::jacobian(3, Vec2::splat(0.5), 0, 2.0),
+            glam::Mat2::ZERO
+        );
+    }
+
+    /// The smallest eigenvalue of the symmetric part of the warp's
+    /// Jacobian and the smallest Jacobian determinant over the probes.
+    fn warp_extremes(last: usize, scale: f32) -> (f32, f32) {
+        probe_points().fold((f32::MAX, f32::MAX), |(e, d), (part, st)| {
+            let j = glam::Mat2::IDENTITY + drift::jacobian(part, st, last, scale);
+            (e.min(drift::min_sym_eigenvalue(j)), d.min(j.determinant()))
+        })
+    }
+
+    /// Triangles of the proxy's texture whose slid (s, t) turned over.
+    fn flipped_triangles(fig: &Figure, frame: usize) -> usize {
+        let slid = fig.proxy_uv_st(frame);
+        let area = |st: &[Vec2], t: [u32; 3]| {
+            let [a, b, c] = t.map(|i| st[i as usize]);
+            (b - a).perp_dot(c - a)
+        };
+        fig.topology
+            .tri_uvs
+            .iter()
+            .filter(|&&t| area(&fig.uv_st, t) * area(&slid, t) <= 0.0)
+            .count()
+    }
+
+    #[test]
+    fn the_largest_drift_scale_keeps_the_warp_fold_free() {
+        let frames = 120;
+        let max = crate::max_drift_scale(frames);
+        assert!((1.5..4.0).contains(&max), "max scale {max} for 120 frames");
+        // Longer sequences allow less, down to the saturated bound.
+        let long = crate::max_drift_scale(100_000);
+        assert!(long < max && long > 1.0, "{long}");
+        assert!(crate::max_drift_scale(60) > max);
+        assert_eq!(crate::max_drift_scale(1), f32::INFINITY);
+        // The scale 1 drift is fold-free for any length.
+        assert!(long > 1.2, "{long}");
+
+        // At the bound the warp's Jacobian stays positive-definite, with the
+        // margin stated, on points the bound's search never looked at.
+        let (eig, det) = warp_extremes(frames - 1, max);
+        assert!(eig > 0.9 * drift::MIN_EIGENVALUE, "eigenvalue {eig}");
+        assert!(det > 0.0, "determinant {det}");
+        let fig = |drift: f32| {
+            Figure::for_sample(&crate::SampleParams {
+                frames,
+                drift,
+                proxy: true,
+                ..Default::default()
+            })
+        };
+        let at_max = fig(max).expect("the bound itself is allowed");
+        assert_eq!(flipped_triangles(&at_max, frames - 1), 0);
+        // The bound is not idle: well past it the warp does fold.
+        let (eig, det) = warp_extremes(frames - 1, 2.5 * max);
+        assert!(eig < 0.0 && det < 0.0, "{eig} {det}");
+        let folded = Figure {
+            drift: 2.5 * max,
+            ..Figure::new()
+        };
+        assert!(flipped_triangles(&folded, frames - 1) > 0);
+        // Scales out of range are refused by the typed error.
+        for bad in [0.0, -1.0, f32::NAN, f32::INFINITY, max * 1.01] {
+            let e = fig(bad).expect_err("refused");
+            assert!(
+                matches!(e, crate::SampleError::Drift { frames: 120, .. }),
+                "{bad}: {e}"
+            );
+        }
+    }
+
+    #[test]
+    fn inverting_the_drift_finds_the_point_at_large_scales() {
+        let scale = crate::max_drift_scale(120);
+        for (part, st) in probe_points().step_by(5) {
+            let seen = st + drift::offset(part, st, 119, scale);
+            let back = drift::invert(part, seen, 119, scale);
+            assert!(
+                (back - st).abs().max_element() < 2e-5,
+                "part {part}: {st} -> {seen} -> {back}"
+            );
+        }
+    }
+
+    fn turning(turn_degrees: f32, frames: usize) -> Figure {
+        Figure::for_sample(&crate::SampleParams {
+            frames,
+            turn_degrees,
+            ..Default::default()
+        })
+        .expect("valid")
+    }
+
+    #[test]
+    fn no_turn_leaves_every_pose_as_it_was() {
+        let (plain, zero) = (Figure::new(), turning(0.0, 60));
+        for f in [0, 1, 30, 59] {
+            let (a, b) = (plain.pose(f, 60), zero.pose(f, 60));
+            for (x, y) in a.iter().zip(&b) {
+                assert_eq!(x.to_cols_array(), y.to_cols_array(), "frame {f}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_turn_yaws_the_root_linearly_to_its_angle() {
+        let (frames, theta) = (60, 90.0f32);
+        let (plain, turned) = (Figure::new(), turning(theta, frames));
+        let yaw_at = |f: usize| {
+            let (a, b) = (plain.pose(f, frames), turned.pose(f, frames));
+            // The turn is applied after the walk: turned = yaw · plain.
+            let yaw = b[0] * a[0].inverse();
+            // Every part turns with the root.
+            for (x, y) in a.iter().zip(&b) {
+                let d = (yaw * *x).to_cols_array();
+                let e = y.to_cols_array();
+                assert!(d.iter().zip(&e).all(|(p, q)| (p - q).abs() < 1e-5));
+            }
+            yaw
+        };
+        assert!(yaw_at(0).abs_diff_eq(Affine3A::IDENTITY, 1e-6));
+        for (f, want) in [(frames - 1, theta), (20, theta * 20.0 / 59.0)] {
+            let yaw = yaw_at(f);
+            let rot = Affine3A::from_rotation_y(want.to_radians());
+            assert!(
+                yaw.matrix3.abs_diff_eq(rot.matrix3, 1e-5),
+                "frame {f}: {yaw:?}"
+            );
+            // About the vertical axis through the root's pivot: points on it stay.
+            let pivot = Vec3::from_array(PARTS[0].pivot);
+            for y in [0.0, 0.95, 2.0] {
+                let p = Vec3::new(pivot.x, y, pivot.z);
+                assert!((yaw.transform_point3(p) - p).length() < 1e-5);
+            }
+        }
+        // The surface turns with it, the light does not: a front point faces
+        // the side at the last frame.
+        let n = |fig: &Figure| {
+            let p = fig.positions(frames - 1, frames);
+            p.iter().copied().sum::<Vec3>() / p.len() as f32
+        };
+        let (a, b) = (n(&plain), n(&turned));
+        assert!((a.y - b.y).abs() < 1e-4, "height stays");
+        let rotated = Quat::from_rotation_y(theta.to_radians()) * Vec3::new(a.x, 0.0, a.z);
+        assert!((rotated - Vec3::new(b.x, 0.0, b.z)).length() < 1e-4);
+        assert!(
+            Figure::for_sample(&crate::SampleParams {
+                turn_degrees: f32::NAN,
+                ..Default::default()
+            })
+            .is_err()
+        );
     }
 
     #[test]

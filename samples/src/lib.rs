@@ -71,6 +71,18 @@ pub struct SampleParams {
     /// keeps frame 0's topology and UVs but slides over the true surface,
     /// so the true labels drift across the UV map over time.
     pub proxy: bool,
+    /// Scale of the proxy's drift field: 1 is the sample's own (a slow
+    /// slide, about 3 % of a chart after 60 frames), 2 slides twice as far
+    /// at every frame. Positive, and at most [`max_drift_scale`] for the
+    /// number of frames, where the slide could start to fold the proxy.
+    /// Only the proxy (`proxy: true`) slides.
+    pub drift: f32,
+    /// The whole figure yaws about the vertical axis through its root by
+    /// this many degrees over the sequence (linearly, frame 0 unturned),
+    /// under the fixed cameras and light, so the shading baked into every
+    /// surface point changes; 0 turns nothing. Labels and albedo live on
+    /// the surface and do not change.
+    pub turn_degrees: f32,
     /// Frames per second written to `scene.json`.
     pub fps: f64,
 }
@@ -82,6 +94,8 @@ impl Default for SampleParams {
             image_size: 512,
             uv_size: 1024,
             proxy: false,
+            drift: 1.0,
+            turn_degrees: 0.0,
             fps: 30.0,
         }
     }
@@ -104,6 +118,18 @@ pub enum SampleError {
     /// The parameters are unusable.
     #[error("invalid sample parameters: {0}")]
     Invalid(String),
+    /// The drift scale is not positive, or large enough to fold the proxy.
+    #[error(
+        "drift scale {scale} is not usable for {frames} frames: it must be positive and at most {max:.3}, beyond which the proxy's slide could fold"
+    )]
+    Drift {
+        /// The scale asked for.
+        scale: f32,
+        /// The sample's number of frames.
+        frames: usize,
+        /// The largest scale that keeps the warp fold-free over them.
+        max: f32,
+    },
     /// A path template of the scene format cannot be expanded.
     #[error(transparent)]
     Template(#[from] fvv_core::scene::TemplateError),
@@ -220,6 +246,22 @@ pub fn scene_file(params: &SampleParams) -> Result<SceneFile, SampleError> {
     })
 }
 
+/// The largest [`SampleParams::drift`] whose slide stays fold-free over
+/// `frames` frames (infinite for one frame, which never slides).
+///
+/// The proxy's texture coordinates land on `st + offset(st)` at each
+/// frame. The bound keeps the symmetric part of that warp's Jacobian
+/// positive-definite, its smallest eigenvalue at least 0.1, at every
+/// surface point of every part: such a warp is one-to-one and keeps its
+/// orientation, so no label folds over another. The offsets grow with the
+/// frame and linearly with the scale, so the last frame decides: about 3.6
+/// for 60 frames, 2.05 for 120, 1.3 for very long sequences, where the
+/// drift saturates.
+#[must_use]
+pub fn max_drift_scale(frames: usize) -> f32 {
+    figure::drift::max_scale(frames.saturating_sub(1))
+}
+
 fn validate(params: &SampleParams) -> Result<(), SampleError> {
     let bad = |m: String| Err(SampleError::Invalid(m));
     if params.frames == 0 {
@@ -289,6 +331,7 @@ pub fn write_sample_cancellable(
     cancel: &AtomicBool,
 ) -> Result<(), SampleError> {
     validate(params)?;
+    let fig = Figure::for_sample(params)?;
     let scene = scene_file(params)?;
     let (capture, heldout) = cameras(params.image_size)?;
     let frames = params.frames;
@@ -313,7 +356,6 @@ pub fn write_sample_cancellable(
         .map_err(|e| io_err(&json_path)(std::io::Error::other(e)))?;
     std::fs::write(&json_path, json).map_err(io_err(&json_path))?;
 
-    let fig = Figure::new();
     progress(0, frames);
     // The exact mesh's labels never change: render them once and copy.
     let first_labels = path_of(dir, LABELS_TEMPLATE, 0, None)?;
@@ -344,7 +386,15 @@ pub fn write_sample_cancellable(
         } else {
             (truth.clone(), "exact surface")
         };
-        let header = format!("fvv-samples built-in figure, frame {frame} of {frames}, {kind}");
+        let mut header = format!("fvv-samples built-in figure, frame {frame} of {frames}, {kind}");
+        // Only settings away from the defaults are named, so a default
+        // sample's files stay as they always were.
+        if params.proxy && params.drift != 1.0 {
+            header.push_str(&format!(", drift scale {}", params.drift));
+        }
+        if params.turn_degrees != 0.0 {
+            header.push_str(&format!(", turning {} degrees", params.turn_degrees));
+        }
         write_mesh(&mesh_path, &header, &written, &fig)?;
 
         let labels_path = path_of(dir, LABELS_TEMPLATE, frame, None)?;

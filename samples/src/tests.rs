@@ -11,7 +11,7 @@ fn tiny(proxy: bool) -> SampleParams {
         image_size: 64,
         uv_size: 128,
         proxy,
-        fps: 30.0,
+        ..SampleParams::default()
     }
 }
 
@@ -78,11 +78,42 @@ fn proxy_labels_drift_slowly() {
 
 #[test]
 fn proxy_uv_flow_carries_the_labels() {
-    let fig = Figure::new();
+    check_proxy_uv_flow(&Figure::new(), (10, 150), (1.0, 10.0));
+}
+
+/// At another drift scale the flow still follows the labels `proxy_uv_st`
+/// draws, and moves them as much further as the scale says.
+#[test]
+fn proxy_uv_flow_follows_a_scaled_drift() {
+    let params = SampleParams {
+        frames: 120,
+        drift: 2.0,
+        proxy: true,
+        ..SampleParams::default()
+    };
+    let fig = Figure::for_sample(&params).expect("valid scale");
+    let (from, to) = (10, 119);
+    let mean = |fig: &Figure| {
+        let flow = fig.proxy_uv_flow(from, to, 512);
+        let moved: Vec<f64> = flow
+            .iter()
+            .flatten()
+            .map(|d| f64::from(d[0].hypot(d[1])))
+            .collect();
+        moved.iter().sum::<f64>() / moved.len() as f64
+    };
+    let ratio = mean(&fig) / mean(&Figure::new());
+    assert!((ratio - 2.0).abs() < 0.1, "twice the scale moves {ratio}×");
+    check_proxy_uv_flow(&fig, (from, to), (2.0, 20.0));
+}
+
+/// Following `fig.proxy_uv_flow(from, to)` from a texel whose label changed
+/// between the frames finds its old label again; the mean motion is in
+/// `motion` texels.
+fn check_proxy_uv_flow(fig: &Figure, (from, to): (usize, usize), motion: (f64, f64)) {
     let size = 512;
-    let (from, to) = (10, 150);
-    let a = label_map(&fig, &fig.proxy_uv_st(from), size);
-    let b = label_map(&fig, &fig.proxy_uv_st(to), size);
+    let a = label_map(fig, &fig.proxy_uv_st(from), size);
+    let b = label_map(fig, &fig.proxy_uv_st(to), size);
     let flow = fig.proxy_uv_flow(from, to, size);
     assert!(
         fig.proxy_uv_flow(7, 7, size)
@@ -112,7 +143,10 @@ fn proxy_uv_flow_carries_the_labels() {
     let found = found as f64 / changed as f64;
     assert!(found > 0.9, "flow recovers {found} of the changed labels");
     let moved = moved / f64::from(total);
-    assert!(moved > 1.0 && moved < 10.0, "mean motion {moved}");
+    assert!(
+        moved > motion.0 && moved < motion.1,
+        "mean motion {moved}, not in {motion:?}"
+    );
 }
 
 #[test]
@@ -222,6 +256,67 @@ fn proxy_sample_keeps_images_and_moves_labels() {
 }
 
 #[test]
+fn turning_changes_the_shading_but_not_the_labels() {
+    let plain = tempfile::tempdir().expect("tempdir");
+    let turned = tempfile::tempdir().expect("tempdir");
+    write_sample(plain.path(), &tiny(true), &no_progress).expect("write");
+    let params = SampleParams {
+        turn_degrees: 90.0,
+        ..tiny(true)
+    };
+    write_sample(turned.path(), &params, &no_progress).expect("write");
+    let read = |d: &tempfile::TempDir, rel: &str| std::fs::read(d.path().join(rel)).expect("read");
+    for rel in ["labels_uv/frame_0000.png", "labels_uv/frame_0001.png"] {
+        assert!(read(&plain, rel) == read(&turned, rel), "{rel} changed");
+    }
+    assert!(
+        read(&plain, "images/cap_00/frame_0000.png")
+            == read(&turned, "images/cap_00/frame_0000.png")
+    );
+    assert!(
+        read(&plain, "images/cap_00/frame_0001.png")
+            != read(&turned, "images/cap_00/frame_0001.png")
+    );
+    // Frame 1 of 2 is turned by the whole 90°: the proxy mesh turned with it.
+    let a = Scene::open(plain.path()).expect("open");
+    let b = Scene::open(turned.path()).expect("open");
+    let (pa, pb) = (
+        a.load_positions(1).expect("p"),
+        b.load_positions(1).expect("p"),
+    );
+    let q = glam::Quat::from_rotation_y(90f32.to_radians());
+    assert!(
+        pa.iter()
+            .zip(&pb)
+            .all(|(x, y)| (q * *x - *y).length() < 1e-4)
+    );
+}
+
+#[test]
+fn a_larger_drift_moves_more_labels() {
+    let base = tempfile::tempdir().expect("tempdir");
+    let far = tempfile::tempdir().expect("tempdir");
+    let mut params = tiny(true);
+    params.uv_size = 512;
+    params.image_size = 16;
+    params.frames = 40;
+    let changed = |dir: &tempfile::TempDir, p: &SampleParams| {
+        write_sample(dir.path(), p, &no_progress).expect("write");
+        let scene = Scene::open(dir.path()).expect("open");
+        let l0 = scene.load_labels(0).expect("labels").expect("present");
+        let l1 = scene.load_labels(39).expect("labels").expect("present");
+        l0.ids.iter().zip(&l1.ids).filter(|(x, y)| x != y).count() as f64
+    };
+    let one = changed(&base, &params);
+    params.drift = 2.0;
+    let two = changed(&far, &params);
+    assert!(
+        one > 0.0 && (1.7..2.3).contains(&(two / one)),
+        "{one} {two}"
+    );
+}
+
+#[test]
 fn output_is_deterministic() {
     let a = tempfile::tempdir().expect("tempdir");
     let b = tempfile::tempdir().expect("tempdir");
@@ -288,9 +383,26 @@ fn bad_parameters_are_rejected_and_cancel_stops() {
             fps: f64::NAN,
             ..tiny(false)
         },
+        SampleParams {
+            turn_degrees: f32::INFINITY,
+            ..tiny(false)
+        },
     ] {
         let e = write_sample(dir.path(), &p, &no_progress).expect_err("invalid");
         assert!(matches!(e, SampleError::Invalid(_)), "{e}");
+    }
+    let max = max_drift_scale(2);
+    for drift in [0.0, -0.5, f32::NAN, f32::INFINITY, max * 1.001] {
+        let p = SampleParams {
+            drift,
+            ..tiny(true)
+        };
+        let e = write_sample(dir.path(), &p, &no_progress).expect_err("invalid");
+        assert!(
+            matches!(e, SampleError::Drift { scale, frames: 2, .. } if scale.to_bits() == drift.to_bits()),
+            "{e}"
+        );
+        assert!(e.to_string().contains("drift scale"), "{e}");
     }
     let cancel = AtomicBool::new(true);
     let e = write_sample_cancellable(dir.path(), &tiny(false), &no_progress, &cancel)
