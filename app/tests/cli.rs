@@ -413,6 +413,238 @@ fn propagate_writes_every_frame_and_scores_the_contract_fields() {
     assert!(!ok && err.contains("labels_uv"), "{err}");
 }
 
+/// `--top-out` writes the top layers propagation read, one per frame:
+/// RGBA8 at the labels' size with the camera map in alpha, the very layer
+/// `fvv layers --layers 1` builds at that size.
+#[test]
+fn propagate_writes_the_top_layers_it_ran_on() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let scene = tmp.path().join("s");
+    sample(&scene, &["--proxy"]);
+    let key = scene.join("labels_uv/frame_0000.png");
+    let top = tmp.path().join("top");
+    let t = top.to_str().expect("utf8");
+    let (ok, _, err) = propagate(
+        &scene,
+        &key,
+        &tmp.path().join("labels"),
+        &["--preset", "fast", "--top-out", t],
+    );
+    assert!(ok, "propagate failed: {err}");
+    let layers = tmp.path().join("layers");
+    let (ok, _, err) = fvv(&[
+        "layers",
+        scene.to_str().expect("utf8"),
+        "--out",
+        layers.to_str().expect("utf8"),
+        "--layers",
+        "1",
+        "--uv-size",
+        "256",
+    ]);
+    assert!(ok, "layers failed: {err}");
+    for f in 0..3 {
+        let img = image::open(top.join(format!("frame_{f:04}.png")))
+            .expect("a top layer per frame")
+            .into_rgba8();
+        assert_eq!(img.dimensions(), (256, 256));
+        let alpha: Vec<u8> = img.pixels().map(|p| p.0[3]).collect();
+        assert!(alpha.iter().all(|&a| a <= 8), "camera ids 1..=8 or 0");
+        assert!(alpha.iter().filter(|&&a| a > 0).count() > 256 * 256 / 4);
+        let built = image::open(layers.join(format!("frame_{f:04}/layer_0.png")))
+            .expect("layer")
+            .into_rgba8();
+        assert!(img == built, "frame {f}: not the layer fvv layers builds");
+    }
+    assert!(!top.join("frame_0003.png").exists());
+}
+
+/// `fvv score` rates a folder of label maps as `propagate --score` does:
+/// the truth against itself is perfect, a hand-damaged frame loses exactly
+/// what the damage takes, and a missing frame is named.
+#[test]
+fn score_rates_a_folder_of_labels_against_the_truth() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let scene = tmp.path().join("s");
+    sample(&scene, &["--proxy"]);
+    let s = scene.to_str().expect("utf8");
+    let truth = scene.join("labels_uv");
+    let (ok, out, err) = fvv(&[
+        "score",
+        s,
+        "--labels",
+        truth.to_str().expect("utf8"),
+        "--json",
+    ]);
+    assert!(ok, "score failed: {err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("one JSON object");
+    assert_eq!(v["frames"].as_u64(), Some(3));
+    assert!(v["scene"].as_str().is_some_and(|n| n.ends_with('s')));
+    let scores = &v["scores"];
+    assert_eq!(scores["last_frame"]["miou"].as_f64(), Some(1.0));
+    assert_eq!(scores["last_frame"]["boundary_f"].as_f64(), Some(1.0));
+    assert_eq!(scores["mean"]["miou"].as_f64(), Some(1.0));
+    assert_eq!(scores["per_frame"].as_array().map(Vec::len), Some(3));
+
+    // Damage the last frame: every texel of material 2 (hair) called skin
+    // (1). Hair's IoU drops to 0, skin's to n1 / (n1 + n2), the other
+    // three stay 1; the hairline, a boundary, is gone.
+    let damaged = tmp.path().join("damaged");
+    std::fs::create_dir_all(&damaged).expect("mkdir");
+    for f in 0..3 {
+        let name = format!("frame_{f:04}.png");
+        std::fs::copy(truth.join(&name), damaged.join(&name)).expect("copy");
+    }
+    let last_name = "frame_0002.png";
+    let mut m = fvv_core::labels::read_label_png(&truth.join(last_name)).expect("truth");
+    let n1 = m.ids.iter().filter(|&&l| l == 1).count() as f64;
+    let n2 = m.ids.iter().filter(|&&l| l == 2).count() as f64;
+    assert!(n1 > 0.0 && n2 > 0.0);
+    for l in &mut m.ids {
+        if *l == 2 {
+            *l = 1;
+        }
+    }
+    fvv_core::labels::write_label_png(&damaged.join(last_name), &m).expect("write");
+    let want = (3.0 + n1 / (n1 + n2)) / 5.0;
+    let d = damaged.to_str().expect("utf8");
+    let (ok, out, err) = fvv(&["score", s, "--labels", d, "--json"]);
+    assert!(ok, "score failed: {err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("one JSON object");
+    let last = &v["scores"]["last_frame"];
+    let miou = last["miou"].as_f64().expect("miou");
+    assert!((miou - want).abs() < 1e-12, "{miou} vs {want}");
+    assert_eq!(last["per_material"]["2"].as_f64(), Some(0.0));
+    assert_eq!(last["per_material"]["3"].as_f64(), Some(1.0));
+    assert!(last["boundary_f"].as_f64().is_some_and(|b| b < 1.0));
+    let frames = v["scores"]["per_frame"].as_array().expect("per_frame");
+    assert_eq!(frames[0]["miou"].as_f64(), Some(1.0));
+    assert_eq!(frames[2]["frame"].as_u64(), Some(2));
+    let mean = v["scores"]["mean"]["miou"].as_f64().expect("mean");
+    assert!((mean - (2.0 + want) / 3.0).abs() < 1e-12, "{mean}");
+    // Without --json: the same numbers for people.
+    let (ok, out, _) = fvv(&["score", s, "--labels", d]);
+    assert!(ok && out.contains(&format!("{want:.4}")), "{out}");
+
+    // A missing frame is named.
+    std::fs::remove_file(damaged.join("frame_0001.png")).expect("rm");
+    let (ok, _, err) = fvv(&["score", s, "--labels", d]);
+    assert!(!ok && err.contains("frame_0001.png"), "{err}");
+    // A map of another size than the truth is refused by frame.
+    let small = fvv_core::labels::LabelMap::new(8, 8);
+    fvv_core::labels::write_label_png(&damaged.join("frame_0001.png"), &small).expect("write");
+    let (ok, _, err) = fvv(&["score", s, "--labels", d]);
+    assert!(!ok && err.contains("frame 1"), "{err}");
+}
+
+/// `fvv bench propagate --drift --turn`: the settings reach the sample,
+/// the report and the table's title, and a sample left by a run with
+/// other settings is written again rather than reused.
+#[test]
+fn bench_propagate_writes_its_sample_with_the_settings_asked_for() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = tmp.path().join("bench");
+    let o = out.to_str().expect("utf8");
+    let bench = |extra: &[&str]| {
+        let mut args = vec![
+            "bench",
+            "propagate",
+            "--frames",
+            "3",
+            "--uv-size",
+            "128",
+            "--image-size",
+            "64",
+            "--out",
+            o,
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        let (ok, stdout, err) = fvv(&args);
+        assert!(ok, "bench propagate failed: {err}");
+        serde_json::from_str::<serde_json::Value>(&stdout).expect("one JSON object")
+    };
+    let header = || {
+        let obj = std::fs::read_to_string(out.join("sample-proxy/meshes/frame_0002.obj"))
+            .expect("the sample's mesh");
+        obj.lines().next().unwrap_or_default().to_string()
+    };
+    let v = bench(&["--drift", "2", "--turn", "30"]);
+    assert_eq!(v["drift"].as_f64(), Some(2.0));
+    assert_eq!(v["turn_degrees"].as_f64(), Some(30.0));
+    assert_eq!(v["presets"].as_array().map(Vec::len), Some(3));
+    let table = std::fs::read_to_string(out.join("table.md")).expect("table");
+    assert!(
+        table.starts_with(
+            "Propagation on the drifting sample, 3 frames at 128², drift ×2, turning 30°"
+        ),
+        "{table}"
+    );
+    assert!(
+        header().contains("drift scale 2, turning 30 degrees"),
+        "{}",
+        header()
+    );
+    let settings: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("sample-proxy.json")).expect("settings"),
+    )
+    .expect("json");
+    assert_eq!(settings["drift"].as_f64(), Some(2.0));
+    // The defaults: today's sample, written again, and a plain title.
+    let v = bench(&[]);
+    assert_eq!(v["drift"].as_f64(), Some(1.0));
+    assert_eq!(v["turn_degrees"].as_f64(), Some(0.0));
+    assert!(!header().contains("drift scale"), "{}", header());
+    let table = std::fs::read_to_string(out.join("table.md")).expect("table");
+    assert!(
+        table.starts_with("Propagation on the drifting sample, 3 frames at 128²\n"),
+        "{table}"
+    );
+}
+
+/// `fvv sample --drift` and `--turn`: the drift scale is checked against
+/// the fold bound for the frames asked for, and needs `--proxy`.
+#[test]
+fn sample_drift_and_turn_are_checked() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let d = tmp.path().join("s");
+    let d = d.to_str().expect("utf8");
+    // Three frames slide very little, so even 100 is fine there; 1000 is not.
+    for bad in ["0", "-1", "1000", "nan"] {
+        let (ok, _, err) = fvv(&[
+            "sample",
+            d,
+            "--frames",
+            "3",
+            "--image-size",
+            "16",
+            "--uv-size",
+            "32",
+            "--proxy",
+            "--drift",
+            bad,
+        ]);
+        assert!(!ok && err.contains("drift scale"), "{bad}: {err}");
+    }
+    let (ok, _, err) = fvv(&["sample", d, "--drift", "2"]);
+    assert!(!ok && err.contains("--proxy"), "{err}");
+    let (ok, _, err) = fvv(&[
+        "sample",
+        d,
+        "--frames",
+        "2",
+        "--image-size",
+        "16",
+        "--uv-size",
+        "32",
+        "--turn",
+        "-45",
+    ]);
+    assert!(ok, "{err}");
+    let obj = std::fs::read_to_string(tmp.path().join("s/meshes/frame_0001.obj")).expect("obj");
+    assert!(obj.contains("turning -45 degrees"), "{}", &obj[..200]);
+}
+
 /// The path-traced proxy sequence, when `../shared/data` is present: its
 /// tracked mesh slides over the true surface, and propagation must follow
 /// the labels better than copying frame 0 (measured: mIoU 0.962 against

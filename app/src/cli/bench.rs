@@ -149,6 +149,14 @@ pub struct BenchArgs {
     /// Samples per pixel side `bench views` compares.
     #[arg(long, value_delimiter = ',', default_values_t = [1, 3])]
     pub samples: Vec<u32>,
+    /// Drift scale of the sample `bench propagate` writes (1 = the
+    /// built-in slide; see `fvv sample --drift`).
+    #[arg(long, default_value_t = 1.0)]
+    pub drift: f32,
+    /// Degrees the figure of `bench propagate`'s sample turns over the
+    /// sequence under the fixed light (see `fvv sample --turn`).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub turn: f32,
 }
 
 fn print_json(v: &impl Serialize) -> Result<()> {
@@ -185,7 +193,14 @@ pub(super) fn run(a: &BenchArgs) -> Result<()> {
                 .out
                 .clone()
                 .unwrap_or_else(|| super::default_out("bench-propagate"));
-            let r = propagation::bench(a.frames.max(2), a.uv_size, &out)?;
+            let sample = propagation::BenchSample {
+                frames: a.frames.max(2),
+                image_size: a.image_size,
+                uv_size: a.uv_size,
+                drift: a.drift,
+                turn_degrees: a.turn,
+            };
+            let r = propagation::bench(&sample, &out)?;
             if a.json {
                 print_json(&r)
             } else {

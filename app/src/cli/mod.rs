@@ -18,6 +18,7 @@ mod propagate;
 mod relight_eval;
 mod render;
 mod sample;
+mod score;
 mod studio;
 
 use std::path::{Path, PathBuf};
@@ -38,6 +39,7 @@ pub use propagate::PropagateArgs;
 pub use relight_eval::RelightEvalArgs;
 pub use render::RenderArgs;
 pub use sample::SampleArgs;
+pub use score::ScoreArgs;
 pub use studio::StudioArgs;
 
 /// Free-viewpoint video studio: layered view-dependent textures from
@@ -69,6 +71,8 @@ pub enum Command {
     Studio(StudioArgs),
     /// Carry keyframe material labels through every frame (probabilistic motion diffusion).
     Propagate(PropagateArgs),
+    /// Score a folder of label maps against a scene's ground truth, as `propagate --score` does.
+    Score(ScoreArgs),
     /// Relight under the scene's novel light and score against its relit photographs.
     RelightEval(RelightEvalArgs),
     /// Write a capture (or a project's) as a package the player streams.
@@ -88,6 +92,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Demo(a) => demo::run(&a),
         Command::Studio(a) => studio::run(&a),
         Command::Propagate(a) => propagate::run(&a),
+        Command::Score(a) => score::run(&a),
         Command::RelightEval(a) => relight_eval::run(&a),
         Command::Export(a) => export::run(&a),
         Command::Play(a) => play::run(&a),

@@ -56,6 +56,10 @@ pub struct PropagateArgs {
     /// preset's (0 = never).
     #[arg(long)]
     pub anchor_every: Option<usize>,
+    /// Also write the top layers the propagation ran on to this folder:
+    /// frame_NNNN.png, RGBA8 with the camera map in alpha (0 = no data).
+    #[arg(long)]
+    pub top_out: Option<PathBuf>,
 }
 
 pub(super) fn run(a: &PropagateArgs) -> Result<()> {
@@ -79,6 +83,7 @@ pub(super) fn run(a: &PropagateArgs) -> Result<()> {
         &preset,
         &params,
         a.score,
+        a.top_out.as_deref(),
     )?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     for (f, r) in results.iter().enumerate() {

@@ -3,11 +3,12 @@
 //! building the top layers it reads, and, when asked, scores against the
 //! scene's ground truth beside the copy and hard-warp baselines.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
 use std::sync::{Mutex, PoisonError};
 use std::time::Instant;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use image::RgbaImage;
 use serde::Serialize;
 
@@ -51,10 +52,49 @@ pub struct PropagationReport {
     pub scores: Option<PropagationScores>,
 }
 
-/// Top layers whose loading time is added up, so it can be reported apart.
+/// Top layers whose loading time is added up, so it can be reported
+/// apart; with `top_out`, each frame's top layer is also written there the
+/// first time propagation reads it, timed apart again so neither the
+/// propagation's nor the layers' time includes the writing.
 struct Timed<'a> {
     inner: &'a dyn TopLayers,
     seconds: Mutex<f64>,
+    top_out: Option<TopOut<'a>>,
+}
+
+/// Where [`Timed`] writes the top layers, and what it wrote.
+struct TopOut<'a> {
+    dir: &'a Path,
+    written: Mutex<BTreeSet<usize>>,
+    seconds: Mutex<f64>,
+    /// The first write that failed; propagation goes on, the run reports it.
+    error: Mutex<Option<anyhow::Error>>,
+}
+
+impl TopOut<'_> {
+    /// Writes frame `frame`'s top layer unless it was written already.
+    fn write(&self, frame: usize, img: &RgbaImage) {
+        if !lock(&self.written).insert(frame) {
+            return;
+        }
+        let t = Instant::now();
+        if let Err(e) = write_top_layer(self.dir, frame, img) {
+            lock(&self.error).get_or_insert(e);
+        }
+        *lock(&self.seconds) += t.elapsed().as_secs_f64();
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+/// Writes a top layer as `frame_NNNN.png` (RGBA8, the camera map in alpha:
+/// 0 = no data, else camera index + 1).
+fn write_top_layer(dir: &Path, frame: usize, img: &RgbaImage) -> Result<()> {
+    let path = dir.join(format!("frame_{frame:04}.png"));
+    img.save(&path)
+        .with_context(|| format!("writing the top layer {}", path.display()))
 }
 
 impl TopLayers for Timed<'_> {
@@ -65,13 +105,18 @@ impl TopLayers for Timed<'_> {
     fn top_layer(&self, frame: usize, grid: &UvGrid) -> Result<RgbaImage, SequenceError> {
         let t = Instant::now();
         let r = self.inner.top_layer(frame, grid);
-        *self.seconds.lock().unwrap_or_else(PoisonError::into_inner) += t.elapsed().as_secs_f64();
+        *lock(&self.seconds) += t.elapsed().as_secs_f64();
+        if let (Some(out), Ok(img)) = (&self.top_out, &r) {
+            out.write(frame, img);
+        }
         r
     }
 }
 
 /// Propagates `keyframes` through every frame of `seq`; with `score`,
-/// scores every frame against the scene's `labels_uv`.
+/// scores every frame against the scene's `labels_uv`; with `top_out`,
+/// writes there the top layers the propagation read (`frame_NNNN.png`,
+/// RGBA8 as [`TopLayers::top_layer`] gives them).
 pub fn run(
     scene_name: &str,
     seq: &Sequence,
@@ -79,6 +124,7 @@ pub fn run(
     preset: &str,
     params: &PropagateParams,
     score: bool,
+    top_out: Option<&Path>,
 ) -> Result<(Vec<FrameResult>, PropagationReport)> {
     let Some((width, height)) = keyframes.values().next().map(|k| (k.width, k.height)) else {
         bail!("give at least one keyframe");
@@ -91,9 +137,18 @@ pub fn run(
     }
     let grid = seq.grid(width, height)?;
     let frames = seq.frames();
+    if let Some(dir) = top_out {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
     let timed = Timed {
         inner: seq,
         seconds: Mutex::new(0.0),
+        top_out: top_out.map(|dir| TopOut {
+            dir,
+            written: Mutex::new(BTreeSet::new()),
+            seconds: Mutex::new(0.0),
+            error: Mutex::new(None),
+        }),
     };
     let (pb, progress) = bar("propagate");
     let t = Instant::now();
@@ -108,9 +163,23 @@ pub fn run(
         },
         &progress,
     )?;
-    let total = t.elapsed().as_secs_f64();
+    let mut total = t.elapsed().as_secs_f64();
     pb.finish_and_clear();
-    let layers_s = *timed.seconds.lock().unwrap_or_else(PoisonError::into_inner);
+    let layers_s = *lock(&timed.seconds);
+    if let Some(out) = &timed.top_out {
+        total -= *lock(&out.seconds);
+        if let Some(e) = lock(&out.error).take() {
+            return Err(e);
+        }
+        // Every frame is read by a propagation over all of them; should one
+        // not be, its top layer is still what the run would have read.
+        let missing: Vec<usize> = (0..frames)
+            .filter(|f| !lock(&out.written).contains(f))
+            .collect();
+        for f in missing {
+            write_top_layer(out.dir, f, &seq.top_layer(f, &grid)?)?;
+        }
+    }
     let per_frame = |s: f64| s * 1e3 / frames.max(1) as f64;
     let scores = if score {
         let (pb, progress) = bar("score");
@@ -154,6 +223,60 @@ pub fn run(
     Ok((results, report))
 }
 
+/// `fvv score`: a folder of label maps scored against a scene's truth
+/// exactly as `fvv propagate --score` scores its own.
+#[derive(Debug, Clone, Serialize)]
+pub struct FolderScores {
+    /// The scene, as given.
+    pub scene: String,
+    /// The folder scored, as given.
+    pub labels: String,
+    /// Frames scored (every frame of the scene).
+    pub frames: usize,
+    /// Boundary tolerance of the boundary F, texels.
+    pub boundary_tolerance: usize,
+    /// Last frame, mean and per frame, as each method of `fvv propagate --score`.
+    pub scores: MethodScores,
+}
+
+/// Scores `labels/frame_NNNN.png` (palette indices) for every frame of the
+/// scene at `scene_path` against its `labels_uv`; a missing or unreadable
+/// map is an error naming its file.
+pub fn score_folder(scene_path: &Path, labels: &Path) -> Result<FolderScores> {
+    let scene = fvv_core::scene::Scene::open(scene_path)
+        .with_context(|| format!("opening scene {}", scene_path.display()))?;
+    let frames = scene.frames();
+    let (pb, progress) = bar("score");
+    progress.start(frames);
+    let mut per_frame = Vec::with_capacity(frames);
+    for f in 0..frames {
+        let path = labels.join(format!("frame_{f:04}.png"));
+        if !path.is_file() {
+            bail!(
+                "{}: no label map for frame {f} (every frame of the scene's {frames} is scored)",
+                path.display()
+            );
+        }
+        let map = fvv_core::labels::read_label_png(&path)
+            .with_context(|| format!("reading the labels of frame {f}"))?;
+        let truth = scene
+            .load_labels(f)
+            .with_context(|| format!("reading the ground truth of frame {f}"))?;
+        let s = fvv_core::propagate::score_frame(f, &map, truth.as_ref(), BOUNDARY_TOLERANCE)
+            .with_context(|| format!("scoring {}", path.display()))?;
+        per_frame.push((f, s));
+        progress.advance();
+    }
+    pb.finish_and_clear();
+    Ok(FolderScores {
+        scene: scene_path.display().to_string(),
+        labels: labels.display().to_string(),
+        frames,
+        boundary_tolerance: BOUNDARY_TOLERANCE,
+        scores: MethodScores::of(&per_frame),
+    })
+}
+
 /// `fvv bench propagate`: every preset on the drifting sample, scored.
 #[derive(Debug, Clone, Serialize)]
 pub struct PropagationBench {
@@ -161,8 +284,57 @@ pub struct PropagationBench {
     pub frames: usize,
     /// Its label size.
     pub uv_size: u32,
+    /// Scale of the sample's drift (1 = the built-in slide).
+    pub drift: f32,
+    /// Degrees the sample's figure turns over the sequence under the light.
+    pub turn_degrees: f32,
     /// One scored run per preset, fastest first.
     pub presets: Vec<PropagationReport>,
+}
+
+/// What the bench asks of its sample; written beside it as JSON, so a
+/// sample written by an earlier run with other settings is not reused.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct BenchSample {
+    /// Frames.
+    pub frames: usize,
+    /// Camera image size.
+    pub image_size: u32,
+    /// Label map size.
+    pub uv_size: u32,
+    /// Drift scale of the proxy.
+    pub drift: f32,
+    /// Turn over the sequence, degrees.
+    pub turn_degrees: f32,
+}
+
+impl BenchSample {
+    /// The sample's parameters: always the sliding proxy.
+    #[must_use]
+    pub fn params(&self) -> fvv_samples::SampleParams {
+        fvv_samples::SampleParams {
+            drift: self.drift,
+            turn_degrees: self.turn_degrees,
+            ..crate::console::sample_params(self.frames, self.image_size, self.uv_size, true)
+        }
+    }
+
+    /// Whether `dir` holds a complete sample written with these settings
+    /// (its settings file, `settings`, is written last).
+    fn written_in(&self, dir: &Path, settings: &Path) -> bool {
+        let same = std::fs::read(settings)
+            .ok()
+            .and_then(|b| serde_json::from_slice::<Self>(&b).ok())
+            .is_some_and(|s| s == *self);
+        same && Sequence::open(dir, Default::default()).is_ok_and(|s| {
+            s.frames() == self.frames
+                && s.scene()
+                    .load_labels(0)
+                    .ok()
+                    .flatten()
+                    .is_some_and(|l| l.width == self.uv_size)
+        })
+    }
 }
 
 /// The presets benchmarked, fastest first, with their report names.
@@ -172,32 +344,30 @@ pub const PRESETS: [(fvv_core::flow::Preset, &str); 3] = [
     (fvv_core::flow::Preset::Accurate, "accurate"),
 ];
 
-/// Runs `fvv bench propagate`: the built-in sample with tracking drift,
-/// its frame 0 ground truth as the only keyframe, every preset scored
-/// against the per-frame truth. Writes `table.md`, `report.json` and
-/// `plot.png` (ms/frame against last-frame mIoU, one point per preset,
-/// the copy baseline as a line) to `out`.
-pub fn bench(frames: usize, uv_size: u32, out: &std::path::Path) -> Result<PropagationBench> {
-    use anyhow::Context;
+/// Runs `fvv bench propagate`: the built-in sample with tracking drift
+/// (`sample`: its frames, sizes, drift scale and turn), its frame 0 ground
+/// truth as the only keyframe, every preset scored against the per-frame
+/// truth. Writes `table.md`, `report.json` and `plot.png` (ms/frame
+/// against last-frame mIoU, one point per preset, the copy baseline as a
+/// line) to `out`, and the sample to `out/sample-proxy` with its settings
+/// in `out/sample-proxy.json`.
+pub fn bench(sample: &BenchSample, out: &Path) -> Result<PropagationBench> {
     let scene_dir = out.join("sample-proxy");
+    let settings = out.join("sample-proxy.json");
     // Reuse a sample written by an earlier run only if it is the one asked for.
-    let fits = Sequence::open(&scene_dir, Default::default()).is_ok_and(|s| {
-        s.frames() == frames
-            && s.scene()
-                .load_labels(0)
-                .ok()
-                .flatten()
-                .is_some_and(|l| l.width == uv_size)
-    });
-    if !fits {
-        if scene_dir.exists() {
-            std::fs::remove_dir_all(&scene_dir)
-                .with_context(|| format!("removing the old {}", scene_dir.display()))?;
+    if !sample.written_in(&scene_dir, &settings) {
+        for stale in [&settings, &scene_dir] {
+            if stale.is_dir() {
+                std::fs::remove_dir_all(stale)
+            } else if stale.exists() {
+                std::fs::remove_file(stale)
+            } else {
+                Ok(())
+            }
+            .with_context(|| format!("removing the old {}", stale.display()))?;
         }
-        crate::console::write_sample(
-            &scene_dir,
-            &crate::console::sample_params(frames, 512, uv_size, true),
-        )?;
+        crate::console::write_sample(&scene_dir, &sample.params())?;
+        super::write_json(&settings, sample)?;
     }
     let seq = Sequence::open(&scene_dir, Default::default())?;
     let Some(key) = seq.scene().load_labels(0)? else {
@@ -215,12 +385,15 @@ pub fn bench(frames: usize, uv_size: u32, out: &std::path::Path) -> Result<Propa
             name,
             &params,
             true,
+            None,
         )?;
         presets.push(report);
     }
     let bench = PropagationBench {
-        frames,
-        uv_size,
+        frames: sample.frames,
+        uv_size: sample.uv_size,
+        drift: sample.drift,
+        turn_degrees: sample.turn_degrees,
         presets,
     };
     std::fs::write(out.join("table.md"), table(&bench))?;
@@ -244,7 +417,8 @@ fn last(r: &PropagationReport, pick: Pick) -> (f64, f64) {
 /// baselines, then IoU per material.
 #[must_use]
 pub fn table(b: &PropagationBench) -> String {
-    let mut t = String::from(
+    let mut t = format!("{}\n\n", title(b));
+    t.push_str(
         "| preset | ms/frame | last-frame mIoU | last-frame boundary F | copy mIoU | copy boundary F | hard-warp mIoU | hard-warp boundary F |\n|---|---|---|---|---|---|---|---|\n",
     );
     for r in &b.presets {
@@ -295,13 +469,27 @@ pub fn table(b: &PropagationBench) -> String {
     t
 }
 
+/// What the bench ran on, for the table and the plot: the sample's
+/// frames and size, and its drift and turn where they are not the defaults'.
+#[must_use]
+pub fn title(b: &PropagationBench) -> String {
+    let mut t = format!(
+        "Propagation on the drifting sample, {} frames at {}²",
+        b.frames, b.uv_size
+    );
+    if b.drift != 1.0 {
+        t.push_str(&format!(", drift ×{}", b.drift));
+    }
+    if b.turn_degrees != 0.0 {
+        t.push_str(&format!(", turning {}°", b.turn_degrees));
+    }
+    t
+}
+
 fn plot_spec(b: &PropagationBench) -> super::plot::Scatter {
     use super::plot::{Baseline, Point, Scatter};
     Scatter {
-        title: format!(
-            "Propagation on the drifting sample, {} frames at {}²",
-            b.frames, b.uv_size
-        ),
+        title: title(b),
         x_label: "propagation ms/frame".into(),
         y_label: "last-frame mIoU".into(),
         points: b

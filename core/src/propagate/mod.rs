@@ -37,7 +37,8 @@ use crate::sequence::{SequenceError, TopLayers, UvGrid};
 pub use model::{Appearance, Probs};
 use motion::luma;
 pub use score::{
-    MethodScores, PropagationScores, ScoreError, ScoreRequest, hard_warp, score_propagation,
+    MethodScores, PropagationScores, ScoreError, ScoreRequest, hard_warp, score_frame,
+    score_propagation,
 };
 use step::{Sparse, State, active_set, band_of, cut, step};
 

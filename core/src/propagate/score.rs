@@ -79,7 +79,9 @@ pub struct MethodScores {
 }
 
 impl MethodScores {
-    fn of(per_frame: &[(usize, LabelScores)]) -> Self {
+    /// One method's scores from its per-frame scores, in frame order.
+    #[must_use]
+    pub fn of(per_frame: &[(usize, LabelScores)]) -> Self {
         let n = per_frame.len().max(1) as f64;
         Self {
             last_frame: per_frame.last().map(|(f, s)| LastFrameScore {
@@ -171,6 +173,26 @@ pub struct ScoreRequest<'a> {
     pub tolerance: usize,
 }
 
+/// Scores one frame's labels against its truth, `None` where there is
+/// none (an error): the score every method of [`score_propagation`] gets,
+/// and what a folder of label maps from elsewhere is scored with.
+pub fn score_frame(
+    frame: usize,
+    labels: &LabelMap,
+    truth: Option<&LabelMap>,
+    tolerance: usize,
+) -> Result<LabelScores, ScoreError> {
+    let truth = truth.ok_or(ScoreError::NoTruth(frame))?;
+    if (truth.width, truth.height) != (labels.width, labels.height) {
+        return Err(ScoreError::TruthSize {
+            frame,
+            truth: (truth.width, truth.height),
+            labels: (labels.width, labels.height),
+        });
+    }
+    Ok(label_scores(labels, truth, tolerance)?)
+}
+
 /// Scores `req.labels` frame by frame against the truth, beside the copy
 /// and hard-warp baselines. `progress` counts frames and can cancel.
 pub fn score_propagation(
@@ -215,9 +237,10 @@ pub fn score_propagation(
             }
         }
         prev_top = Some(cur);
-        ours.push((f, label_scores(labels, &truth, req.tolerance)?));
-        copy.push((f, label_scores(req.baseline, &truth, req.tolerance)?));
-        warp.push((f, label_scores(&hard, &truth, req.tolerance)?));
+        let score = |l: &LabelMap| score_frame(f, l, Some(&truth), req.tolerance);
+        ours.push((f, score(labels)?));
+        copy.push((f, score(req.baseline)?));
+        warp.push((f, score(&hard)?));
         progress.advance();
     }
     Ok(PropagationScores {
@@ -287,5 +310,35 @@ mod tests {
         )
         .expect_err("no truth");
         assert!(matches!(e, ScoreError::NoTruth(0)));
+    }
+
+    #[test]
+    fn one_frame_is_scored_as_the_metric_says_or_refused() {
+        let map = |w: u32, ids: &[u8]| LabelMap {
+            width: w,
+            height: 1,
+            ids: ids.to_vec(),
+        };
+        let (pred, truth) = (map(4, &[1, 1, 2, 2]), map(4, &[1, 2, 2, 2]));
+        let s = score_frame(3, &pred, Some(&truth), 1).expect("same size");
+        assert_eq!(s, label_scores(&pred, &truth, 1).expect("metric"));
+        // Material 1: 1 of 2, material 2: 2 of 3.
+        assert!((s.miou - (0.5 + 2.0 / 3.0) / 2.0).abs() < 1e-12);
+        assert!(matches!(
+            score_frame(3, &pred, None, 1),
+            Err(ScoreError::NoTruth(3))
+        ));
+        let e = score_frame(5, &map(3, &[1, 1, 2]), Some(&truth), 1).expect_err("size");
+        assert!(
+            matches!(
+                e,
+                ScoreError::TruthSize {
+                    frame: 5,
+                    truth: (4, 1),
+                    labels: (3, 1)
+                }
+            ),
+            "{e}"
+        );
     }
 }
