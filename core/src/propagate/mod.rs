@@ -39,7 +39,8 @@ pub use model::{Appearance, Probs};
 pub use motion::MatchFeatures;
 use motion::{box_sum, luma, match_features};
 pub use score::{
-    MethodScores, PropagationScores, ScoreError, ScoreRequest, hard_warp, score_propagation,
+    MethodScores, PropagationScores, ScoreError, ScoreRequest, hard_warp, score_frame,
+    score_propagation,
 };
 use step::{Sparse, State, active_set, band_of, cut, step};
 
