@@ -231,7 +231,7 @@ impl Default for MeshFlowParams {
     fn default() -> Self {
         Self {
             levels: 2,
-            iterations: vec![6, 4, 3],
+            iterations: vec![4, 3, 2],
             smoothness: 0.3,
             pull: 0.01,
             huber: 1.5,
@@ -324,6 +324,68 @@ impl Coverage {
     }
 }
 
+/// What the motion to one key image needs, prepared once and reused for
+/// every image matched against it: the key's pyramid with its gradients,
+/// where each texel lies on the mesh, and the mesh's stiffness and mass,
+/// per level.
+pub struct MeshFlowKey {
+    mesh: UvMotionMesh,
+    pattern: solve::Pattern,
+    /// Finest first.
+    levels: Vec<KeyLevel>,
+}
+
+struct KeyLevel {
+    features: Features,
+    grad: Vec<[f32; 2]>,
+    cov: Coverage,
+    stiffness: Vec<f32>,
+    mass: Vec<f32>,
+    energy: f32,
+}
+
+impl MeshFlowKey {
+    /// Prepares `key` and `mesh` for [`mesh_flow_to`] with `params`' levels.
+    pub fn new(
+        key: &Features,
+        mesh: &UvMotionMesh,
+        params: &MeshFlowParams,
+    ) -> Result<Self, MeshFlowError> {
+        key.check()?;
+        mesh.check()?;
+        params.check()?;
+        let pattern = solve::Pattern::of(mesh);
+        let mut feats = vec![key.clone()];
+        for _ in 0..params.levels {
+            let Some(k) = feats.last() else { break };
+            if k.width < 8 || k.height < 8 {
+                break;
+            }
+            let k2 = k.half();
+            feats.push(k2);
+        }
+        let levels = feats
+            .into_iter()
+            .map(|k| {
+                let grad = solve::gradients(&k);
+                KeyLevel {
+                    cov: Coverage::of(mesh, k.width, k.height),
+                    stiffness: solve::membrane(mesh, k.width, k.height, &pattern),
+                    mass: solve::mass(mesh, k.width, k.height),
+                    energy: solve::gradient_energy(&k, &grad),
+                    grad,
+                    features: k,
+                }
+            })
+            .collect();
+        Ok(Self {
+            mesh: mesh.clone(),
+            pattern,
+            levels,
+        })
+    }
+}
+
 /// Estimates the motion from `cur` to `key`: per texel `p` of `cur`, the
 /// displacement `d(p)` such that `key(p + d(p))` matches `cur(p)`,
 /// parametrised by `mesh` and started from `start` (per vertex, texels of
@@ -335,10 +397,20 @@ pub fn mesh_flow(
     start: Option<&[[f32; 2]]>,
     params: &MeshFlowParams,
 ) -> Result<MeshFlow, MeshFlowError> {
-    key.check()?;
+    mesh_flow_to(&MeshFlowKey::new(key, mesh, params)?, cur, start, params)
+}
+
+/// [`mesh_flow`] against a prepared key (made with the same `params`).
+pub fn mesh_flow_to(
+    prepared: &MeshFlowKey,
+    cur: &Features,
+    start: Option<&[[f32; 2]]>,
+    params: &MeshFlowParams,
+) -> Result<MeshFlow, MeshFlowError> {
     cur.check()?;
-    mesh.check()?;
     params.check()?;
+    let mesh = &prepared.mesh;
+    let key = &prepared.levels[0].features;
     if (key.width, key.height, key.channels) != (cur.width, cur.height, cur.channels) {
         return Err(MeshFlowError::Mismatch {
             a: (key.width, key.height, key.channels),
@@ -357,22 +429,17 @@ pub fn mesh_flow(
         None => vec![[0.0; 2]; nv],
     };
     let start_d = d.clone();
-    // The pyramid, finest first.
-    let mut keys = vec![key.clone()];
+    // The current image's pyramid, finest first, as deep as the key's.
     let mut curs = vec![cur.clone()];
-    for _ in 0..params.levels {
-        let (k, c) = (keys.last().unwrap_or(key), curs.last().unwrap_or(cur));
-        if k.width < 8 || k.height < 8 {
-            break;
-        }
-        let (k2, c2) = (k.half(), c.half());
-        keys.push(k2);
+    while curs.len() < prepared.levels.len() {
+        let Some(c) = curs.last() else { break };
+        let c2 = c.half();
         curs.push(c2);
     }
     let (w0, h0) = (key.width as f32, key.height as f32);
-    let pattern = solve::Pattern::of(mesh);
-    for (n, level) in (0..keys.len()).rev().enumerate() {
-        let (k, c) = (&keys[level], &curs[level]);
+    for (n, level) in (0..curs.len()).rev().enumerate() {
+        let (kl, c) = (&prepared.levels[level], &curs[level]);
+        let k = &kl.features;
         // Texels of this level per texel of the full resolution, per axis.
         let s = [k.width as f32 / w0, k.height as f32 / h0];
         let scale = |v: &[[f32; 2]]| -> Vec<[f32; 2]> {
@@ -380,28 +447,27 @@ pub fn mesh_flow(
         };
         let mut dl = scale(&d);
         let d0 = scale(&start_d);
-        let cov = Coverage::of(mesh, k.width, k.height);
-        let grad = solve::gradients(k);
-        let stiffness = solve::membrane(mesh, k.width, k.height, &pattern);
-        let energy = solve::gradient_energy(k, &grad);
         let lvl = solve::Level {
             key: k,
-            grad: &grad,
+            grad: &kl.grad,
             cur: c,
-            cov: &cov,
+            cov: &kl.cov,
             mesh,
-            pattern: &pattern,
-            stiffness: &stiffness,
-            energy,
+            pattern: &prepared.pattern,
+            stiffness: &kl.stiffness,
+            mass: &kl.mass,
+            energy: kl.energy,
         };
+        // One Huber threshold per level, so energies compare across its
+        // steps and each accepted step's energy is the next one's start.
+        let huber = solve::threshold(&lvl, &dl, params);
+        let mut before = solve::energy(&lvl, &dl, &d0, huber, params);
         for _ in 0..params.iterations_at(n) {
-            let huber = solve::threshold(&lvl, &dl, params);
             let Some(step) = solve::gauss_newton_step(&lvl, &dl, &d0, huber, params) else {
                 break;
             };
             // A step that raises the energy is halved (three times at
             // most), so a bad linearisation cannot throw the field away.
-            let before = solve::energy(&lvl, &dl, &d0, huber, params);
             let mut f = 1.0f32;
             let mut accepted = None;
             for _ in 0..4 {
@@ -418,8 +484,10 @@ pub fn mesh_flow(
                         [v[0] + g * st[0], v[1] + g * st[1]]
                     })
                     .collect();
-                if solve::energy(&lvl, &trial, &d0, huber, params) <= before {
+                let e = solve::energy(&lvl, &trial, &d0, huber, params);
+                if e <= before {
                     accepted = Some(trial);
+                    before = e;
                     break;
                 }
                 f *= 0.5;
@@ -438,7 +506,7 @@ pub fn mesh_flow(
         d = dl.iter().map(|p| [p[0] / s[0], p[1] / s[1]]).collect();
     }
     // What the motion means per texel at full resolution.
-    let cov = Coverage::of(mesh, key.width, key.height);
+    let cov = &prepared.levels[0].cov;
     let field: Vec<Option<[f32; 2]>> = (0..cov.tri.len())
         .into_par_iter()
         .map(|i| cov.at(mesh, &d, i))

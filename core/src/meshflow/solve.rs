@@ -167,7 +167,7 @@ pub(super) fn membrane(mesh: &UvMotionMesh, width: u32, height: u32, pat: &Patte
 
 /// Lumped mass: a third of the area (texels) of every triangle around each
 /// vertex.
-fn mass(mesh: &UvMotionMesh, width: u32, height: u32) -> Vec<f32> {
+pub(super) fn mass(mesh: &UvMotionMesh, width: u32, height: u32) -> Vec<f32> {
     let mut m = vec![0.0f32; mesh.uvs.len()];
     for t in &mesh.tris {
         let p = t.map(|v| uv_to_texel(mesh.uvs[v as usize], width, height));
@@ -188,6 +188,8 @@ pub(super) struct Level<'a> {
     pub(super) mesh: &'a UvMotionMesh,
     pub(super) pattern: &'a Pattern,
     pub(super) stiffness: &'a [f32],
+    /// Lumped mass per vertex.
+    pub(super) mass: &'a [f32],
     /// Mean squared gradient of the key image per texel (summed over
     /// channels): the regularisers are weighed relative to it, so their
     /// weights mean the same whatever the features' contrast.
@@ -285,7 +287,7 @@ pub(super) fn energy(
         .sum();
     let pat = l.pattern;
     let scale = f64::from(l.energy.max(1e-12));
-    let m = mass(l.mesh, l.key.width, l.key.height);
+    let m = l.mass;
     let mut reg = 0.0f64;
     for v in 0..d.len() {
         for s in pat.start[v]..pat.start[v + 1] {
@@ -421,7 +423,7 @@ pub(super) fn gauss_newton_step(
     }
     let scale = l.energy.max(1e-12);
     let lam = params.smoothness * scale;
-    let m = mass(l.mesh, l.key.width, l.key.height);
+    let m = l.mass;
     for v in 0..nv {
         let row = pat.start[v]..pat.start[v + 1];
         for ((blk, &u), &st) in a[row.clone()]

@@ -31,7 +31,9 @@ use thiserror::Error;
 use crate::flow::{FlowError, FlowParams, Gray, Preset};
 use crate::graphcut::{ExpansionParams, GraphCutError};
 use crate::labels::LabelMap;
-use crate::meshflow::{Coverage, Features, MeshFlowError, MeshFlowParams, UvMotionMesh, mesh_flow};
+use crate::meshflow::{
+    Coverage, Features, MeshFlowError, MeshFlowKey, MeshFlowParams, UvMotionMesh, mesh_flow_to,
+};
 use crate::progress::Progress;
 use crate::sequence::{SequenceError, TopLayers, UvGrid};
 
@@ -233,6 +235,10 @@ impl PropagateParams {
                 },
                 motion_levels: 0,
                 band_dilate: 2,
+                key_motion: Some(MeshFlowParams {
+                    iterations: vec![6, 4, 3],
+                    ..MeshFlowParams::default()
+                }),
                 ..base
             },
         }
@@ -273,6 +279,8 @@ struct Keyframe {
 struct KeyTrack {
     /// The keyframe's features at the motion resolution.
     features: Features,
+    /// Them prepared for matching.
+    prepared: MeshFlowKey,
     /// Their per-channel scaling, which later frames reuse.
     scales: Vec<f32>,
     mesh: UvMotionMesh,
@@ -331,12 +339,15 @@ impl KeyTrack {
             UvMotionMesh::lattice((grid.width.max(grid.height) / 16).max(1))
         });
         let cover = Coverage::of(&mesh, grid.width, grid.height);
+        // Features and mesh were made together, so they fit.
+        let prepared = MeshFlowKey::new(&features, &mesh, &mp).ok()?;
         let scale = [
             grid.width as f32 / features.width as f32,
             grid.height as f32 / features.height as f32,
         ];
         Some(Self {
             features,
+            prepared,
             scales,
             mesh,
             cover,
@@ -363,13 +374,7 @@ impl KeyTrack {
         let [sx, sy] = self.scale;
         let start: Option<Vec<[f32; 2]>> =
             start.map(|s| s.iter().map(|d| [d[0] / sx, d[1] / sy]).collect());
-        let m = mesh_flow(
-            &self.features,
-            &f,
-            &self.mesh,
-            start.as_deref(),
-            &self.params,
-        )?;
+        let m = mesh_flow_to(&self.prepared, &f, start.as_deref(), &self.params)?;
         // Squared differences moved and still, windowed.
         let c = f.channels;
         let (w, h) = (f.width as usize, f.height as usize);

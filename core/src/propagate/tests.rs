@@ -287,3 +287,55 @@ fn expected_miou_is_one_when_certain_and_counts_doubt_by_hand() {
     // Outside the active texels nothing is in doubt.
     assert_eq!(super::step::expected_miou(&soft, &labels, &[0]), 1.0);
 }
+
+#[test]
+fn no_creep_where_nothing_moves_under_changing_light() {
+    // The boundary stands still while the light's gain changes every frame.
+    let edge = |_: usize| 20.0;
+    let out = run(12, 0..12, &[0], &edge).expect("test input is valid");
+    let (_, key) = scene(48, 0, edge);
+    for (f, r) in out.iter().enumerate() {
+        let moved = r
+            .labels
+            .ids
+            .iter()
+            .zip(&key.ids)
+            .filter(|(a, b)| a != b)
+            .count();
+        assert_eq!(moved, 0, "frame {f}: {moved} texels crept");
+        assert!(
+            r.expected_miou > 0.99 && r.expected_miou <= 1.0,
+            "frame {f}: {}",
+            r.expected_miou
+        );
+    }
+}
+
+#[test]
+fn the_dis_anchor_still_runs_where_asked() {
+    // Without the mesh motion the keyframe term falls back to a DIS flow.
+    let w = 48;
+    let edge = |f: usize| 20.0 + 0.4 * f as f32;
+    let grid = chart_grid(&scene(w, 0, edge).0);
+    let keyframes = BTreeMap::from([(0, scene(w, 0, edge).1)]);
+    let tops: Vec<RgbaImage> = (0..6).map(|f| scene(w, f, edge).0).collect();
+    let params = PropagateParams {
+        key_motion: None,
+        ..PropagateParams::preset(Preset::Fast)
+    };
+    let out = propagate(
+        &PropagateRequest {
+            sequence: &tops,
+            grid: &grid,
+            range: 0..6,
+            keyframes: &keyframes,
+            params: &params,
+            on_frame: None,
+        },
+        &Progress::new(),
+    )
+    .expect("test input is valid");
+    let (_, truth) = scene(w, 5, edge);
+    let s = crate::metrics::label_scores(&out[5].labels, &truth, 1).expect("same size");
+    assert!(s.miou > 0.9, "{}", s.miou);
+}
