@@ -472,6 +472,28 @@ fn propagate_all_frames_lands_as_one_undo_step() {
     }
     assert_eq!(after.confidence.len(), 3, "keyframes have no confidence");
 
+    // The uncertainty overlay tints the texels propagation doubted.
+    assert!(h.state().doubt(0).is_none(), "the keyframe is certain");
+    h.state_mut().push(Command::SetFrame(2));
+    h.run_steps(2);
+    let doubted = h.state().doubt(2).expect("a propagated frame").to_vec();
+    assert!(!doubted.is_empty(), "boundary texels are never certain");
+    if let Some(&(i, d)) = doubted.iter().max_by_key(|e| e.1) {
+        let (x, y) = (i % UV, i / UV);
+        let plain = h.state().overlay_pixel(x, y).expect("texel");
+        h.get_by_label("Uncertainty").click();
+        h.run_steps(2);
+        let tinted = h.state().overlay_pixel(x, y).expect("texel");
+        assert_ne!(plain, tinted, "doubt {d} at texel {i} shows");
+        assert!(
+            tinted[0] >= plain[0] && tinted[2] >= plain[2],
+            "towards magenta"
+        );
+        h.get_by_label("Uncertainty").click();
+        h.run_steps(2);
+        assert_eq!(h.state().overlay_pixel(x, y), Some(plain), "and goes again");
+    }
+
     // One undo step restores every touched frame.
     h.get_by_label("Undo").click();
     h.run_steps(2);
@@ -504,6 +526,12 @@ fn propagate_all_frames_lands_as_one_undo_step() {
     h.run_steps(2);
     let painted = data(&h);
     assert!(painted.labels[&1].1, "the painted frame is a keyframe");
+    assert!(
+        h.state().doubt(1).is_none(),
+        "painted labels are no longer doubted"
+    );
+    // Undo and redo changed every frame's labels since, so no doubt is left.
+    assert!(h.state().doubt(3).is_none(), "undo and redo drop the doubt");
     assert!(!painted.confidence.contains_key(&1));
 
     // Confidences survive a save.

@@ -129,6 +129,17 @@ impl StudioApp {
                 if ch.all || ch.frame {
                     o.overlay_frame = None;
                 }
+                // Edited labels are no longer what propagation doubted.
+                if (ch.all && !o.doubt.is_empty())
+                    || o.doubt.contains_key(&frame) && !ch.texels.is_empty()
+                {
+                    if ch.all {
+                        o.doubt.clear();
+                    } else {
+                        o.doubt.remove(&frame);
+                    }
+                    o.overlay_frame = None;
+                }
                 o.dirty = o.dirty.union(ch.texels);
                 if ch.notice.is_some() {
                     self.message = ch.notice;

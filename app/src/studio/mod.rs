@@ -53,6 +53,10 @@ pub const AUTOSAVE_EVERY: Duration = Duration::from_secs(30);
 pub const DEFAULT_UV_SIZE: u32 = 1024;
 
 /// An open project and everything derived from it.
+/// The texels one propagated frame's labels were unsure of: row-major
+/// index and 255 × doubt.
+type Doubt = Arc<Vec<(u32, u8)>>;
+
 struct Open {
     doc: Document,
     seq: Arc<Sequence>,
@@ -76,6 +80,10 @@ struct Open {
     preview: Option<(usize, egui::TextureHandle)>,
     /// View modes of the 3D view and the relighting jobs behind them.
     relight: relight::Relight,
+    /// Per propagated frame, the texels the last propagation doubted
+    /// ([`fvv_core::propagate::FrameResult::doubt`]); a frame's entry goes
+    /// when its labels are edited.
+    doubt: std::collections::HashMap<usize, Doubt>,
 }
 
 /// The studio application.
@@ -91,6 +99,8 @@ pub struct StudioApp {
     /// The UV chart of the last surface point a 3D stroke passed over.
     stroke_chart: Option<u32>,
     paint_in_3d: bool,
+    /// Tint the overlay where propagation was unsure.
+    show_doubt: bool,
     orbit: Orbit,
     wgpu: bool,
     /// The UI's context (headless tests have none).
@@ -205,6 +215,7 @@ impl StudioApp {
             stroke_on: None,
             stroke_chart: None,
             paint_in_3d: false,
+            show_doubt: false,
             orbit: Orbit {
                 yaw: 0.5,
                 pitch: 0.15,
@@ -291,6 +302,20 @@ impl StudioApp {
     #[must_use]
     pub fn exporting(&self) -> bool {
         self.export.is_some()
+    }
+
+    /// The texels the last propagation doubted on `frame` (index, 255 ×
+    /// doubt), while its labels are as propagated.
+    #[must_use]
+    pub fn doubt(&self, frame: usize) -> Option<&[(u32, u8)]> {
+        self.open.as_ref()?.doubt.get(&frame).map(|d| d.as_slice())
+    }
+
+    /// The UV overlay's pixel at texel (x, y) as last composed.
+    #[must_use]
+    pub fn overlay_pixel(&self, x: u32, y: u32) -> Option<[u8; 4]> {
+        let o = self.open.as_ref()?;
+        (x < o.overlay.width() && y < o.overlay.height()).then(|| o.overlay.get_pixel(x, y).0)
     }
 
     /// The UV canvas transform of the last frame.

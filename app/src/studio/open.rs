@@ -207,6 +207,7 @@ impl StudioApp {
             propagation: None,
             truth_note: None,
             preview: None,
+            doubt: Default::default(),
             relight: super::relight::Relight::new(self.relit_source()),
         });
         if let Ok(mut p) = self.pending3d.lock() {

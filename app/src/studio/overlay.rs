@@ -46,6 +46,11 @@ impl StudioApp {
                 self.message = Some(e.to_string());
                 return;
             }
+            if self.show_doubt
+                && let Some(d) = o.doubt.get(&frame)
+            {
+                tint_doubt(&mut o.overlay, d, r);
+            }
             if whole {
                 let img = egui::ColorImage::from_rgba_unmultiplied(
                     [size as usize, size as usize],
@@ -102,6 +107,25 @@ impl StudioApp {
                 }
             }
         }
+    }
+}
+
+/// Where propagation doubted a texel, blends the overlay towards magenta
+/// by the doubt (twice it, so a texel at even odds shows fully), inside
+/// `r`.
+pub(super) fn tint_doubt(overlay: &mut image::RgbaImage, doubt: &[(u32, u8)], r: Rect) {
+    let w = overlay.width();
+    for &(i, d) in doubt {
+        let (x, y) = (i % w, i / w);
+        if x < r.x0 || x >= r.x1 || y < r.y0 || y >= r.y1 || y >= overlay.height() {
+            continue;
+        }
+        let t = (2.0 * f32::from(d) / 255.0).min(1.0);
+        let p = overlay.get_pixel_mut(x, y);
+        for (c, m) in p.0.iter_mut().zip([255.0f32, 0.0, 255.0]) {
+            *c = (f32::from(*c) * (1.0 - t) + m * t).round() as u8;
+        }
+        p.0[3] = p.0[3].max((255.0 * t) as u8);
     }
 }
 

@@ -43,6 +43,8 @@ pub(super) struct PropagationRun {
     pub(super) cancel_shown_on: Option<u64>,
     /// Confidence and IoU of the frames finished so far.
     pub(super) live: BTreeMap<usize, (f32, Option<f32>)>,
+    /// The finished run's doubt per propagated frame, until it lands.
+    pub(super) doubt: Vec<(usize, super::Doubt)>,
     /// The artist pressed Cancel: whatever still comes back is dropped.
     pub(super) cancelled: bool,
     /// The truth's and the labels' material ids, when they do not match.
@@ -185,6 +187,7 @@ impl StudioApp {
                     started: Instant::now(),
                     cancel_shown_on: None,
                     live: BTreeMap::new(),
+                    doubt: Vec::new(),
                     cancelled: false,
                     mismatch: None,
                     ready: None,
@@ -253,8 +256,14 @@ impl StudioApp {
                             self.message =
                                 Some(format!("Propagation failed, nothing was changed: {e}"));
                         }
-                        PropagateOutcome::Done(results) => {
+                        PropagateOutcome::Done(mut results) => {
                             let start = run.range.start;
+                            run.doubt = results
+                                .iter_mut()
+                                .enumerate()
+                                .filter(|(i, _)| !run.keyframes.contains_key(&(start + i)))
+                                .map(|(i, r)| (start + i, Arc::new(std::mem::take(&mut r.doubt))))
+                                .collect();
                             run.ready = Some(Propagation {
                                 frames: results
                                     .into_iter()
@@ -288,8 +297,13 @@ impl StudioApp {
             }
             let summary = landing_summary(&o.doc, run, &p);
             o.truth_note = mismatch_note(run.mismatch.as_ref());
+            let doubt = std::mem::take(&mut run.doubt);
             o.propagation = None;
             self.apply(Command::ApplyPropagation(p).into());
+            if let Some(o) = &mut self.open {
+                o.doubt.extend(doubt);
+                o.overlay_frame = None;
+            }
             self.message = Some(summary);
         } else if finished {
             o.propagation = None;

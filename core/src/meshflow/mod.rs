@@ -236,7 +236,7 @@ impl Default for MeshFlowParams {
             pull: 0.01,
             huber: 1.5,
             max_step: 1.0,
-            cg_iterations: 60,
+            cg_iterations: 30,
         }
     }
 }

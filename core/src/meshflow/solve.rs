@@ -513,7 +513,7 @@ fn conjugate_gradient(pat: &Pattern, a: &[[f32; 3]], b: &[[f32; 2]], iters: u32)
             rv[0] -= alpha * av[0];
             rv[1] -= alpha * av[1];
         }
-        if dot(&r, &r).sqrt() < 1e-5 * b_norm {
+        if dot(&r, &r).sqrt() < 1e-3 * b_norm {
             break;
         }
         z = precond(&r);

@@ -261,6 +261,10 @@ pub struct FrameResult {
     /// The mean IoU these labels are expected to score, from the per-texel
     /// posteriors (1 on keyframes).
     pub expected_miou: f32,
+    /// Per texel in doubt, row-major index and 255 × (1 − the winning
+    /// label's probability), ascending by index; texels not listed are
+    /// certain (none on keyframes).
+    pub doubt: Vec<(u32, u8)>,
     /// Share of chart texels in the uncertain band.
     pub band_share: f32,
 }
@@ -542,6 +546,7 @@ pub fn propagate(
                     labels: keyframes[&kf].clone(),
                     confidence: 1.0,
                     expected_miou: 1.0,
+                    doubt: Vec::new(),
                     band_share: 0.0,
                 },
             );

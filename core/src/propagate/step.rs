@@ -601,8 +601,21 @@ pub(super) fn cut(
         height: post.height,
         ids,
     };
+    let doubt_map = active
+        .iter()
+        .filter_map(|&i| {
+            let i = i as usize;
+            let top = post.data[i * k..(i + 1) * k]
+                .iter()
+                .copied()
+                .fold(0.0f32, f32::max);
+            let d = (255.0 * (1.0 - top)).round().clamp(0.0, 255.0) as u8;
+            (d > 0).then_some((i as u32, d))
+        })
+        .collect();
     Ok(FrameResult {
         expected_miou: expected_miou(post, &labels, active),
+        doubt: doubt_map,
         labels,
         confidence: (1.0 - doubt / chart).clamp(0.0, 1.0),
         band_share,

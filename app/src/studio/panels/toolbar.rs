@@ -168,6 +168,14 @@ impl StudioApp {
                 self.fit_pending = true;
             }
             ui.checkbox(&mut self.paint_in_3d, "Paint in 3D");
+            let doubt = ui
+                .checkbox(&mut self.show_doubt, "Uncertainty")
+                .on_hover_text("Tint texels propagation was unsure of (magenta: even odds)");
+            if doubt.changed()
+                && let Some(o) = &mut self.open
+            {
+                o.overlay_frame = None;
+            }
         });
         ui.horizontal_wrapped(|ui| {
             ui.spacing_mut().slider_width = 110.0;
