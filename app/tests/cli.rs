@@ -647,7 +647,7 @@ fn sample_drift_and_turn_are_checked() {
 
 /// The path-traced proxy sequence, when `../shared/data` is present: its
 /// tracked mesh slides over the true surface, and propagation must follow
-/// the labels better than copying frame 0 (measured: mIoU 0.962 against
+/// the labels better than copying frame 0 (measured: mIoU 0.964 against
 /// 0.939 at frame 16; the bounds catch regressions). Its label maps are not
 /// square, which the command must take as they are.
 #[test]
