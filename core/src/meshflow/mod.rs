@@ -384,6 +384,18 @@ impl MeshFlowKey {
             levels,
         })
     }
+
+    /// The key image at full resolution.
+    #[must_use]
+    pub fn features(&self) -> &Features {
+        &self.levels[0].features
+    }
+
+    /// The mesh the motion lives on.
+    #[must_use]
+    pub fn mesh(&self) -> &UvMotionMesh {
+        &self.mesh
+    }
 }
 
 /// Estimates the motion from `cur` to `key`: per texel `p` of `cur`, the

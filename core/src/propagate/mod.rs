@@ -32,7 +32,7 @@ use crate::flow::{FlowError, FlowParams, Gray, Preset};
 use crate::graphcut::{ExpansionParams, GraphCutError};
 use crate::labels::LabelMap;
 use crate::meshflow::{
-    Coverage, Features, MeshFlowError, MeshFlowKey, MeshFlowParams, UvMotionMesh, mesh_flow_to,
+    Coverage, MeshFlowError, MeshFlowKey, MeshFlowParams, UvMotionMesh, mesh_flow_to,
 };
 use crate::progress::Progress;
 use crate::sequence::{SequenceError, TopLayers, UvGrid};
@@ -281,13 +281,11 @@ struct Keyframe {
 /// The motion of later frames straight to a keyframe, on the grid's UV
 /// mesh (or a lattice where the grid has none).
 struct KeyTrack {
-    /// The keyframe's features at the motion resolution.
-    features: Features,
-    /// Them prepared for matching.
+    /// The keyframe's features at the motion resolution and the mesh,
+    /// prepared for matching.
     prepared: MeshFlowKey,
-    /// Their per-channel scaling, which later frames reuse.
+    /// The features' per-channel scaling, which later frames reuse.
     scales: Vec<f32>,
-    mesh: UvMotionMesh,
     /// Where each label texel lies on the mesh.
     cover: Coverage,
     /// Label texels per motion texel, per axis.
@@ -350,10 +348,8 @@ impl KeyTrack {
             grid.height as f32 / features.height as f32,
         ];
         Some(Self {
-            features,
             prepared,
             scales,
-            mesh,
             cover,
             scale,
             params: mp,
@@ -382,7 +378,7 @@ impl KeyTrack {
         // Squared differences moved and still, windowed.
         let c = f.channels;
         let (w, h) = (f.width as usize, f.height as usize);
-        let key = &self.features;
+        let key = self.prepared.features();
         let still: Vec<f32> = (0..w * h)
             .map(|i| {
                 if m.residual[i].is_none() || !key.valid[i] {

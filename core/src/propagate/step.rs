@@ -57,7 +57,7 @@ impl Anchor<'_> {
             Anchor::Mesh { track, motion } => track
                 .cover
                 .at(
-                    &track.mesh,
+                    track.prepared.mesh(),
                     &motion.displacements,
                     y * track.cover.width + x,
                 )
@@ -260,9 +260,7 @@ pub(super) fn step(
     // Where the keyframe's motion puts a boundary further than the
     // carried labels reach, its texels become active too, so a frame that
     // fell behind can catch up.
-    if let Some(Anchor::Mesh { .. }) = &anchor
-        && let Some(af) = &anchor
-    {
+    if let Some(af @ Anchor::Mesh { .. }) = &anchor {
         let w = prev_labels.width as usize;
         let keyed = LabelMap {
             ids: (0..prev_labels.ids.len())
