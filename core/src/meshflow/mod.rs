@@ -528,23 +528,17 @@ pub fn mesh_flow_to(
     let residual = field
         .par_iter()
         .enumerate()
-        .map(|(i, f)| {
-            let f = (*f)?;
-            if !cur.valid[i] {
-                return None;
-            }
-            let mut v = vec![0.0f32; c];
-            let (x, y) = ((i % w) as f32 + f[0], (i / w) as f32 + f[1]);
-            if !solve::sample(key, x, y, &mut v) {
-                return None;
-            }
-            let e: f32 = v
-                .iter()
-                .zip(&cur.data[i * c..(i + 1) * c])
-                .map(|(a, b)| (a - b) * (a - b))
-                .sum();
-            Some(e / c as f32)
-        })
+        .map_init(
+            || vec![0.0f32; c],
+            |v, (i, f)| {
+                let f = (*f)?;
+                let at = ((i % w) as f32 + f[0], (i / w) as f32 + f[1]);
+                if !cur.valid[i] || !solve::residual_at(key, cur, i, at, v) {
+                    return None;
+                }
+                Some(v.iter().map(|r| r * r).sum::<f32>() / c as f32)
+            },
+        )
         .collect();
     Ok(MeshFlow {
         displacements: d,

@@ -142,6 +142,25 @@ pub(super) fn sample(f: &Features, x: f32, y: f32, out: &mut [f32]) -> bool {
     true
 }
 
+/// `cur(i) − key(x, y)` per channel into `out` (one value per channel);
+/// false where [`taps`] finds no data.
+pub(super) fn residual_at(
+    key: &Features,
+    cur: &Features,
+    i: usize,
+    (x, y): (f32, f32),
+    out: &mut [f32],
+) -> bool {
+    if !sample(key, x, y, out) {
+        return false;
+    }
+    let c = key.channels;
+    for (o, b) in out.iter_mut().zip(&cur.data[i * c..(i + 1) * c]) {
+        *o = b - *o;
+    }
+    true
+}
+
 /// The linear-element membrane stiffness per block slot: for every
 /// triangle, area × ∇φ_a · ∇φ_b, with the triangle in texels of a
 /// `width` × `height` level. Triangles without area are left out.
@@ -223,21 +242,20 @@ fn spread(l: &Level<'_>, d: &[[f32; 2]]) -> f32 {
     let stride = (n / 100_000).max(1);
     let mut r: Vec<f32> = (0..n.div_ceil(stride))
         .into_par_iter()
-        .flat_map_iter(|s| {
-            let i = s * stride;
-            let mut out = Vec::new();
-            if let Some(f) = l.cov.at(l.mesh, d, i).filter(|_| l.cur.valid[i]) {
-                let mut v = vec![0.0f32; c];
-                if sample(l.key, (i % w) as f32 + f[0], (i / w) as f32 + f[1], &mut v) {
-                    out.extend(
-                        v.iter()
-                            .zip(&l.cur.data[i * c..(i + 1) * c])
-                            .map(|(a, b)| (b - a).abs()),
-                    );
+        .fold(
+            || (Vec::new(), vec![0.0f32; c]),
+            |(mut out, mut v), s| {
+                let i = s * stride;
+                if let Some(f) = l.cov.at(l.mesh, d, i).filter(|_| l.cur.valid[i]) {
+                    let at = ((i % w) as f32 + f[0], (i / w) as f32 + f[1]);
+                    if residual_at(l.key, l.cur, i, at, &mut v) {
+                        out.extend(v.iter().map(|r| r.abs()));
+                    }
                 }
-            }
-            out
-        })
+                (out, v)
+            },
+        )
+        .flat_map_iter(|(out, _)| out)
         .collect();
     if r.is_empty() {
         return 0.0;
@@ -260,30 +278,36 @@ pub(super) fn energy(
     let (c, w) = (l.key.channels, l.cov.width);
     let data: f64 = (0..l.cov.tri.len())
         .into_par_iter()
-        .map(|i| {
-            if !l.cur.valid[i] {
-                return 0.0;
-            }
-            let Some(f) = l.cov.at(l.mesh, d, i) else {
-                return 0.0;
-            };
-            let mut v = [0.0f32; 8];
-            let v = &mut v[..c.min(8)];
-            if c > 8 || !sample(l.key, (i % w) as f32 + f[0], (i / w) as f32 + f[1], v) {
-                return f64::from(c as f32 * 0.5 * k * k);
-            }
-            v.iter()
-                .zip(&l.cur.data[i * c..(i + 1) * c])
-                .map(|(a, b)| {
-                    let r = (b - a).abs();
-                    f64::from(if r <= k {
-                        0.5 * r * r
-                    } else {
-                        k * (r - 0.5 * k)
+        .map_init(
+            || vec![0.0f32; c],
+            |v, i| {
+                if !l.cur.valid[i] {
+                    return 0.0;
+                }
+                let Some(f) = l.cov.at(l.mesh, d, i) else {
+                    return 0.0;
+                };
+                if !residual_at(
+                    l.key,
+                    l.cur,
+                    i,
+                    ((i % w) as f32 + f[0], (i / w) as f32 + f[1]),
+                    v,
+                ) {
+                    return f64::from(c as f32 * 0.5 * k * k);
+                }
+                v.iter()
+                    .map(|r| {
+                        let r = r.abs();
+                        f64::from(if r <= k {
+                            0.5 * r * r
+                        } else {
+                            k * (r - 0.5 * k)
+                        })
                     })
-                })
-                .sum::<f64>()
-        })
+                    .sum::<f64>()
+            },
+        )
         .sum();
     let pat = l.pattern;
     let scale = f64::from(l.energy.max(1e-12));

@@ -191,3 +191,16 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn many_channels_match_as_few() {
+    // Nothing limits the channel count: ten channels find the shift too.
+    let w = 64;
+    let truth = |_: f32, _: f32| (1.2, 0.7);
+    let key = texture(w, w, 10, |_, _| (0.0, 0.0));
+    let cur = texture(w, w, 10, truth);
+    let mesh = UvMotionMesh::lattice(4);
+    let f = mesh_flow(&key, &cur, &mesh, None, &MeshFlowParams::default()).expect("valid input");
+    let err = mean_error(&f, truth, w, 6.0);
+    assert!(err < 0.1, "mean endpoint error {err}");
+}

@@ -379,27 +379,18 @@ impl KeyTrack {
         let c = f.channels;
         let (w, h) = (f.width as usize, f.height as usize);
         let key = self.prepared.features();
-        let still: Vec<f32> = (0..w * h)
-            .map(|i| {
-                if m.residual[i].is_none() || !key.valid[i] {
-                    return 0.0;
+        // Both only where the motion lands on data and the keyframe has
+        // data at the texel itself.
+        let (still, moved): (Vec<f32>, Vec<f32>) = (0..w * h)
+            .map(|i| match m.residual[i] {
+                Some(r) if key.valid[i] => {
+                    let (a, b) = (&f.data[i * c..(i + 1) * c], &key.data[i * c..(i + 1) * c]);
+                    let s = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>();
+                    (s / c as f32, r)
                 }
-                let (a, b) = (&f.data[i * c..(i + 1) * c], &key.data[i * c..(i + 1) * c]);
-                a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>() / c as f32
+                _ => (0.0, 0.0),
             })
-            .collect();
-        let moved: Vec<f32> = m
-            .residual
-            .iter()
-            .zip(&still)
-            .map(|(r, s)| {
-                if *s > 0.0 || key.valid.is_empty() {
-                    r.unwrap_or(0.0)
-                } else {
-                    0.0
-                }
-            })
-            .collect();
+            .unzip();
         let r = params.motion_window;
         let (still, moved) = (box_sum(&still, w, h, r), box_sum(&moved, w, h, r));
         // Noise floor: a hundredth of a feature spread per texel of the window.
