@@ -338,6 +338,27 @@ fn blend_ulr(p: vec3<f32>, n: vec3<f32>) -> Sample {
     if (alpha > 0.0 && alpha < 3.0e38) {
         s.ok = true;
         s.rgb = sum / alpha;
+        return s;
+    }
+    // The nearest tie with θ_t (coincident cameras at the edge of the
+    // set): the tied nearest share equally, as the CPU's ulr_weights.
+    var nearest = 3.0e38;
+    for (var j = 0u; j < g_n; j++) {
+        if (theta[j] >= 0.0) {
+            nearest = min(nearest, theta[j]);
+        }
+    }
+    var count = 0.0;
+    sum = vec3<f32>(0.0);
+    for (var j = 0u; j < g_n; j++) {
+        if (theta[j] >= 0.0 && theta[j] == nearest) {
+            sum += g_rgb[j] / g_w[j];
+            count += 1.0;
+        }
+    }
+    if (count > 0.0) {
+        s.ok = true;
+        s.rgb = sum / count;
     }
     return s;
 }

@@ -131,8 +131,10 @@ pub const AT_CAMERA: f32 = 1e-6;
 /// penalties `theta` (any order; the renderer's is [`ulr_penalty`]) from
 /// the viewing ray: the `k` nearest weigh `(1 − θ/θ_t) / θ` with θ_t the
 /// (k+1)-th smallest, or π when there are at most k cameras; the others
-/// weigh zero. Writes `w` (as long as
-/// `theta`) and returns `false`, all zero, when no angle is finite.
+/// weigh zero. Where the nearest tie with θ_t (coincident cameras at the
+/// edge of the set) and so every weight is zero, the tied nearest share
+/// equally. Writes `w` (as long as `theta`) and returns `false`, all zero,
+/// when no angle is finite.
 pub fn ulr_weights(theta: &[f32], k: usize, w: &mut [f32]) -> bool {
     let w = &mut w[..theta.len()];
     let finite = |t: f32| t.is_finite() && t >= 0.0;
@@ -154,6 +156,23 @@ pub fn ulr_weights(theta: &[f32], k: usize, w: &mut [f32]) -> bool {
         } else {
             0.0
         };
+    }
+    if normalise_weights(w) {
+        return true;
+    }
+    // The nearest cameras tie with the (k+1)-th (coincident cameras at the
+    // edge of the set), so every weight above is zero. Approached from
+    // below, the normalised weights of a tied group become equal: share.
+    let Some(nearest) = theta
+        .iter()
+        .copied()
+        .filter(|&t| finite(t))
+        .min_by(f32::total_cmp)
+    else {
+        return false;
+    };
+    for (wi, &t) in w.iter_mut().zip(theta) {
+        *wi = if finite(t) && t == nearest { 1.0 } else { 0.0 };
     }
     normalise_weights(w)
 }
@@ -389,6 +408,18 @@ mod tests {
             assert_eq!(BlendRule::parse(r.name()), Some(r));
         }
         assert_eq!(BlendRule::parse("eq1"), None);
+    }
+
+    #[test]
+    fn ulr_shares_between_cameras_tied_at_the_threshold() {
+        // Two coincident cameras, k = 1: the nearest ties with the second,
+        // which is the threshold, so the formula gives both zero.
+        let mut w = [0.0; 3];
+        assert!(ulr_weights(&[0.5, 0.5, 1.0], 1, &mut w));
+        assert_eq!(w, [0.5, 0.5, 0.0]);
+        // Nothing finite: nothing.
+        assert!(!ulr_weights(&[f32::NAN, f32::INFINITY, -1.0], 1, &mut w));
+        assert_eq!(w, [0.0; 3]);
     }
 
     #[test]

@@ -27,6 +27,17 @@ pub enum LabelError {
         /// The decoder's message.
         message: String,
     },
+    /// The PNG's header claims a size no label map has; refused before
+    /// anything that size is allocated.
+    #[error("{path}: a {width}×{height} label map is larger than {MAX_LABEL_SIDE} texels a side")]
+    TooLarge {
+        /// The file.
+        path: String,
+        /// Width its header claims.
+        width: u32,
+        /// Height its header claims.
+        height: u32,
+    },
     /// The PNG is not an 8-bit indexed or greyscale image.
     #[error("{path}: label maps must be 8-bit indexed or greyscale PNGs, found {found}")]
     Kind {
@@ -36,6 +47,10 @@ pub enum LabelError {
         found: String,
     },
 }
+
+/// The largest side of a label map the reader accepts: UV atlases are at
+/// most 16384² (a 268 MB map), larger headers are damage or hostile.
+pub const MAX_LABEL_SIDE: u32 = 16384;
 
 /// A label map: material id per texel, row-major, top row first.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -137,7 +152,16 @@ pub fn read_label_png(path: &Path) -> Result<LabelMap, LabelError> {
         path: p.clone(),
         cause,
     })?;
-    let mut dec = png::Decoder::new(std::io::BufReader::new(file));
+    decode_label_png(std::io::BufReader::new(file), &p)
+}
+
+/// Decodes a label map from PNG bytes; `name` names it in errors.
+pub fn decode_label_png(
+    bytes: impl std::io::BufRead + std::io::Seek,
+    name: &str,
+) -> Result<LabelMap, LabelError> {
+    let p = name.to_string();
+    let mut dec = png::Decoder::new(bytes);
     // Identity: keep palette indices instead of expanding them to colours.
     dec.set_transformations(png::Transformations::IDENTITY);
     let decode = |e: png::DecodingError| LabelError::Decode {
@@ -147,6 +171,13 @@ pub fn read_label_png(path: &Path) -> Result<LabelMap, LabelError> {
     let mut reader = dec.read_info().map_err(decode)?;
     let info = reader.info();
     let (ct, depth) = (info.color_type, info.bit_depth);
+    if info.width > MAX_LABEL_SIDE || info.height > MAX_LABEL_SIDE {
+        return Err(LabelError::TooLarge {
+            path: p,
+            width: info.width,
+            height: info.height,
+        });
+    }
     // Palette indices (or grey values) are material ids. Tools write small
     // palettes at 1, 2 or 4 bits per pixel; 16-bit samples cannot be ids.
     let bits = match depth {

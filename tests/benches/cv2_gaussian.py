@@ -97,6 +97,7 @@ def main():
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--out", default="out/bench-cv2", help="folder for our run's files")
     ap.add_argument("--from", dest="src", help="read report.json and labels from this folder instead of running fvv")
+    ap.add_argument("--json", dest="json_out", help="also write the rows to this JSON file")
     a = ap.parse_args()
     sigmas = [float(s) for s in a.sigmas.split(",")]
     if a.src:
@@ -117,12 +118,19 @@ def main():
           f"cv2 {cv2.__version__} on {cv2.getNumThreads()} threads, median of {a.runs} runs\n")
     print("| σ | ours ms | cv2 masked ms | ours / cv2 masked | cv2 plain ms | ours / cv2 plain |")
     print("|---|---|---|---|---|---|")
+    rows = []
     for s in sigmas:
         if s not in ours:
             continue
         masked = median_ms(lambda: cv2_masked(image, labels, bb, s), a.runs)
         plain = median_ms(lambda: cv2.GaussianBlur(image, (0, 0), s), a.runs)
         print(f"| {s:g} | {ours[s]:.1f} | {masked:.1f} | {ours[s] / masked:.2f}× | {plain:.1f} | {ours[s] / plain:.2f}× |")
+        rows.append({"sigma": s, "ours_ms": ours[s], "cv2_masked_ms": masked, "cv2_plain_ms": plain,
+                     "time_ratio": ours[s] / masked})
+    if a.json_out:
+        Path(a.json_out).write_text(json.dumps(
+            {"opencv": cv2.__version__, "threads": cv2.getNumThreads(), "runs": a.runs, "size": size, "rows": rows},
+            indent=2))
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@
 //! `fvv_core::rng`) and the simple reference solvers the benches time as baselines
 //! ([`reference`]). It depends on everything and nothing depends on it.
 
+pub mod fuzz;
 pub mod inputs;
 pub mod reference;
 

@@ -2,11 +2,11 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use serde::Serialize;
 
-use crate::report::{encoders, filters, flow, propagation, speed, views};
+use crate::report::{encoders, filters, flow, propagation, speed, suite, views};
 
 /// What `fvv bench` measures.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -93,8 +93,21 @@ impl From<FilterMethod> for filters::Method {
 /// `fvv bench`.
 #[derive(Debug, Args)]
 pub struct BenchArgs {
-    /// What to time.
-    pub what: BenchWhat,
+    /// What to time; without it, every stage in one report folder
+    /// (`report.md`, `results.json`, `results.csv`, `plots/`).
+    pub what: Option<BenchWhat>,
+    /// The whole report at small sizes, to prove it still builds (a few
+    /// minutes at most).
+    #[arg(long)]
+    pub quick: bool,
+    /// A Python with opencv-python-headless and numpy for the report's
+    /// OpenCV peers (default `python3`).
+    #[arg(long)]
+    pub python: Option<PathBuf>,
+    /// One stage of the report, as the report runs it in a process of its
+    /// own: reads this job file, writes its output beside it.
+    #[arg(long, hide = true)]
+    pub job: Option<PathBuf>,
     /// UV texture size.
     #[arg(long, default_value_t = 1024)]
     pub uv_size: u32,
@@ -185,7 +198,43 @@ pub(super) fn run(a: &BenchArgs) -> Result<()> {
         width: a.width,
         height: a.height,
     };
-    match a.what {
+    if let Some(file) = &a.job {
+        let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
+        let job: suite::StageJob = serde_json::from_slice(&bytes)
+            .with_context(|| format!("{} is no bench job", file.display()))?;
+        let out = suite::run_job(&job)?;
+        let dest = file.with_file_name(suite::OUTPUT_FILE);
+        return crate::report::write_json(&dest, &out);
+    }
+    let Some(what) = a.what else {
+        let out = a.out.clone().unwrap_or_else(|| super::default_out("bench"));
+        let p = suite::SuiteParams {
+            plan: if a.quick {
+                suite::Plan::quick()
+            } else {
+                suite::Plan::full()
+            },
+            python: a.python.clone(),
+            fvv: std::env::current_exe().context("the path of this executable")?,
+        };
+        let r = suite::run(&p, &out)?;
+        if a.json {
+            return print_json(&r);
+        }
+        let failed = r.stages.iter().filter(|s| s.failed.is_some()).count();
+        println!(
+            "wrote {} ({} settings, {} plots, {failed} failed stages) in {:.0} s",
+            out.join("report.md").display(),
+            r.rows.len(),
+            r.plots.len(),
+            r.wall_s
+        );
+        return Ok(());
+    };
+    if a.quick {
+        bail!("--quick applies to the whole report (fvv bench --quick), not to one stage");
+    }
+    match what {
         BenchWhat::Layers => show(&speed::layers(&speed_params)?, a.json),
         BenchWhat::Render => show(&speed::render(&speed_params)?, a.json),
         BenchWhat::Propagate => {
@@ -255,6 +304,7 @@ pub(super) fn run(a: &BenchArgs) -> Result<()> {
             let p = views::ViewsParams {
                 scene: a.scene.clone(),
                 sample_frames: a.frames.max(1),
+                image_size: a.image_size,
                 frame_step: a.frame_step,
                 uv_size: a.uv_size,
                 layers_max: 4,

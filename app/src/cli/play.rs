@@ -289,14 +289,6 @@ struct PlayReport {
     pngs: usize,
 }
 
-/// Peak resident set size of this process, where the OS says.
-pub(super) fn peak_rss_bytes() -> Option<u64> {
-    let s = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb * 1024)
-}
-
 fn headless_device(backend: BackendArg) -> Result<(wgpu::Device, wgpu::Queue, String, bool)> {
     let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
     match backend {
@@ -463,7 +455,7 @@ pub(super) fn run(a: &PlayArgs) -> Result<()> {
         upload_ms: Spread::of(upload),
         bytes_read_per_frame: bytes as f64 / n.max(1) as f64,
         ring_bytes: player.stream().resident_bytes(),
-        peak_rss_bytes: peak_rss_bytes(),
+        peak_rss_bytes: crate::report::peak_rss_bytes(),
         pngs,
     };
     if a.json {

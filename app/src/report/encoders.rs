@@ -189,7 +189,15 @@ struct Layer {
     map_bytes: usize,
 }
 
-/// Runs the bench and writes `report.json` and `table.md` to `out`.
+/// Layer 0's colour as the encoders get it (RGBA8, alpha 255), written
+/// beside the report.
+pub const LAYER0_PNG: &str = "layer0.png";
+
+/// Where layer 0 is scored (255: a covered texel with a camera).
+pub const LAYER0_SCORED_PNG: &str = "layer0_scored.png";
+
+/// Runs the bench and writes `report.json`, `table.md`, [`LAYER0_PNG`] and
+/// [`LAYER0_SCORED_PNG`] to `out`.
 pub fn run(p: &EncodersParams, out: &Path) -> Result<EncodersReport> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let scene_dir = match &p.scene {
@@ -232,6 +240,16 @@ pub fn run(p: &EncodersParams, out: &Path) -> Result<EncodersReport> {
             weights,
             map_bytes,
         });
+    }
+    // Layer 0 as encoded, and where it is scored, for other encoders.
+    if let Some(l) = layers.first() {
+        image::RgbaImage::from_raw(size, size, l.color.clone())
+            .context("layer 0's size")?
+            .save(out.join(LAYER0_PNG))?;
+        let mask = l.scored.iter().map(|&s| if s { 255 } else { 0 }).collect();
+        image::GrayImage::from_raw(size, size, mask)
+            .context("layer 0's size")?
+            .save(out.join(LAYER0_SCORED_PNG))?;
     }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(p.threads.max(1))

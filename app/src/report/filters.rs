@@ -567,21 +567,46 @@ pub fn table(r: &FiltersReport) -> String {
 }
 
 fn plot_spec(s: &SizeReport) -> Scatter {
+    let rows: Vec<(&FilterRow, Point)> = s
+        .rows
+        .iter()
+        .filter_map(|r| {
+            Some((
+                r,
+                Point {
+                    label: format!("{} {}", r.method, r.sigma),
+                    x: r.ms?.max(1e-3).log10(),
+                    y: r.error?.band_rms_error,
+                },
+            ))
+        })
+        .collect();
+    // The cutoff is the artist's choice and the error depends on it: the
+    // methods are compared at one σ at a time.
+    let mut sigmas: Vec<f32> = rows.iter().map(|(r, _)| r.sigma).collect();
+    sigmas.sort_by(f32::total_cmp);
+    sigmas.dedup();
+    let fronts = sigmas
+        .iter()
+        .map(|&sigma| {
+            let idx: Vec<usize> = (0..rows.len())
+                .filter(|&i| rows[i].0.sigma == sigma)
+                .collect();
+            let pts: Vec<Point> = idx.iter().map(|&i| rows[i].1.clone()).collect();
+            super::plot::pareto_front(&pts, false)
+                .into_iter()
+                .map(|k| idx[k])
+                .collect()
+        })
+        .collect();
+    let points: Vec<Point> = rows.into_iter().map(|(_, p)| p).collect();
     Scatter {
         title: format!("Detail filters at {}²: time against halo", s.size),
         x_label: "log10 ms per split".into(),
         y_label: format!("RMS error within {BAND} texels of boundaries"),
-        points: s
-            .rows
-            .iter()
-            .filter_map(|r| {
-                Some(Point {
-                    label: format!("{} {}", r.method, r.sigma),
-                    x: r.ms?.max(1e-3).log10(),
-                    y: r.error?.band_rms_error,
-                })
-            })
-            .collect(),
+        fronts,
+        default: None,
+        points,
         baselines: Vec::new(),
     }
 }

@@ -11,6 +11,7 @@ pub mod flow;
 pub mod plot;
 pub mod propagation;
 pub mod speed;
+pub mod suite;
 pub mod views;
 
 use std::path::Path;
@@ -22,6 +23,21 @@ use serde::Serialize;
 pub fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
     std::fs::write(path, serde_json::to_string_pretty(value)?)
         .with_context(|| format!("writing {}", path.display()))
+}
+
+/// A field of `/proc/self/status` in bytes (Linux; `None` elsewhere).
+fn status_bytes(field: &str) -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with(field))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// Peak resident set size of this process (`VmHWM`), bytes, where the OS
+/// says.
+#[must_use]
+pub fn peak_rss_bytes() -> Option<u64> {
+    status_bytes("VmHWM:")
 }
 
 /// The median of `v` (NaN when empty).

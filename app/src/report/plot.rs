@@ -41,10 +41,18 @@ pub struct Scatter {
     pub points: Vec<Point>,
     /// Reference lines.
     pub baselines: Vec<Baseline>,
+    /// Pareto fronts (indices into `points`), each joined by a line: one
+    /// per series of comparable settings.
+    pub fronts: Vec<Vec<usize>>,
+    /// Index of the default setting, ringed.
+    pub default: Option<usize>,
 }
 
 /// Colour of the points.
 pub const POINT: RGBColor = RGBColor(200, 40, 40);
+
+/// Colour of the line through the Pareto front.
+pub const FRONT: RGBColor = RGBColor(40, 110, 200);
 
 const FONT: &str = "sans-serif";
 
@@ -80,6 +88,30 @@ pub fn axis_range(values: &[f64], lo_at_zero: bool) -> (f64, f64) {
         lo - 0.05 * span
     };
     (lo, hi + 0.05 * span)
+}
+
+/// Indices of the points on the Pareto front of cost (x, lower is better)
+/// against error (y; `higher_is_better` says which way): those no other
+/// point beats on one axis while at least matching it on the other. Points
+/// with a non-finite coordinate are never on it; of exact duplicates, the
+/// first is.
+#[must_use]
+pub fn pareto_front(points: &[Point], higher_is_better: bool) -> Vec<usize> {
+    let good = |p: &Point| if higher_is_better { p.y } else { -p.y };
+    let finite = |p: &Point| p.x.is_finite() && p.y.is_finite();
+    (0..points.len())
+        .filter(|&i| {
+            let p = &points[i];
+            finite(p)
+                && !points.iter().enumerate().any(|(j, q)| {
+                    j != i
+                        && finite(q)
+                        && q.x <= p.x
+                        && good(q) >= good(p)
+                        && (q.x < p.x || good(q) > good(p) || j < i)
+                })
+        })
+        .collect()
 }
 
 /// Draws `spec` into a `width` × `height` RGB image.
@@ -130,6 +162,30 @@ pub fn scatter(spec: &Scatter, width: u32, height: u32) -> Result<RgbImage> {
                 )))
                 .map_err(|e| err(&e))?;
         }
+        for front in &spec.fronts {
+            let mut line: Vec<(f64, f64)> = front
+                .iter()
+                .filter_map(|&i| spec.points.get(i).map(|p| (p.x, p.y)))
+                .collect();
+            line.sort_by(|a, b| a.0.total_cmp(&b.0));
+            if line.len() > 1 {
+                chart
+                    .draw_series(LineSeries::new(
+                        line,
+                        ShapeStyle::from(FRONT).stroke_width(2),
+                    ))
+                    .map_err(|e| err(&e))?;
+            }
+        }
+        if let Some(p) = spec.default.and_then(|i| spec.points.get(i)) {
+            chart
+                .draw_series(std::iter::once(Circle::new(
+                    (p.x, p.y),
+                    9,
+                    ShapeStyle::from(BLACK).stroke_width(2),
+                )))
+                .map_err(|e| err(&e))?;
+        }
         // Each point with its label beside it, a few pixels off; labels of
         // neighbouring points alternate above and below, so close points
         // stay legible.
@@ -169,6 +225,32 @@ mod tests {
         assert!(lo < 0.5 && hi > 0.5);
     }
 
+    fn at(x: f64, y: f64) -> Point {
+        Point {
+            label: String::new(),
+            x,
+            y,
+        }
+    }
+
+    #[test]
+    fn pareto_front_keeps_the_undominated() {
+        // (cost, score): 1 is beaten by 0 (cheaper and better), 3 is a
+        // duplicate of 2, 4 is not finite.
+        let pts = [
+            at(1.0, 0.9),
+            at(2.0, 0.8),
+            at(3.0, 0.95),
+            at(3.0, 0.95),
+            at(f64::NAN, 1.0),
+            at(5.0, 0.99),
+        ];
+        assert_eq!(pareto_front(&pts, true), vec![0, 2, 5]);
+        // Lower is better: 0 is the cheapest, 1 the lowest; 0 beats the rest.
+        assert_eq!(pareto_front(&pts, false), vec![0, 1]);
+        assert!(pareto_front(&[], true).is_empty());
+    }
+
     #[test]
     fn plot_draws_points_and_text() {
         let spec = Scatter {
@@ -191,6 +273,8 @@ mod tests {
                 label: "copy".into(),
                 y: 0.984,
             }],
+            fronts: vec![vec![0, 1]],
+            default: Some(0),
         };
         let img = scatter(&spec, 640, 400).expect("drawn");
         assert_eq!(img.dimensions(), (640, 400));
@@ -203,5 +287,8 @@ mod tests {
             .filter(|p| p.0.iter().all(|&c| c < 100))
             .count();
         assert!(dark > 500, "{dark} dark pixels");
+        // The front's line joins the two points.
+        let blue = img.pixels().filter(|p| p.0 == [40, 110, 200]).count();
+        assert!(blue > 200, "{blue} front pixels");
     }
 }

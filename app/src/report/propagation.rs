@@ -425,6 +425,9 @@ impl BenchSample {
     }
 }
 
+/// The preset `fvv propagate` uses unless told otherwise.
+pub const DEFAULT_PRESET: &str = "medium";
+
 /// The presets benchmarked, fastest first, with their report names.
 pub const PRESETS: [(fvv_core::flow::Preset, &str); 3] = [
     (fvv_core::flow::Preset::Fast, "fast"),
@@ -491,10 +494,10 @@ pub fn bench(sample: &BenchSample, out: &Path) -> Result<PropagationBench> {
 }
 
 /// Picks one method's scores out of a run's.
-type Pick = fn(&PropagationScores) -> &MethodScores;
+pub type Pick = fn(&PropagationScores) -> &MethodScores;
 
 /// A run's last-frame mIoU and boundary F for one method (NaN unscored).
-fn last(r: &PropagationReport, pick: Pick) -> (f64, f64) {
+pub fn last(r: &PropagationReport, pick: Pick) -> (f64, f64) {
     r.scores
         .as_ref()
         .and_then(|s| pick(s).last_frame.as_ref())
@@ -575,20 +578,23 @@ pub fn title(b: &PropagationBench) -> String {
 }
 
 fn plot_spec(b: &PropagationBench) -> super::plot::Scatter {
-    use super::plot::{Baseline, Point, Scatter};
+    use super::plot::{Baseline, Point, Scatter, pareto_front};
+    let points: Vec<Point> = b
+        .presets
+        .iter()
+        .map(|r| Point {
+            label: r.preset.clone(),
+            x: r.ms_per_frame,
+            y: last(r, |s| &s.ours).0,
+        })
+        .collect();
     Scatter {
         title: title(b),
         x_label: "propagation ms/frame".into(),
         y_label: "last-frame mIoU".into(),
-        points: b
-            .presets
-            .iter()
-            .map(|r| Point {
-                label: r.preset.clone(),
-                x: r.ms_per_frame,
-                y: last(r, |s| &s.ours).0,
-            })
-            .collect(),
+        fronts: vec![pareto_front(&points, true)],
+        default: b.presets.iter().position(|r| r.preset == DEFAULT_PRESET),
+        points,
         baselines: b
             .presets
             .first()

@@ -35,6 +35,8 @@ pub struct ViewsParams {
     pub scene: Option<PathBuf>,
     /// Frames of the built-in sample.
     pub sample_frames: usize,
+    /// Capture image size of the built-in sample.
+    pub image_size: u32,
     /// Evaluate every N-th frame.
     pub frame_step: usize,
     /// UV size of the layers.
@@ -153,7 +155,7 @@ pub fn run(p: &ViewsParams, out: &Path) -> Result<ViewsBench> {
         None => {
             write_sample(
                 tmp.path(),
-                &sample_params(p.sample_frames, 512, 1024, false),
+                &sample_params(p.sample_frames, p.image_size, p.uv_size, false),
             )?;
             tmp.path().to_path_buf()
         }
@@ -320,10 +322,13 @@ fn plot_spec(b: &ViewsBench) -> Scatter {
             })
         })
         .collect();
+    let points: Vec<Point> = points;
     Scatter {
         title: format!("{}: held-out PSNR against render time", b.scene),
         x_label: format!("ms per {}×{} view", b.width, b.height),
         y_label: "held-out PSNR (dB)".into(),
+        fronts: vec![super::plot::pareto_front(&points, true)],
+        default: None,
         points,
         baselines: b
             .best_camera_heldout
