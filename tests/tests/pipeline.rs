@@ -219,3 +219,73 @@ fn degenerate_geometry_and_cameras_stay_finite() {
     assert!(all_finite(&img));
     assert!(img.data.iter().filter(|v| v.w > 0.0).count() > 1000);
 }
+
+#[test]
+fn coincident_capture_cameras_render_with_every_rule() {
+    let (_dir, scene, pos, cams, _) = frame0();
+    let mut imgs: Vec<_> = scene
+        .capture
+        .iter()
+        .map(|&i| scene.load_image(i, 0).expect("image"))
+        .collect();
+    // Camera 0 twice: the same pose and photograph under two names, so
+    // their view angles tie everywhere (the ULR threshold can fall on the
+    // pair) and the natural-neighbour map has two sites at one point.
+    let mut cams2 = cams.clone();
+    let mut twin = cams[0].clone();
+    twin.name = "twin".into();
+    cams2.insert(1, twin);
+    imgs.insert(1, imgs[0].clone());
+    for size in [1, 64] {
+        let atlas = UvAtlas::new(&scene.topology, size, 4).expect("atlas");
+        let stack = build_layers(
+            &atlas,
+            &scene.topology,
+            &pos,
+            &cams2,
+            &imgs,
+            &LayerParams::default(),
+        )
+        .expect("layers");
+        // From the twins' own pose, and from a third of the way to camera 1,
+        // where the twins are the nearest pair.
+        let target = fvv_core::mesh::centroid(&pos);
+        let (c0, c1) = (cams[0].centre() - target, cams[1].centre() - target);
+        let between = Camera::look_at("between", 128, 128, 0.8, target + c0.lerp(c1, 0.3), target)
+            .expect("camera");
+        for cam in [&cams[0], &between] {
+            let best = RenderParams {
+                mode: BlendMode::BestCamera,
+                ..RenderParams::default()
+            };
+            let drawn = |p: &RenderParams| {
+                let img = render(cam, &scene.topology, &pos, &stack, &cams2, p).expect("render");
+                assert!(all_finite(&img), "{p:?} at {size}²");
+                img.data.iter().filter(|v| v.w > 0.5).count()
+            };
+            let reference = drawn(&best);
+            // A 1×1 atlas may hold no chart texel at all: then nothing is
+            // drawn, which is all it can do.
+            assert!(
+                size == 1 || reference > 500,
+                "{reference} pixels at {size}²"
+            );
+            for rule in fvv_core::blend::BlendRule::ALL {
+                for k in [1, 2, 3] {
+                    let p = RenderParams {
+                        blend: rule,
+                        k,
+                        ..RenderParams::default()
+                    };
+                    // Every rule draws what the best camera draws.
+                    let covered = drawn(&p);
+                    assert!(
+                        covered.abs_diff(reference) * 100 <= reference,
+                        "{rule} k {k} at {size}² from {}: {covered} pixels, best camera {reference}",
+                        cam.name
+                    );
+                }
+            }
+        }
+    }
+}
