@@ -22,7 +22,7 @@
 //! | `format` | always `"fvv-project"` |
 //! | `version` | format version, 2 (1 is read unchanged: it lacks `relight`); a newer version is refused, never guessed at |
 //! | `scene` | the scene folder, relative to the project folder, `/` separators (absolute when no relative path exists, e.g. another drive) |
-//! | `uv_size` | side of every (square) label map, in texels |
+//! | `uv_size` | side of every (square) label map, in texels, 1 to 16384 |
 //! | `generation` | counts saves; names this save's label files |
 //! | `materials` | `[{ "id": 1..=255, "name", "colour": [r, g, b], "visible", "locked" }]` in display order; ids unique |
 //! | `frames` | `[{ "frame", "keyframe", "labels": path relative to the project folder, "confidence" }]` sorted by frame; `confidence` (0..=1, how sure label propagation was of the frame) is optional and absent on frames never propagated |
@@ -75,7 +75,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::labels::{LabelError, LabelMap, read_label_png};
+use crate::labels::{LabelError, LabelMap, MAX_LABEL_SIDE, read_label_png};
 use crate::relight::{Lighting, MaterialParams};
 
 mod paths;
@@ -620,8 +620,14 @@ fn material_ids(materials: &[MaterialEntry]) -> [bool; 256] {
 
 /// Checks what the JSON alone can tell: uv size, materials, finite numbers.
 fn check_header(path: &Path, f: &ProjectFile) -> Result<(), ProjectError> {
-    if f.uv_size == 0 {
-        return Err(invalid(path, "uv_size must be at least 1".into()));
+    if f.uv_size == 0 || f.uv_size > MAX_LABEL_SIDE {
+        return Err(invalid(
+            path,
+            format!(
+                "uv_size {} is not between 1 and {MAX_LABEL_SIDE}",
+                f.uv_size
+            ),
+        ));
     }
     let mut seen = [false; 256];
     for m in &f.materials {

@@ -392,6 +392,11 @@ fn inconsistent_projects_are_invalid_with_the_file_named() {
         &good.replace("labels/frame_0003.g2.png", "../elsewhere.png"),
         "inside the project",
     );
+    // A size no atlas has, refused before a map that size is made.
+    expect_invalid(
+        &good.replace("\"uv_size\": 6", "\"uv_size\": 4000000000"),
+        "not between 1 and 16384",
+    );
     std::fs::write(dir.join("project.json"), &good).expect("write");
     assert_eq!(load(dir, Slot::Main).expect("good again"), data(0));
 

@@ -814,28 +814,53 @@ pub fn run_job(job: &StageJob) -> Result<StageOutput> {
                 }));
         }
         Stage::Compression => {
-            let params = encoders::EncodersParams {
-                uv_size: size,
-                formats: encoders::Format::ALL.to_vec(),
-                scene: None,
-                threads: rayon::current_num_threads(),
-                effort: fvv_export::Effort::default(),
-            };
-            let e = encoders::run(&params, dir)?;
-            for r in &e.rows {
-                o.rows.push(row(
-                    "compression",
-                    size,
-                    format!("{} {} ({:.2} bpt)", r.format, r.design, r.bits_per_texel),
-                    (r.encode_ms, "encode ms per layer"),
-                    (r.psnr_db, "PSNR dB against uncompressed"),
-                    true,
-                    // What `fvv export` writes unless told otherwise.
-                    r.format == "astc8x8" && r.design == "rgb+lossless-map",
-                ));
+            use fvv_export::Effort;
+            // Every format at the export's default effort; the encoders
+            // whose effort changes their output (BC7, ASTC) also faster and
+            // more thorough. Formats of one bit rate share a front.
+            for effort in [Effort::Fast, Effort::Medium, Effort::Thorough] {
+                let default_effort = effort == Effort::default();
+                let formats = if default_effort {
+                    encoders::Format::ALL.to_vec()
+                } else {
+                    use encoders::Format::{Astc4x4, Astc6x6, Astc8x8, Bc7};
+                    vec![Bc7, Astc4x4, Astc6x6, Astc8x8]
+                };
+                let params = encoders::EncodersParams {
+                    uv_size: size,
+                    formats,
+                    scene: None,
+                    threads: rayon::current_num_threads(),
+                    effort,
+                };
+                let name = format!("{effort:?}").to_lowercase();
+                let e = encoders::run(&params, &dir.join(&name))?;
+                for r in &e.rows {
+                    o.rows.push(Row {
+                        series: format!("{:.2} bpt", r.bits_per_texel),
+                        ..row(
+                            "compression",
+                            size,
+                            format!(
+                                "{} {} {name} ({:.2} bpt)",
+                                r.format, r.design, r.bits_per_texel
+                            ),
+                            (r.encode_ms, "encode ms per layer"),
+                            (r.psnr_db, "PSNR dB against uncompressed"),
+                            true,
+                            // What `fvv export` writes unless told otherwise.
+                            default_effort
+                                && r.format == "astc8x8"
+                                && r.design == "rgb+lossless-map",
+                        )
+                    });
+                }
+                if default_effort {
+                    let dir = dir.join(&name);
+                    o.peers
+                        .push(peer("astcenc", "compression", size, || astcenc(&dir, &e)));
+                }
             }
-            o.peers
-                .push(peer("astcenc", "compression", size, || astcenc(dir, &e)));
         }
         Stage::PlayerSample => {
             write_sample(

@@ -109,7 +109,8 @@ pub fn markdown(r: &SuiteReport) -> String {
         "# fvv bench ({} plan)\n\nEvery stage on the built-in sample at UV {}² and {}², on {} threads, in {:.0} s. \
          Regenerate with `fvv bench{} --out <dir>`. ★ marks the default setting, ◆ a setting on the stage's \
          Pareto front of cost against error (no other setting at least as cheap and as good; filters are \
-         compared at one cutoff σ at a time, since the cutoff is the artist's choice and changes the error).\n",
+         compared at one cutoff σ at a time, since the cutoff is the artist's choice and changes the error; \
+         texture formats at one bit rate at a time).\n",
         r.plan.name,
         r.plan.uv_sizes[0],
         r.plan.uv_sizes[1],
