@@ -277,6 +277,12 @@ impl Player {
         Ok(())
     }
 
+    /// Samples per pixel the view is drawn at (see [`Player::set_samples`]).
+    #[must_use]
+    pub fn samples(&self) -> u32 {
+        self.pass.samples()
+    }
+
     /// Records the shown frame seen from `viewer` into `target` (a
     /// [`crate::LAYERED_TARGET_FORMAT`] view), with [`Player::params`].
     pub fn encode(

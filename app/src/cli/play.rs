@@ -221,8 +221,9 @@ pub struct PlayArgs {
     /// Print one JSON object (headless).
     #[arg(long)]
     pub json: bool,
-    /// Headless, layered: draw with 4× multisampling (anti-aliased
-    /// silhouettes), where the device supports it.
+    /// Layered: draw with 4× multisampling (anti-aliased silhouettes),
+    /// where the device supports it; the window's *Anti-alias* toggle
+    /// starts on.
     #[arg(long)]
     pub msaa: bool,
 }

@@ -66,6 +66,9 @@ struct PlayApp {
     clock: f64,
     last: Instant,
     status: String,
+    /// Whether the device multisamples the layered view (the toggle shows
+    /// only then).
+    msaa_supported: bool,
 }
 
 impl PlayApp {
@@ -161,6 +164,26 @@ impl eframe::App for PlayApp {
                     self.frame = f;
                     self.clock = f64::from(f);
                 }
+                if self.msaa_supported
+                    && let AnyPlayer::Layered(p) = &mut self.player
+                {
+                    let mut on = p.samples() > 1;
+                    let tip = "Draw with 4× multisampling: anti-aliased silhouettes";
+                    if ui
+                        .checkbox(&mut on, "Anti-alias")
+                        .on_hover_text(tip)
+                        .changed()
+                    {
+                        let n = if on {
+                            fvv_player::layered::MSAA_SAMPLES
+                        } else {
+                            1
+                        };
+                        if let Err(e) = p.set_samples(n) {
+                            self.status = e.to_string();
+                        }
+                    }
+                }
                 egui::ComboBox::from_id_salt("camera")
                     .selected_text("Go to camera")
                     .show_ui(ui, |ui| {
@@ -244,7 +267,7 @@ pub(super) fn run(a: &PlayArgs) -> Result<()> {
     };
     let path = a.package.clone();
     let ring = a.ring;
-    let (upload, mode, backdrop) = (a.upload, a.mode, !a.no_backdrop);
+    let (upload, mode, backdrop, msaa) = (a.upload, a.mode, !a.no_backdrop, a.msaa);
     // The starting view: what `--camera` names, or the novel default.
     let start = PlayArgs {
         package: a.package.clone(),
@@ -272,7 +295,17 @@ pub(super) fn run(a: &PlayArgs) -> Result<()> {
                 .wgpu_render_state
                 .as_ref()
                 .context("fvv play needs eframe's wgpu renderer")?;
-            let player = AnyPlayer::open(&rs.device, &path, ring, mode, upload, backdrop)?;
+            let mut player = AnyPlayer::open(&rs.device, &path, ring, mode, upload, backdrop)?;
+            let msaa_supported = fvv_player::layered::msaa_supported(&rs.adapter)
+                && matches!(player, AnyPlayer::Layered(_));
+            if let AnyPlayer::Layered(p) = &mut player
+                && msaa
+            {
+                if !msaa_supported {
+                    return Err("--msaa: this device cannot multisample the player's view".into());
+                }
+                p.set_samples(fvv_player::layered::MSAA_SAMPLES)?;
+            }
             let b = player.info().manifest.geometry.bounds;
             let target = (b.min + b.max) * 0.5;
             let cam = viewer(&player, &start)?;
@@ -288,6 +321,7 @@ pub(super) fn run(a: &PlayArgs) -> Result<()> {
                 clock: 0.0,
                 last: Instant::now(),
                 status: String::new(),
+                msaa_supported,
             }))
         }),
     )

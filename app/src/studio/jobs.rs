@@ -183,7 +183,8 @@ pub struct PropagationInput {
 pub struct PropagatedMsg {
     /// The frame.
     pub frame: usize,
-    /// Propagation's confidence in it, 0..=1 (1 on keyframes).
+    /// The mIoU propagation expects of it from its per-texel posteriors,
+    /// 0..=1 (1 on keyframes): the same scale as `iou`.
     pub confidence: f32,
     /// mIoU against the scene's ground truth, when it has one and its
     /// material ids are the labels' (see `mismatch`).
@@ -292,7 +293,7 @@ fn run_propagation(
         };
         out.send(PropagateMsg::Frame(PropagatedMsg {
             frame: f,
-            confidence: r.confidence,
+            confidence: r.expected_miou,
             iou,
             mismatch,
             preview: preview(guide.as_deref(), &r.labels, &input.palette, input.opacity),

@@ -83,7 +83,7 @@ fn landing_summary(doc: &Document, run: &PropagationRun, p: &Propagation) -> Str
         .min_by(|a, b| a.confidence.total_cmp(&b.confidence))
     {
         s.push_str(&format!(
-            "; lowest confidence {:.3} at frame {}",
+            "; lowest expected mIoU {:.3} at frame {}",
             worst.confidence, worst.frame
         ));
     }
@@ -273,7 +273,7 @@ impl StudioApp {
                                     .map(|(frame, r)| PropagatedFrame {
                                         frame,
                                         labels: r.labels,
-                                        confidence: r.confidence,
+                                        confidence: r.expected_miou,
                                     })
                                     .collect(),
                                 iou: run

@@ -25,7 +25,7 @@
 //! | `uv_size` | side of every (square) label map, in texels, 1 to 16384 |
 //! | `generation` | counts saves; names this save's label files |
 //! | `materials` | `[{ "id": 1..=255, "name", "colour": [r, g, b], "visible", "locked" }]` in display order; ids unique |
-//! | `frames` | `[{ "frame", "keyframe", "labels": path relative to the project folder, "confidence" }]` sorted by frame; `confidence` (0..=1, how sure label propagation was of the frame) is optional and absent on frames never propagated |
+//! | `frames` | `[{ "frame", "keyframe", "labels": path relative to the project folder, "confidence" }]` sorted by frame; `confidence` (0..=1, how sure label propagation was of the frame: the studio stores the mIoU it expected of the frame from its per-texel posteriors) is optional and absent on frames never propagated |
 //! | `settings` | `{ "overlay_opacity", "brush_radius", "brush_hardness", "fill_tolerance", "snap_tolerance" }`; optional, and a missing field takes its default (0.5, 12, 0.8, 0.08, 0.1) |
 //! | `view` | `{ "frame", "zoom", "pan": [x, y], "orbit_yaw", "orbit_pitch", "orbit_distance" }`; optional, a missing field is 0 |
 //! | `relight` | `{ "sigma", "materials": { "<id>": { "kd": [r, g, b], "is", "rho" } }, "capture", "lighting" }`: detail filter σ in texels (default a sixteenth of `uv_size`); per material id the albedo k_d (linear RGB), specular strength i_s and detail weight ρ of Eq. 2, absent until estimated; the capture light's strengths `{ "ambient", "diffuse", "lights" }` once estimated; the preview's lights `{ "ambient", "diffuse", "lights": [{ "direction": [x, y, z], "strength" }] }`. Optional (version 2) |

@@ -122,7 +122,9 @@ pub struct PropagatedFrame {
     pub frame: usize,
     /// Its labels.
     pub labels: LabelMap,
-    /// Mean over chart texels of the winning label's probability, 0..=1.
+    /// The mIoU propagation expects of the frame, 0..=1
+    /// ([`fvv_core::propagate::FrameResult::expected_miou`]): what the
+    /// timeline shows and the project keeps as the frame's `confidence`.
     pub confidence: f32,
 }
 

@@ -1,4 +1,4 @@
-//! The timeline: frame slider, keyframe flags, propagation controls, and a strip of every frame coloured by confidence over a plot of confidence and IoU.
+//! The timeline: frame slider, keyframe flags, propagation controls, and a strip of every frame coloured by the mIoU propagation expects of it over a plot of that and, where the scene has ground truth, the measured IoU.
 
 use egui::{Color32, Pos2, Sense, Stroke as UiStroke, Vec2 as UiVec2};
 
@@ -23,11 +23,10 @@ const CONFIDENCE_LINE: Color32 = Color32::from_rgb(140, 190, 255);
 
 const IOU_LINE: Color32 = Color32::from_rgb(110, 220, 130);
 
-/// A propagated frame's confidence as a colour, on a log scale of the
-/// doubt left (1 − confidence): green up to 0.005, amber about 0.02, red
-/// from 0.1. Confidence is a mean over every chart texel and most texels
-/// are sure, so the frames that need a look differ in the second or
-/// third decimal.
+/// A propagated frame's expected mIoU as a colour, on a log scale of the
+/// loss left (1 − expected mIoU): green up to 0.005, amber about 0.02, red
+/// from 0.1. Most texels of a frame are sure, so the frames that need a
+/// look differ in the second or third decimal.
 fn confidence_colour(c: f32) -> Color32 {
     const RED: [f32; 3] = [215.0, 60.0, 50.0];
     const AMBER: [f32; 3] = [235.0, 175.0, 50.0];
@@ -215,10 +214,10 @@ fn timeline_strip(ui: &mut egui::Ui, o: &Open, width: f32) -> Option<usize> {
     let legend: &[(&str, Color32)] = if any_iou {
         &[
             ("IoU vs ground truth", IOU_LINE),
-            ("confidence", CONFIDENCE_LINE),
+            ("expected mIoU", CONFIDENCE_LINE),
         ]
     } else {
-        &[("confidence", CONFIDENCE_LINE)]
+        &[("expected mIoU", CONFIDENCE_LINE)]
     };
     for (text, colour) in legend {
         let galley = painter.layout_no_wrap((*text).to_string(), small.clone(), *colour);
@@ -250,7 +249,7 @@ fn timeline_strip(ui: &mut egui::Ui, o: &Open, width: f32) -> Option<usize> {
         if i.key {
             text.push_str(" · keyframe");
         } else if let Some(c) = i.confidence {
-            text.push_str(&format!(" · confidence {c:.3}"));
+            text.push_str(&format!(" · expected mIoU {c:.3}"));
         } else if i.labelled {
             text.push_str(" · labelled, not propagated");
         } else {
@@ -319,7 +318,7 @@ impl StudioApp {
                 }
                 Some((_, false)) => {
                     match o.doc.data.confidence.get(&cur) {
-                        Some(c) => ui.label(format!("Propagated, confidence {c:.3}")),
+                        Some(c) => ui.label(format!("Propagated, expected mIoU {c:.3}")),
                         None => ui.label("Not a keyframe"),
                     };
                     if ui
