@@ -383,26 +383,33 @@ impl<'a> PatchCtx<'a> {
             let t = lv.a.get(t0..t0 + pw)?;
             let gx = lv.ax.get(t0..t0 + pw)?;
             let gy = lv.ay.get(t0..t0 + pw)?;
-            let r0 = lv.b.get(b0..b0 + pw + 1)?;
-            let r1 = lv.b.get(b0 + w..b0 + w + pw + 1)?;
+            // Four slices of exactly `pw` taps and index loops: the
+            // compiler sees the bounds once and vectorises, which nested
+            // zip adapters over offset slices kept it from doing.
+            let (p, q) = (lv.b.get(b0..b0 + pw)?, lv.b.get(b0 + 1..b0 + 1 + pw)?);
+            let (r, u) = (
+                lv.b.get(b0 + w..b0 + w + pw)?,
+                lv.b.get(b0 + w + 1..b0 + w + 1 + pw)?,
+            );
             let row = buf.get_mut(..pw)?;
-            for ((o, (p, q)), (r, u)) in row
-                .iter_mut()
-                .zip(r0.iter().zip(&r0[1..]))
-                .zip(r1.iter().zip(&r1[1..]))
-            {
-                *o = w00 * p + w10 * q + w01 * r + w11 * u - c;
+            for x in 0..pw {
+                row[x] = w00 * p[x] + w10 * q[x] + w01 * r[x] + w11 * u[x] - c;
             }
             if MASKED {
-                for (o, &ok) in row.iter_mut().zip(lv.av.get(t0..t0 + pw)?) {
-                    *o = if ok { *o } else { 0.0 };
+                let ok = lv.av.get(t0..t0 + pw)?;
+                for x in 0..pw {
+                    if !ok[x] {
+                        row[x] = 0.0;
+                    }
                 }
             }
-            let quads = row
-                .chunks_exact(L)
-                .zip(t.chunks_exact(L))
-                .zip(gx.chunks_exact(L).zip(gy.chunks_exact(L)));
-            for ((i4, t4), (gx4, gy4)) in quads {
+            let (i4, _) = row.as_chunks::<L>();
+            let (t4, _) = t.as_chunks::<L>();
+            let (gx4, _) = gx.as_chunks::<L>();
+            let (gy4, _) = gy.as_chunks::<L>();
+            let quads = i4.len().min(t4.len()).min(gx4.len()).min(gy4.len());
+            for k in 0..quads {
+                let (i4, t4, gx4, gy4) = (&i4[k], &t4[k], &gx4[k], &gy4[k]);
                 for l in 0..L {
                     let i = i4[l];
                     si[l] += i;
@@ -412,7 +419,7 @@ impl<'a> PatchCtx<'a> {
                     sgy[l] += gy4[l] * i;
                 }
             }
-            let done = pw - pw % L;
+            let done = quads * L;
             for x in done..pw {
                 let i = row[x];
                 si[0] += i;
