@@ -150,6 +150,63 @@ proptest! {
     }
 }
 
+/// The mask-normalised Gaussian low-pass in f64, by brute force over the
+/// 2D window: the direct filter's definition (kernel cut at ⌈3σ⌉, no
+/// wider than the map), from which detail = image − base per material.
+fn detail_f64(image: &[Vec3], labels: &[u8], w: usize, h: usize, sigma: f32) -> Vec<DVec3> {
+    let r = ((3.0 * sigma).ceil() as i64).min(w.max(h) as i64);
+    let g = |d: i64| (-((d * d) as f64) / (2.0 * f64::from(sigma).powi(2))).exp();
+    (0..w * h)
+        .map(|i| {
+            if labels[i] == 0 {
+                return DVec3::ZERO;
+            }
+            let (x, y) = ((i % w) as i64, (i / w) as i64);
+            let (mut num, mut den) = (DVec3::ZERO, 0.0);
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    let (xx, yy) = (x + dx, y + dy);
+                    if xx < 0 || yy < 0 || xx >= w as i64 || yy >= h as i64 {
+                        continue;
+                    }
+                    let j = yy as usize * w + xx as usize;
+                    if labels[j] == labels[i] {
+                        let k = g(dx) * g(dy);
+                        num += image[j].as_dvec3() * k;
+                        den += k;
+                    }
+                }
+            }
+            image[i].as_dvec3() - num / den
+        })
+        .collect()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(200))]
+
+    /// The direct filter against its f64 definition: within 1e-4 on
+    /// images in [0, 1] (f32 sums of at most a few hundred terms).
+    #[test]
+    fn direct_filter_matches_f64(
+        w in 1usize..20, h in 1usize..20, sigma in 0.5f32..6.0, seed in 0u64..1000,
+    ) {
+        let mut rng = fvv_core::rng::Rng::new(seed);
+        let image: Vec<Vec3> = (0..w * h)
+            .map(|_| Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()))
+            .collect();
+        // Three materials in vertical bands, with holes (label 0).
+        let labels: Vec<u8> = (0..w * h)
+            .map(|i| if rng.below(8) == 0 { 0 } else { 1 + ((i % w) * 3 / w) as u8 })
+            .collect();
+        let got = split(&image, &labels, w as u32, h as u32, DetailFilter::MaskedGaussianDirect, sigma);
+        let want = detail_f64(&image, &labels, w, h, sigma);
+        for (a, b) in got.iter().zip(&want) {
+            prop_assert!((a.as_dvec3() - *b).abs().max_element() < 1e-4, "{a} vs {b}");
+        }
+    }
+}
+
 #[test]
 fn relighting_edges() {
     let m = MaterialParams {
