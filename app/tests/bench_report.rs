@@ -18,7 +18,6 @@ fn quick_report_builds_and_holds_together() {
     let done = Command::new(env!("CARGO_BIN_EXE_fvv"))
         .args(["bench", "--quick", "--out"])
         .arg(&out)
-        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
         .output()
         .expect("fvv runs");
     let stderr = String::from_utf8_lossy(&done.stderr);
