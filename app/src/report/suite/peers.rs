@@ -35,7 +35,8 @@ fn run_checked(cmd: &mut Command) -> Result<std::process::Output> {
     let out = cmd.output().with_context(|| format!("running {cmd:?}"))?;
     if !out.status.success() {
         let err = String::from_utf8_lossy(&out.stderr);
-        let tail: Vec<&str> = err.lines().rev().take(5).collect();
+        let lines: Vec<&str> = err.lines().collect();
+        let tail = &lines[lines.len().saturating_sub(5)..];
         bail!("{cmd:?} failed ({}): {}", out.status, tail.join(" | "));
     }
     Ok(out)
