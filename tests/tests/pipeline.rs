@@ -168,14 +168,39 @@ fn stress_views_stay_finite() {
     assert!(img.data.iter().all(|v| v.w == 0.0));
 }
 
-#[test]
-fn degenerate_geometry_and_cameras_stay_finite() {
-    let (_dir, scene, mut pos, cams, _) = frame0();
-    let imgs: Vec<_> = scene
+/// Frame 0's photographs of the capture cameras.
+fn photographs(scene: &Scene) -> Vec<fvv_core::texture::LinearImage> {
+    scene
         .capture
         .iter()
         .map(|&i| scene.load_image(i, 0).expect("image"))
-        .collect();
+        .collect()
+}
+
+/// Four layers at `size`² from `cams` and their photographs.
+fn layers(
+    scene: &Scene,
+    pos: &[Vec3],
+    cams: &[Camera],
+    imgs: &[fvv_core::texture::LinearImage],
+    size: u32,
+) -> fvv_core::layers::LayerStack {
+    let atlas = UvAtlas::new(&scene.topology, size, 4).expect("atlas");
+    build_layers(
+        &atlas,
+        &scene.topology,
+        pos,
+        cams,
+        imgs,
+        &LayerParams::default(),
+    )
+    .expect("layers")
+}
+
+#[test]
+fn degenerate_geometry_and_cameras_stay_finite() {
+    let (_dir, scene, mut pos, cams, _) = frame0();
+    let imgs = photographs(&scene);
     // Collapse every third vertex onto its neighbour: many zero-area triangles.
     for i in (0..pos.len() - 1).step_by(3) {
         pos[i] = pos[i + 1];
@@ -191,16 +216,7 @@ fn degenerate_geometry_and_cameras_stay_finite() {
         Vec3::new(0.0, 1.2, 1.0),
     )
     .expect("camera");
-    let atlas = UvAtlas::new(&scene.topology, 128, 4).expect("atlas");
-    let stack = build_layers(
-        &atlas,
-        &scene.topology,
-        &pos,
-        &cams2,
-        &imgs,
-        &LayerParams::default(),
-    )
-    .expect("layers");
+    let stack = layers(&scene, &pos, &cams2, &imgs, 128);
     assert!(
         stack
             .layers
@@ -223,11 +239,7 @@ fn degenerate_geometry_and_cameras_stay_finite() {
 #[test]
 fn coincident_capture_cameras_render_with_every_rule() {
     let (_dir, scene, pos, cams, _) = frame0();
-    let mut imgs: Vec<_> = scene
-        .capture
-        .iter()
-        .map(|&i| scene.load_image(i, 0).expect("image"))
-        .collect();
+    let mut imgs = photographs(&scene);
     // Camera 0 twice: the same pose and photograph under two names, so
     // their view angles tie everywhere (the ULR threshold can fall on the
     // pair) and the natural-neighbour map has two sites at one point.
@@ -237,16 +249,7 @@ fn coincident_capture_cameras_render_with_every_rule() {
     cams2.insert(1, twin);
     imgs.insert(1, imgs[0].clone());
     for size in [1, 64] {
-        let atlas = UvAtlas::new(&scene.topology, size, 4).expect("atlas");
-        let stack = build_layers(
-            &atlas,
-            &scene.topology,
-            &pos,
-            &cams2,
-            &imgs,
-            &LayerParams::default(),
-        )
-        .expect("layers");
+        let stack = layers(&scene, &pos, &cams2, &imgs, size);
         // From the twins' own pose, and from a third of the way to camera 1,
         // where the twins are the nearest pair.
         let target = fvv_core::mesh::centroid(&pos);

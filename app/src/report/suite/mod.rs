@@ -622,6 +622,8 @@ fn scale_point(dir: &Path, plan: &Plan, uv: u32, frames: usize) -> Result<ScaleP
     let scene = dir.join("sample");
     let sample = propagation::BenchSample {
         frames,
+        // The cost law is about UV size and frames; the photographs are
+        // kept small so the largest point stays seconds, not minutes.
         image_size: plan.image_size.min(256),
         uv_size: uv,
         drift: plan.propagate_drift,
