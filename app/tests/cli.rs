@@ -745,7 +745,8 @@ fn export_writes_a_package_and_reports_its_bytes() {
     let m = pkg.manifest().clone();
     assert!(m.modes.layered && m.modes.relit && m.layers == 2 && !m.materials.is_empty());
     let count = |k: fvv_package::ChunkKind| m.chunks.iter().filter(|c| c.kind == k).count();
-    assert_eq!(count(fvv_package::ChunkKind::Positions), 3);
+    assert_eq!(count(fvv_package::ChunkKind::PredictedPositions), 3);
+    assert_eq!(count(fvv_package::ChunkKind::VertexSources), 1);
     assert_eq!(count(fvv_package::ChunkKind::LayerTexture), 6);
     assert_eq!(count(fvv_package::ChunkKind::MaterialMap), 3);
     assert_eq!(

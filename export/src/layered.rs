@@ -1,6 +1,7 @@
 //! The layered export: a capture sequence into a package that a player
-//! renders with Eq. 1. Per frame, the quantised positions, the
-//! octahedral normals and the λ texture layers: the colour block-compressed
+//! renders with Eq. 1. Per frame, the quantised positions (predicted from
+//! the frames before; the player derives the normals from them) and the
+//! λ texture layers: the colour block-compressed
 //! in the chosen format and each layer's camera map as a lossless deflated
 //! chunk (a lossy alpha can name the wrong camera; `fvv bench encoders`
 //! measures by how much). The mesh is written once; vertices are split
@@ -15,14 +16,13 @@ use std::time::Instant;
 use glam::{Vec2, Vec3};
 use serde::Serialize;
 
-use fvv_core::mesh::vertex_normals;
 use fvv_core::progress::Progress;
 use fvv_core::raster::NO_TRI;
 use fvv_core::sequence::Sequence;
 use fvv_package::codec::camera_map::encode_camera_map;
-use fvv_package::codec::mesh::encode_mesh;
-use fvv_package::codec::normals::encode_normals;
-use fvv_package::codec::positions::{QuantBounds, encode_positions};
+use fvv_package::codec::mesh::{encode_mesh, encode_sources};
+use fvv_package::codec::positions::QuantBounds;
+use fvv_package::codec::predicted::SequenceEncoder;
 use fvv_package::format::max_mip_count;
 use fvv_package::ktx2::Supercompression;
 use fvv_package::manifest::{
@@ -170,14 +170,24 @@ pub fn split_at_seams(seq: &Sequence) -> SplitMesh {
     }
 }
 
-/// The geometry every package holds: the seam-split mesh once, and per
-/// frame the positions quantised in the box of every exported frame and
-/// the octahedral normals of the capture's (unsplit) mesh.
+/// Frames from one keyframe of the positions to the next (one second at
+/// 30 fps): a player that seeks decodes at most this many small chunks.
+pub const KEYFRAME_INTERVAL: u32 = 30;
+
+/// The geometry every package holds: the seam-split mesh and which capture
+/// vertex each of its vertices copies, once; per frame the capture's
+/// positions quantised in the box of every exported frame and predicted
+/// from the frames before (`fvv_package::codec::predicted`). No normals:
+/// the reader computes the capture mesh's area-weighted normals from the
+/// positions, as the layer builder does.
 pub(crate) struct GeometryWriter {
     pub mesh: SplitMesh,
     /// Capture positions of each exported frame.
     pub positions: Vec<Vec<Vec3>>,
     pub bounds: QuantBounds,
+    /// Vertices of the capture's mesh.
+    source_count: u32,
+    encoder: SequenceEncoder,
 }
 
 impl GeometryWriter {
@@ -190,14 +200,18 @@ impl GeometryWriter {
             );
         }
         let bounds = QuantBounds::around(positions.iter().map(Vec::as_slice))?;
+        let source_count = u32::try_from(positions.first().map_or(0, Vec::len))
+            .map_err(|_| ExportError::Input("more than 2³² vertices".into()))?;
         Ok(Self {
             mesh: split_at_seams(seq),
             positions,
             bounds,
+            source_count,
+            encoder: SequenceEncoder::new(bounds, KEYFRAME_INTERVAL)?,
         })
     }
 
-    /// Writes the mesh chunk; `add` counts bytes per kind.
+    /// Writes the mesh and vertex sources chunks; `add` counts bytes per kind.
     pub fn write_mesh(
         &self,
         file: &mut PackageFile,
@@ -206,29 +220,23 @@ impl GeometryWriter {
         let bytes = encode_mesh(&self.mesh.indices, &self.mesh.uvs)?;
         add("mesh", bytes.len());
         file.add_chunk(ChunkKind::Mesh, None, &bytes)?;
+        let bytes = encode_sources(&self.mesh.source, self.source_count)?;
+        add("mesh", bytes.len());
+        file.add_chunk(ChunkKind::VertexSources, None, &bytes)?;
         Ok(())
     }
 
-    /// Writes exported frame `j`'s positions and normals.
+    /// Writes exported frame `j`'s positions; frames go in order.
     pub fn write_frame(
-        &self,
+        &mut self,
         file: &mut PackageFile,
         j: usize,
-        topo: &fvv_core::mesh::Topology,
         add: &mut impl FnMut(&'static str, usize),
     ) -> Result<(), ExportError> {
-        let pos = &self.positions[j];
-        let normals = vertex_normals(pos, &topo.tris);
-        let src = &self.mesh.source;
-        let split_pos: Vec<Vec3> = src.iter().map(|&v| pos[v as usize]).collect();
-        let split_n: Vec<Vec3> = src.iter().map(|&v| normals[v as usize]).collect();
-        let frame = j as u32;
-        let p = encode_positions(&split_pos, &self.bounds)?;
+        debug_assert_eq!(self.encoder.next_frame() as usize, j);
+        let p = self.encoder.encode_next(&self.positions[j])?;
         add("positions", p.len());
-        file.add_chunk(ChunkKind::Positions, Some(frame), &p)?;
-        let n = encode_normals(&split_n)?;
-        add("normals", n.len());
-        file.add_chunk(ChunkKind::Normals, Some(frame), &n)?;
+        file.add_chunk(ChunkKind::PredictedPositions, Some(j as u32), &p)?;
         Ok(())
     }
 
@@ -238,6 +246,8 @@ impl GeometryWriter {
             vertex_count: self.mesh.source.len() as u32,
             triangle_count: (self.mesh.indices.len() / 3) as u32,
             bounds: self.bounds,
+            source_vertex_count: self.source_count,
+            keyframe_interval: KEYFRAME_INTERVAL,
         }
     }
 }
@@ -326,7 +336,7 @@ pub fn export_layered(
     let ncams = u8::try_from(cameras.len())
         .map_err(|_| ExportError::Input(format!("{} cameras, at most 255", cameras.len())))?;
     progress.start(frames.len() + 1);
-    let geometry = GeometryWriter::new(seq, frames.clone())?;
+    let mut geometry = GeometryWriter::new(seq, frames.clone())?;
     let mut file = PackageFile::create(out)?;
     let mut by_kind: HashMap<&'static str, u64> = HashMap::new();
     let mut add = |what: &'static str, n: usize| *by_kind.entry(what).or_default() += n as u64;
@@ -349,7 +359,7 @@ pub fn export_layered(
             return Ok(None);
         }
         let frame = j as u32;
-        geometry.write_frame(&mut file, j, topo, &mut add)?;
+        geometry.write_frame(&mut file, j, &mut add)?;
         let stack = seq
             .layer_stack(f, size, params.layers)
             .map_err(|e| ExportError::Input(e.to_string()))?;

@@ -1,6 +1,6 @@
 //! The relit export: a capture sequence into a package that a player
-//! relights with Eq. 2. Per frame, the quantised positions, the octahedral
-//! normals, the material map (KTX2 `r8_uint`, lossless, zlib) and the
+//! relights with Eq. 2. Per frame, the quantised positions (the player
+//! derives the normals from them), the material map (KTX2 `r8_uint`, lossless, zlib) and the
 //! detail map `k_D` (signed, stored as `(k_D / range + 1) / 2` in a linear
 //! block-compressed format, zlib); once, the materials table (`k_d`, `i_s`,
 //! ρ) estimated from the capture, as `fvv relight-eval` estimates them,
@@ -237,7 +237,7 @@ pub fn export_relit(
         .collect();
     let any_detail = with_detail.iter().any(|&d| d);
 
-    let geometry = GeometryWriter::new(seq, frames.clone())?;
+    let mut geometry = GeometryWriter::new(seq, frames.clone())?;
     let mut file = PackageFile::create(out)?;
     let mut by_kind: HashMap<&'static str, u64> = HashMap::new();
     let mut add = |what: &'static str, n: usize| *by_kind.entry(what).or_default() += n as u64;
@@ -250,7 +250,7 @@ pub fn export_relit(
             return Ok(None);
         }
         let frame = j as u32;
-        geometry.write_frame(&mut file, j, topo, &mut add)?;
+        geometry.write_frame(&mut file, j, &mut add)?;
         let fr = load(f)?;
         let labels = write_ktx2_with(
             TextureFormat::R8Uint,

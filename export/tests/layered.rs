@@ -94,15 +94,21 @@ fn a_layered_export_reads_back() {
         assert_eq!(positions.len(), m.geometry.vertex_count as usize);
         let err = m.geometry.bounds.max_error();
         let truth = seq.positions(f as usize).expect("positions");
-        // Every package vertex copies some capture vertex within the bound.
-        for p in &positions {
+        // Every package vertex is its capture vertex within the bound, and
+        // has the capture mesh's normal there (the package stores none).
+        let source = &fvv_export::layered::split_at_seams(&seq).source;
+        let normals = pkg.read_normals(f).expect("normals");
+        let want = fvv_core::mesh::vertex_normals(&truth, &seq.scene().topology.tris);
+        let mut worst = 0f32;
+        for ((p, n), &s) in positions.iter().zip(&normals).zip(source) {
+            let t = truth[s as usize];
             assert!(
-                truth
-                    .iter()
-                    .any(|t| ((*t - *p).abs() - err).max_element() <= 1e-5),
-                "{p} is no capture vertex"
+                ((t - *p).abs() - err).max_element() <= 1e-5,
+                "{p} is not {t}"
             );
+            worst = worst.max(n.angle_between(want[s as usize]).to_degrees());
         }
+        assert!(worst < 0.5, "frame {f}: a normal is {worst}° off");
         for l in 0..2u32 {
             let layer = &stack.layers[l as usize];
             let i = pkg

@@ -22,9 +22,10 @@ use std::path::{Path, PathBuf};
 use glam::Vec3;
 
 use crate::codec::camera_map::{IndexMap, decode_camera_map};
-use crate::codec::mesh::{MeshTopology, decode_mesh};
-use crate::codec::normals::decode_normals;
+use crate::codec::mesh::{MeshTopology, decode_mesh, decode_sources};
+use crate::codec::normals::{area_weighted_normals, decode_normals};
 use crate::codec::positions::decode_positions;
+use crate::codec::predicted::{Quantised, References, decode_predicted};
 use crate::format::TextureFormat;
 use crate::ktx2::{Supercompression, parse_ktx2, parse_layout, unpack_level};
 use crate::manifest::{ChunkArea, ChunkEntry, ChunkKind, Manifest, TextureInfo};
@@ -100,16 +101,31 @@ pub struct PackageWriter<W: Write> {
     out: W,
     offset: u64,
     chunks: Vec<ChunkEntry>,
+    version: u32,
 }
 
 impl<W: Write> PackageWriter<W> {
-    /// Starts a package: writes the header.
-    pub fn new(mut out: W) -> Result<Self, PackageError> {
-        out.write_all(&header_bytes(FORMAT_VERSION))?;
+    /// Starts a package of the current [`FORMAT_VERSION`]: writes the header.
+    pub fn new(out: W) -> Result<Self, PackageError> {
+        Self::with_version(out, FORMAT_VERSION)
+    }
+
+    /// Starts a package of an older format version (`1..=FORMAT_VERSION`),
+    /// for tests that readers still read it; the chunks added must be that
+    /// version's, which [`Self::finish`] checks as a reader of it would.
+    pub fn with_version(mut out: W, version: u32) -> Result<Self, PackageError> {
+        if version == 0 || version > FORMAT_VERSION {
+            return Err(PackageError::UnsupportedVersion {
+                found: version,
+                supported: FORMAT_VERSION,
+            });
+        }
+        out.write_all(&header_bytes(version))?;
         Ok(Self {
             out,
             offset: HEADER_LEN,
             chunks: Vec::new(),
+            version,
         })
     }
 
@@ -214,7 +230,7 @@ impl<W: Write> PackageWriter<W> {
     /// list, validates it exactly as the reader will, writes it and the
     /// footer, flushes, and returns the sink.
     pub fn finish(mut self, mut manifest: Manifest) -> Result<W, PackageError> {
-        manifest.format_version = FORMAT_VERSION;
+        manifest.format_version = self.version;
         manifest.chunks = std::mem::take(&mut self.chunks);
         manifest.validate(ChunkArea {
             start: HEADER_LEN,
@@ -406,6 +422,20 @@ pub struct VerifyReport {
 pub struct Package<R> {
     source: R,
     manifest: Manifest,
+    /// Version 2: the vertex sources and the welded triangles, read once.
+    welded: Option<Welded>,
+    /// Version 2: the last two frames decoded, newest last, so playing in
+    /// order decodes one chunk per frame.
+    decoded: Vec<(u32, Vec<Quantised>)>,
+}
+
+/// The welded mesh of a version-2 package.
+#[derive(Debug)]
+struct Welded {
+    /// Per mesh vertex, its welded vertex.
+    sources: Vec<u32>,
+    /// The mesh's triangles over welded vertices.
+    indices: Vec<u32>,
 }
 
 impl Package<BufReader<File>> {
@@ -501,7 +531,12 @@ impl<R: Read + Seek> Package<R> {
             start: HEADER_LEN,
             end: footer.manifest_offset,
         })?;
-        Ok(Self { source, manifest })
+        Ok(Self {
+            source,
+            manifest,
+            welded: None,
+            decoded: Vec::new(),
+        })
     }
 
     /// The checked manifest.
@@ -601,19 +636,103 @@ impl<R: Read + Seek> Package<R> {
         decode_mesh(&bytes, g.vertex_count, g.triangle_count)
     }
 
-    /// Reads and decodes one frame's positions.
+    /// Reads and decodes one frame's positions, one per mesh vertex. In a
+    /// version-2 package this decodes the frames since the last keyframe
+    /// that are not decoded already: one chunk per frame when frames are
+    /// read in order.
     pub fn read_positions(&mut self, frame: u32) -> Result<Vec<Vec3>, PackageError> {
-        let index = self.required(ChunkKind::Positions, Some(frame))?;
-        let bytes = self.read_kind(index, ChunkKind::Positions)?;
         let g = self.manifest.geometry;
-        decode_positions(&bytes, g.vertex_count, &g.bounds)
+        if self.manifest.format_version < 2 {
+            let index = self.required(ChunkKind::Positions, Some(frame))?;
+            let bytes = self.read_kind(index, ChunkKind::Positions)?;
+            return decode_positions(&bytes, g.vertex_count, &g.bounds);
+        }
+        // The mesh's structure first, then the frame.
+        self.welded()?;
+        let q = self.read_quantised(frame)?;
+        let welded = self.welded()?;
+        Ok(welded
+            .sources
+            .iter()
+            .map(|&s| g.bounds.dequantise(q[s as usize]))
+            .collect())
     }
 
-    /// Reads and decodes one frame's normals.
+    /// Reads one frame's normals, one per mesh vertex: the stored ones in
+    /// a version-1 package; in version 2 the area-weighted normals of the
+    /// welded mesh at the decoded positions, so the vertices a UV seam
+    /// split share one normal.
     pub fn read_normals(&mut self, frame: u32) -> Result<Vec<Vec3>, PackageError> {
-        let index = self.required(ChunkKind::Normals, Some(frame))?;
-        let bytes = self.read_kind(index, ChunkKind::Normals)?;
-        decode_normals(&bytes, self.manifest.geometry.vertex_count)
+        let g = self.manifest.geometry;
+        if self.manifest.format_version < 2 {
+            let index = self.required(ChunkKind::Normals, Some(frame))?;
+            let bytes = self.read_kind(index, ChunkKind::Normals)?;
+            return decode_normals(&bytes, g.vertex_count);
+        }
+        self.welded()?;
+        let q = self.read_quantised(frame)?;
+        let points: Vec<Vec3> = q.iter().map(|&v| g.bounds.dequantise(v)).collect();
+        let welded = self.welded()?;
+        let normals = area_weighted_normals(&points, &welded.indices);
+        Ok(welded
+            .sources
+            .iter()
+            .map(|&s| normals[s as usize])
+            .collect())
+    }
+
+    /// The vertex sources and welded triangles, read on first use.
+    fn welded(&mut self) -> Result<&Welded, PackageError> {
+        if self.welded.is_none() {
+            let g = self.manifest.geometry;
+            let index = self.required(ChunkKind::VertexSources, None)?;
+            let bytes = self.read_kind(index, ChunkKind::VertexSources)?;
+            let sources = decode_sources(&bytes, g.vertex_count, g.source_vertex_count)?;
+            let mesh = self.read_mesh()?;
+            let indices = mesh.indices.iter().map(|&i| sources[i as usize]).collect();
+            self.welded = Some(Welded { sources, indices });
+        }
+        Ok(self.welded.as_ref().expect("just read"))
+    }
+
+    /// Version 2: frame `frame`'s quantised welded positions, decoding
+    /// from the newest decoded frame of its keyframe interval, or from the
+    /// keyframe.
+    fn read_quantised(&mut self, frame: u32) -> Result<Vec<Quantised>, PackageError> {
+        let g = self.manifest.geometry;
+        if let Some((_, q)) = self.decoded.iter().find(|(f, _)| *f == frame) {
+            return Ok(q.clone());
+        }
+        let key = frame - frame % g.keyframe_interval;
+        // Continue from what is decoded when it leads up to `frame`.
+        let mut next = match self.decoded.last() {
+            Some(&(f, _)) if f >= key && f < frame => f + 1,
+            _ => {
+                self.decoded.clear();
+                key
+            }
+        };
+        while next <= frame {
+            let index = self.required(ChunkKind::PredictedPositions, Some(next))?;
+            let bytes = self.read_kind(index, ChunkKind::PredictedPositions)?;
+            let n = self.decoded.len();
+            let at = |k: usize| -> Option<&[Quantised]> {
+                let (f, q) = self.decoded.get(n.checked_sub(k)?)?;
+                // Only frames since the keyframe may be referred to.
+                (*f >= key && *f + k as u32 == next).then_some(q.as_slice())
+            };
+            let refs = References {
+                previous: at(1),
+                before_previous: at(2),
+            };
+            let q = decode_predicted(&bytes, g.source_vertex_count, &refs)?;
+            if self.decoded.len() == 2 {
+                self.decoded.remove(0);
+            }
+            self.decoded.push((next, q));
+            next += 1;
+        }
+        Ok(self.decoded.last().expect("decoded above").1.clone())
     }
 
     /// Reads and decodes a deflated camera map chunk
@@ -715,6 +834,15 @@ impl<R: Read + Seek> Package<R> {
                 ChunkKind::Positions => {
                     let b = self.read_chunk(index)?;
                     decode_positions(&b, g.vertex_count, &g.bounds)?;
+                }
+                ChunkKind::VertexSources => {
+                    let b = self.read_chunk(index)?;
+                    decode_sources(&b, g.vertex_count, g.source_vertex_count)?;
+                }
+                ChunkKind::PredictedPositions => {
+                    // Decodes from its keyframe, against the frames it refers to.
+                    let frame = self.manifest.chunks[index].frame.expect("validated");
+                    self.read_quantised(frame)?;
                 }
                 ChunkKind::Normals => {
                     let b = self.read_chunk(index)?;

@@ -288,6 +288,13 @@ pub enum PackageError {
     /// A camera map chunk is malformed (`codec::camera_map`).
     #[error("camera map: {0}")]
     CameraMap(String),
+    /// A predicted positions chunk is malformed or refers to a frame it
+    /// cannot have (`codec::predicted`).
+    #[error("positions: {0}")]
+    Positions(String),
+    /// The mesh's vertex sources chunk is malformed (`codec::mesh`).
+    #[error("vertex sources: {0}")]
+    VertexSources(String),
     /// A triangle refers to a vertex that does not exist.
     #[error("triangle index {value} at position {at} is not below the vertex count {vertex_count}")]
     IndexOutOfRange {

@@ -12,7 +12,8 @@
 //!   reader that validates header, footer and manifest before reading any
 //!   chunk and checks each chunk's CRC-32 as it reads it.
 //! - [`manifest`]: what the package holds, field by field, and its checks.
-//! - [`codec`]: mesh, quantised positions and octahedral normals.
+//! - [`codec`]: mesh, quantised and predicted positions, normals, camera
+//!   maps.
 //! - [`ktx2`] and [`format`]: KTX 2.0 textures and the GPU formats they hold.
 //!
 //! The format is described byte by byte in `docs/PACKAGE.md`.
@@ -30,7 +31,7 @@ pub use format::TextureFormat;
 pub use manifest::{ChunkEntry, ChunkKind, Manifest};
 
 /// The package format version this crate writes and the newest it reads.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 
 /// Largest texture side a package may hold: the 2D texture limit of
 /// GLES 3.0 / WebGL 2 devices (`wgpu::Limits::downlevel_webgl2_defaults()`).

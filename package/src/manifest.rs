@@ -11,7 +11,7 @@ use std::collections::HashSet;
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
-use crate::codec::mesh::mesh_bytes;
+use crate::codec::mesh::{mesh_bytes, sources_bytes};
 use crate::codec::normals::normals_bytes;
 use crate::codec::positions::{QuantBounds, positions_bytes};
 use crate::format::{TextureFormat, check_texture_extent};
@@ -208,6 +208,24 @@ pub struct Geometry {
     pub triangle_count: u32,
     /// Quantisation box of every frame's positions.
     pub bounds: QuantBounds,
+    /// Format version 2: vertices of the welded mesh, whose positions the
+    /// [`ChunkKind::PredictedPositions`] chunks hold
+    /// (`1..=vertex_count`; the [`ChunkKind::VertexSources`] chunk maps
+    /// each vertex to one). 0 in version 1.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub source_vertex_count: u32,
+    /// Format version 2: every frame `f` with `f % keyframe_interval == 0`
+    /// is coded without reference to another frame, and the others refer
+    /// only to frames since the last such one (`1..=MAX_FRAMES`). 0 in
+    /// version 1.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub keyframe_interval: u32,
+}
+
+// serde's `skip_serializing_if` passes a reference.
+#[allow(clippy::trivially_copy_pass_by_ref)]
+fn is_zero(v: &u32) -> bool {
+    *v == 0
 }
 
 /// What a chunk holds.
@@ -218,8 +236,15 @@ pub enum ChunkKind {
     Mesh,
     /// One frame's positions ([`crate::codec::positions`]).
     Positions,
-    /// One frame's normals ([`crate::codec::normals`]).
+    /// One frame's normals ([`crate::codec::normals`]); version 1 only
+    /// (version 2 derives them from the positions).
     Normals,
+    /// Version 2: which welded vertex each mesh vertex is a copy of
+    /// ([`crate::codec::mesh::decode_sources`]); one, not per frame.
+    VertexSources,
+    /// Version 2: one frame's positions of the welded mesh, predicted from
+    /// earlier frames ([`crate::codec::predicted`]).
+    PredictedPositions,
     /// One of a frame's λ view-dependent texture layers (KTX2, colour).
     LayerTexture,
     /// Which camera each texel of a layer came from (KTX2, `r8_uint`).
@@ -512,6 +537,23 @@ impl Manifest {
             ));
         }
         g.bounds.check()?;
+        if self.format_version >= 2 {
+            if g.source_vertex_count == 0 || g.source_vertex_count > g.vertex_count {
+                return Err(invalid(
+                    "geometry.source_vertex_count",
+                    format!(
+                        "{} is outside 1..={} (the vertex count)",
+                        g.source_vertex_count, g.vertex_count
+                    ),
+                ));
+            }
+            if g.keyframe_interval == 0 || g.keyframe_interval > MAX_FRAMES {
+                return Err(invalid(
+                    "geometry.keyframe_interval",
+                    format!("{} is outside 1..={MAX_FRAMES}", g.keyframe_interval),
+                ));
+            }
+        }
         if self.texture_size == 0 || self.texture_size > MAX_TEXTURE_SIZE {
             return Err(invalid(
                 "texture_size",
@@ -567,20 +609,30 @@ impl Manifest {
                 self.layers
             )));
         }
+        if matches!(
+            kind,
+            ChunkKind::VertexSources | ChunkKind::PredictedPositions
+        ) && self.format_version < 2
+        {
+            return Err(bad("this kind needs format version 2".into()));
+        }
         let g = &self.geometry;
         let fixed = match kind {
             ChunkKind::Mesh => Some(mesh_bytes(g.vertex_count, g.triangle_count)),
             ChunkKind::Positions => Some(positions_bytes(g.vertex_count)),
             ChunkKind::Normals => Some(normals_bytes(g.vertex_count)),
+            ChunkKind::VertexSources => Some(sources_bytes(g.vertex_count)),
             _ => None,
         };
         match kind {
-            ChunkKind::Mesh if c.frame.is_some() => {
+            ChunkKind::Mesh | ChunkKind::VertexSources if c.frame.is_some() => {
                 return Err(bad(
                     "the mesh is shared by every frame: frame must be absent".into(),
                 ));
             }
-            ChunkKind::Positions | ChunkKind::Normals if c.frame.is_none() => {
+            ChunkKind::Positions | ChunkKind::Normals | ChunkKind::PredictedPositions
+                if c.frame.is_none() =>
+            {
                 return Err(bad("per-frame geometry needs a frame".into()));
             }
             ChunkKind::LayerTexture if c.layer.is_none() => {
@@ -692,11 +744,22 @@ impl Manifest {
         if !present.contains(&(ChunkKind::Mesh, None, None)) {
             return Err(missing(ChunkKind::Mesh, None, None));
         }
+        // Version 2 stores positions once per welded vertex, predicted, and
+        // no normals; version 1 positions and normals per mesh vertex.
+        let v2 = self.format_version >= 2;
+        if v2 && !present.contains(&(ChunkKind::VertexSources, None, None)) {
+            return Err(missing(ChunkKind::VertexSources, None, None));
+        }
+        let positions = if v2 {
+            ChunkKind::PredictedPositions
+        } else {
+            ChunkKind::Positions
+        };
         // Each frame needs its own chunks, so a frame count far beyond the
         // chunk count fails at the first absent frame.
         for f in 0..self.frame_count {
-            if !present.contains(&(ChunkKind::Positions, Some(f), None)) {
-                return Err(missing(ChunkKind::Positions, Some(f), None));
+            if !present.contains(&(positions, Some(f), None)) {
+                return Err(missing(positions, Some(f), None));
             }
             if self.modes.layered {
                 for l in 0..self.layers {
@@ -712,7 +775,7 @@ impl Manifest {
                 }
             }
             if self.modes.relit {
-                if !present.contains(&(ChunkKind::Normals, Some(f), None)) {
+                if !v2 && !present.contains(&(ChunkKind::Normals, Some(f), None)) {
                     return Err(missing(ChunkKind::Normals, Some(f), None));
                 }
                 if !has(ChunkKind::MaterialMap, f, None) {

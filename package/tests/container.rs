@@ -9,6 +9,7 @@ use std::sync::{Arc, Mutex};
 use common::*;
 use fvv_package::container::{MAX_MANIFEST_BYTES, partial_path};
 use fvv_package::{ChunkKind, Package, PackageError, PackageFile, TextureFormat};
+use glam::Vec3;
 use serde_json::json;
 
 fn open(bytes: Vec<u8>) -> Result<Package<Cursor<Vec<u8>>>, PackageError> {
@@ -27,7 +28,8 @@ fn round_trip_in_memory() {
     let file = sample_package();
     let mut pkg = open(file).expect("valid package");
     let m = pkg.manifest().clone();
-    assert_eq!(m.format_version, fvv_package::FORMAT_VERSION);
+    // Readers read every older version.
+    assert_eq!(m.format_version, 1);
     // mesh + material + detail + 2 frames × (positions + normals + 2 × (layer + camera map)).
     assert_eq!(m.chunks.len(), 3 + 2 * (2 + 2 * 2));
     let mut expected = manifest();
@@ -86,22 +88,13 @@ fn file_write_is_atomic() {
         partial.file_name().and_then(|n| n.to_str()),
         Some("take.fvvpkg.partial")
     );
-    out.add_chunk(
-        ChunkKind::Mesh,
-        None,
-        &fvv_package::codec::mesh::encode_mesh(&indices(), &uvs()).expect("mesh"),
-    )
-    .expect("mesh");
-    for f in 0..FRAMES {
-        let p =
-            fvv_package::codec::positions::encode_positions(&positions(f), &bounds()).expect("pos");
-        out.add_chunk(ChunkKind::Positions, Some(f), &p)
-            .expect("positions");
-    }
+    add_geometry_v2(|k, f, b| {
+        out.add_chunk(k, f, b).expect("geometry");
+    });
     // Until finished only the partial file exists.
     assert!(partial.exists());
     assert!(!path.exists());
-    let mut m = manifest();
+    let mut m = manifest_v2();
     m.modes.layered = false;
     m.modes.relit = false;
     // A manifest the reader would refuse is refused before anything is renamed.
@@ -118,32 +111,14 @@ fn file_write_is_atomic() {
 
     // Again, completely.
     let mut out = PackageFile::create(&path).expect("create");
-    out.add_chunk(
-        ChunkKind::Mesh,
-        None,
-        &fvv_package::codec::mesh::encode_mesh(&indices(), &uvs()).expect("mesh"),
-    )
-    .expect("mesh");
-    for f in 0..FRAMES {
-        let p =
-            fvv_package::codec::positions::encode_positions(&positions(f), &bounds()).expect("pos");
-        out.add_chunk(ChunkKind::Positions, Some(f), &p)
-            .expect("positions");
-    }
-    let mut m = manifest();
-    m.modes.relit = false;
+    add_geometry_v2(|k, f, b| {
+        out.add_chunk(k, f, b).expect("geometry");
+    });
+    let mut m = manifest_v2();
     m.modes.layered = false;
     m.modes.relit = true;
     m.materials.truncate(1);
-    // Relit needs normals and a material map: add them.
-    for f in 0..FRAMES {
-        out.add_chunk(
-            ChunkKind::Normals,
-            Some(f),
-            &fvv_package::codec::normals::encode_normals(&normals(f)).expect("n"),
-        )
-        .expect("normals");
-    }
+    // Relit needs a material map (normals come from the positions).
     out.add_texture(
         ChunkKind::MaterialMap,
         None,
@@ -156,7 +131,7 @@ fn file_write_is_atomic() {
     assert!(path.exists());
     assert!(!partial.exists());
     let mut pkg = Package::open(&path).expect("opens");
-    assert_eq!(pkg.manifest().chunks.len(), 1 + 2 + 2 + 1);
+    assert_eq!(pkg.manifest().chunks.len(), 2 + 2 + 1);
     pkg.verify().expect("verifies");
 }
 
@@ -269,14 +244,14 @@ fn header_errors() {
     );
 
     let mut f = file.clone();
-    f[8..12].copy_from_slice(&2u32.to_le_bytes());
+    f[8..12].copy_from_slice(&3u32.to_le_bytes());
     let err = open_err(f);
     assert!(
         matches!(
             err,
             PackageError::UnsupportedVersion {
-                found: 2,
-                supported: 1
+                found: 3,
+                supported: 2
             }
         ),
         "{err}"
@@ -763,16 +738,12 @@ fn the_blend_rule_round_trips_and_defaults_to_the_paper() {
 /// instead of an R8Uint texture (None: without camera maps).
 fn package_with_deflated_maps(maps: Option<&[Vec<u8>]>) -> Result<Vec<u8>, PackageError> {
     use fvv_package::PackageWriter;
-    use fvv_package::codec::mesh::encode_mesh;
-    use fvv_package::codec::normals::encode_normals;
-    use fvv_package::codec::positions::encode_positions;
     let mut w = PackageWriter::new(Vec::new()).expect("header");
-    w.add_chunk(
-        ChunkKind::Mesh,
-        None,
-        &encode_mesh(&indices(), &uvs()).expect("mesh"),
-    )
-    .expect("mesh chunk");
+    let mut geometry = Vec::new();
+    add_geometry_v2(|k, f, b| geometry.push((k, f, b.to_vec())));
+    for (k, f, b) in geometry {
+        w.add_chunk(k, f, &b).expect("geometry chunk");
+    }
     w.add_texture(
         ChunkKind::MaterialMap,
         None,
@@ -790,18 +761,6 @@ fn package_with_deflated_maps(maps: Option<&[Vec<u8>]>) -> Result<Vec<u8>, Packa
     let cameras = manifest().cameras.len() as u8;
     let mut k = 0;
     for f in 0..FRAMES {
-        w.add_chunk(
-            ChunkKind::Positions,
-            Some(f),
-            &encode_positions(&positions(f), &bounds()).expect("positions"),
-        )
-        .expect("positions chunk");
-        w.add_chunk(
-            ChunkKind::Normals,
-            Some(f),
-            &encode_normals(&normals(f)).expect("normals"),
-        )
-        .expect("normals chunk");
         for l in 0..LAYERS {
             w.add_texture(
                 ChunkKind::LayerTexture,
@@ -819,7 +778,7 @@ fn package_with_deflated_maps(maps: Option<&[Vec<u8>]>) -> Result<Vec<u8>, Packa
             k += 1;
         }
     }
-    w.finish(manifest())
+    w.finish(manifest_v2())
 }
 
 #[test]
@@ -858,5 +817,242 @@ fn a_layered_package_without_camera_maps_is_refused() {
             frame: Some(0),
             layer: Some(0),
         })
+    ));
+}
+
+#[test]
+fn version_2_geometry_round_trips() {
+    let mut pkg = open(sample_package_v2()).expect("valid package");
+    let m = pkg.manifest().clone();
+    assert_eq!(m.format_version, 2);
+    assert!(m.chunks.iter().all(|c| c.kind != ChunkKind::Normals));
+    let b = bounds();
+    for f in 0..FRAMES {
+        let p = pkg.read_positions(f).expect("positions");
+        assert_eq!(p.len(), 4);
+        for (got, want) in p.iter().zip(positions(f)) {
+            assert!((*got - want).abs().cmple(b.max_error() + 1e-6).all());
+        }
+        // The quad's normals, from its exact positions.
+        let exact = positions(f);
+        let tri = |a: usize, b: usize, c: usize| (exact[b] - exact[a]).cross(exact[c] - exact[a]);
+        let (t0, t1) = (tri(0, 1, 2), tri(0, 2, 3));
+        let want = [t0 + t1, t0, t0 + t1, t1].map(|n| n.normalize());
+        let n = pkg.read_normals(f).expect("normals");
+        for (got, want) in n.iter().zip(want) {
+            assert!(
+                got.angle_between(want).to_degrees() < 0.01,
+                "{got} vs {want}"
+            );
+        }
+    }
+    pkg.verify().expect("every chunk decodes");
+}
+
+/// A version-2 package of a moving grid of `side × side` vertices whose
+/// last column is split off by a UV seam into copies of the first (a
+/// cylinder's seam), `frames` frames, keyframes every `interval`.
+fn grid_package(side: u32, frames: u32, interval: u32) -> (Vec<u8>, Vec<Vec<Vec3>>) {
+    use fvv_package::codec::mesh::{encode_mesh, encode_sources};
+    use fvv_package::codec::positions::QuantBounds;
+    use fvv_package::codec::predicted::SequenceEncoder;
+    use glam::Vec2;
+    let ring = side - 1; // welded vertices per row
+    let welded = |f: u32| -> Vec<Vec3> {
+        let t = f as f32 / 30.0;
+        (0..side * ring)
+            .map(|i| {
+                let (r, c) = (i / ring, i % ring);
+                let a = std::f32::consts::TAU * c as f32 / ring as f32 + 0.3 * t;
+                let rad = 0.3 + 0.05 * (2.0 * t + r as f32 * 0.4).sin();
+                Vec3::new(rad * a.cos(), r as f32 * 0.1 + 0.02 * t, rad * a.sin())
+            })
+            .collect()
+    };
+    let sources: Vec<u32> = (0..side * side)
+        .map(|i| {
+            let (r, c) = (i / side, i % side);
+            r * ring + c % ring
+        })
+        .collect();
+    let uvs: Vec<Vec2> = (0..side * side)
+        .map(|i| Vec2::new((i % side) as f32, (i / side) as f32) / (side - 1) as f32)
+        .collect();
+    let mut indices = Vec::new();
+    for r in 0..side - 1 {
+        for c in 0..side - 1 {
+            let v = r * side + c;
+            indices.extend([v, v + side, v + 1, v + 1, v + side, v + side + 1]);
+        }
+    }
+    let all: Vec<Vec<Vec3>> = (0..frames).map(welded).collect();
+    let bounds = QuantBounds::around(all.iter().map(Vec::as_slice)).expect("box");
+    let mut w = fvv_package::PackageWriter::new(Vec::new()).expect("header");
+    w.add_chunk(
+        ChunkKind::Mesh,
+        None,
+        &encode_mesh(&indices, &uvs).expect("mesh"),
+    )
+    .expect("mesh");
+    w.add_chunk(
+        ChunkKind::VertexSources,
+        None,
+        &encode_sources(&sources, side * ring).expect("sources"),
+    )
+    .expect("sources");
+    let mut enc = SequenceEncoder::new(bounds, interval).expect("encoder");
+    for (f, p) in all.iter().enumerate() {
+        let b = enc.encode_next(p).expect("frame");
+        w.add_chunk(ChunkKind::PredictedPositions, Some(f as u32), &b)
+            .expect("positions");
+    }
+    w.add_texture(
+        ChunkKind::MaterialMap,
+        None,
+        None,
+        &ktx2(TextureFormat::R8Uint, 8, 8, 1, 1),
+    )
+    .expect("material map");
+    let mut m = manifest_v2();
+    m.frame_count = frames;
+    m.modes.layered = false;
+    m.geometry.vertex_count = side * side;
+    m.geometry.triangle_count = indices.len() as u32 / 3;
+    m.geometry.source_vertex_count = side * ring;
+    m.geometry.keyframe_interval = interval;
+    m.geometry.bounds = bounds;
+    let split: Vec<Vec<Vec3>> = all
+        .iter()
+        .map(|p| sources.iter().map(|&s| p[s as usize]).collect())
+        .collect();
+    (w.finish(m).expect("complete"), split)
+}
+
+#[test]
+fn predicted_positions_decode_the_same_in_any_order() {
+    let (file, exact) = grid_package(12, 23, 8);
+    let mut pkg = open(file.clone()).expect("opens");
+    let bound = pkg.manifest().geometry.bounds.max_error() + 1e-6;
+    let in_order: Vec<(Vec<Vec3>, Vec<Vec3>)> = (0..23)
+        .map(|f| {
+            (
+                pkg.read_positions(f).expect("positions"),
+                pkg.read_normals(f).expect("normals"),
+            )
+        })
+        .collect();
+    for (f, (p, n)) in in_order.iter().enumerate() {
+        for (got, want) in p.iter().zip(&exact[f]) {
+            assert!((*got - *want).abs().cmple(bound).all(), "frame {f}");
+        }
+        // The seam's copies have their source's position and normal.
+        for r in 0..12 {
+            assert_eq!(p[r * 12 + 11], p[r * 12], "frame {f} row {r}");
+            assert_eq!(n[r * 12 + 11], n[r * 12], "frame {f} row {r}");
+        }
+    }
+    // Backwards, across keyframes, repeated, from a fresh reader: bit-identical.
+    let mut fresh = open(file).expect("opens");
+    for f in [22u32, 3, 3, 17, 16, 0, 9, 8, 7, 21] {
+        assert_eq!(
+            fresh.read_positions(f).expect("positions"),
+            in_order[f as usize].0
+        );
+        assert_eq!(
+            fresh.read_normals(f).expect("normals"),
+            in_order[f as usize].1
+        );
+    }
+    // Steady motion makes most frames smaller than their keyframe.
+    let sizes: Vec<u64> = pkg
+        .manifest()
+        .chunks
+        .iter()
+        .filter(|c| c.kind == ChunkKind::PredictedPositions)
+        .map(|c| c.size)
+        .collect();
+    let predicted: Vec<u64> = sizes
+        .iter()
+        .enumerate()
+        .filter(|(f, _)| f % 8 >= 2)
+        .map(|(_, s)| *s)
+        .collect();
+    assert!(predicted.iter().all(|&s| s < sizes[0]), "{sizes:?}");
+}
+
+#[test]
+fn version_2_geometry_errors() {
+    let (file, _) = grid_package(6, 5, 4);
+    // A keyframe interval the writer did not use: frame 1 needs frame 0,
+    // which now lies before its keyframe.
+    let f = edit_manifest(&file, |m| m["geometry"]["keyframe_interval"] = json!(1));
+    let mut pkg = open(f).expect("the manifest is consistent");
+    assert!(matches!(
+        pkg.read_positions(1),
+        Err(PackageError::Positions(_))
+    ));
+    assert!(matches!(pkg.verify(), Err(PackageError::Positions(_))));
+    for (field, value) in [
+        ("source_vertex_count", 0),
+        ("source_vertex_count", 37),
+        ("keyframe_interval", 0),
+    ] {
+        let f = edit_manifest(&file, |m| m["geometry"][field] = json!(value));
+        let err = open_err(f);
+        assert!(
+            matches!(err, PackageError::InvalidField { field: ref got, .. } if *got == format!("geometry.{field}")),
+            "{field} = {value}: {err}"
+        );
+    }
+    // Fewer welded vertices than the sources name.
+    let f = edit_manifest(&file, |m| m["geometry"]["source_vertex_count"] = json!(20));
+    let mut pkg = open(f).expect("opens");
+    assert!(matches!(
+        pkg.read_positions(0),
+        Err(PackageError::VertexSources(_))
+    ));
+    // Version-2 kinds in a version-1 package, and a version-2 package
+    // without its vertex sources.
+    let f = edit_manifest(&file, |m| m["format_version"] = json!(1));
+    let mut v1 = f.clone();
+    v1[8..12].copy_from_slice(&1u32.to_le_bytes());
+    assert!(matches!(
+        open_err(v1),
+        PackageError::BadChunkEntry {
+            kind: ChunkKind::Mesh,
+            ..
+        } | PackageError::BadChunkEntry {
+            kind: ChunkKind::VertexSources,
+            ..
+        }
+    ));
+    let f = edit_manifest(&file, |m| {
+        let chunks = m["chunks"].as_array_mut().expect("chunks");
+        chunks.retain(|c| c["kind"] != "vertex_sources");
+    });
+    assert!(matches!(
+        open_err(f),
+        PackageError::MissingChunk {
+            kind: ChunkKind::VertexSources,
+            ..
+        }
+    ));
+    // A damaged residual stream.
+    let p = chunk_index(&file, "predicted_positions", Some(2), None);
+    let m = manifest_json(&file);
+    let (off, size) = (
+        m["chunks"][p]["offset"].as_u64().expect("offset") as usize,
+        m["chunks"][p]["size"].as_u64().expect("size") as usize,
+    );
+    let mut bad = file.clone();
+    bad[off + 4..off + size].fill(0xFF);
+    let f = edit_manifest(&bad, |m| {
+        m["chunks"][p]["crc32"] = json!(fvv_package::crc32(&bad[off..off + size]));
+    });
+    let mut pkg = open(f).expect("opens");
+    pkg.read_positions(1).expect("frame 1 is intact");
+    assert!(matches!(
+        pkg.read_positions(2),
+        Err(PackageError::Positions(_))
     ));
 }

@@ -118,7 +118,7 @@ fn mutate_manifest(rng: &mut Rng, file: &[u8], json: &Value) -> Vec<u8> {
                 if let Some(slot) = v.pointer_mut(&path)
                     && let Some(n) = slot.as_i64()
                 {
-                    *slot = json!(n + shift);
+                    *slot = json!(n.saturating_add(shift));
                 }
             }
             4 => {
@@ -260,68 +260,105 @@ fn variant(e: &PackageError) -> String {
     }
 }
 
-#[test]
-fn mutated_packages_never_panic() {
-    const CASES: usize = 30_000;
-    let file = sample_package();
-    let json = manifest_json(&file);
-    check(file.clone()).expect("the unmutated package is valid");
+/// What [`fuzz`] saw: per (strategy, error variant) the count, and per
+/// strategy how many inputs were accepted and rejected.
+struct Tally {
+    outcomes: BTreeMap<(&'static str, String), usize>,
+    accepted: [usize; STRATEGIES.len()],
+    rejected: [usize; STRATEGIES.len()],
+}
+
+/// Mutates `file` `cases` times, opening and verifying each result; panics
+/// (saving the input) if one makes the reader panic.
+fn fuzz(name: &str, file: &[u8], cases: usize, seed: u64) -> Tally {
+    let json = manifest_json(file);
+    check(file.to_vec()).expect("the unmutated package is valid");
     // Seed for the cargo-fuzz corpus (see package/fuzz/).
     if let Some(dir) = std::env::var_os("FVV_FUZZ_SEED_DIR") {
         let dir = std::path::PathBuf::from(dir);
         std::fs::create_dir_all(&dir).expect("seed folder");
-        std::fs::write(dir.join("sample.fvvpkg"), &file).expect("seed written");
+        std::fs::write(dir.join(format!("{name}.fvvpkg")), file).expect("seed written");
     }
-    let mut rng = Rng(0x5EED_F00D_CAFE_0001);
-    let mut outcomes: BTreeMap<(&str, String), usize> = BTreeMap::new();
-    let mut accepted = [0usize; STRATEGIES.len()];
-    let mut rejected = [0usize; STRATEGIES.len()];
-    for case in 0..CASES {
+    let mut rng = Rng(seed);
+    let mut t = Tally {
+        outcomes: BTreeMap::new(),
+        accepted: [0; STRATEGIES.len()],
+        rejected: [0; STRATEGIES.len()],
+    };
+    for case in 0..cases {
         let strategy = rng.below(STRATEGIES.len());
-        let bytes = mutate(&mut rng, strategy, &file, &json);
+        let bytes = mutate(&mut rng, strategy, file, &json);
         let result = catch_unwind(AssertUnwindSafe(|| check(bytes.clone())));
         let Ok(result) = result else {
-            let path = std::env::temp_dir().join(format!("fvv-package-fuzz-{case}.bin"));
+            let path = std::env::temp_dir().join(format!("fvv-package-fuzz-{name}-{case}.bin"));
             let _ = std::fs::write(&path, &bytes);
             panic!(
-                "case {case} ({}) panicked; input saved to {}",
+                "{name} case {case} ({}) panicked; input saved to {}",
                 STRATEGIES[strategy],
                 path.display()
             );
         };
         match result {
-            Ok(()) => accepted[strategy] += 1,
+            Ok(()) => t.accepted[strategy] += 1,
             Err(label) => {
-                rejected[strategy] += 1;
-                *outcomes.entry((STRATEGIES[strategy], label)).or_default() += 1;
+                t.rejected[strategy] += 1;
+                *t.outcomes.entry((STRATEGIES[strategy], label)).or_default() += 1;
             }
         }
     }
-    eprintln!("{CASES} mutated packages opened and verified");
-    for (i, name) in STRATEGIES.iter().enumerate() {
+    eprintln!("{name}: {cases} mutated packages opened and verified");
+    for (i, s) in STRATEGIES.iter().enumerate() {
         eprintln!(
-            "  {name:>20}: {} accepted, {} rejected",
-            accepted[i], rejected[i]
+            "  {s:>20}: {} accepted, {} rejected",
+            t.accepted[i], t.rejected[i]
         );
     }
-    for ((strategy, label), n) in &outcomes {
+    for ((strategy, label), n) in &t.outcomes {
         eprintln!("  {strategy:>20} -> {n:>6} × {label}");
     }
+    t
+}
+
+#[test]
+fn mutated_packages_never_panic() {
+    let t = fuzz("sample", &sample_package(), 30_000, 0x5EED_F00D_CAFE_0001);
     // Not vacuous: the structure-aware mutations get past the CRCs and
     // reach the validator and the decoders, and some damage is harmless
     // (e.g. an edit to a skipped entry's reason or a level's pixel bytes).
-    let distinct: std::collections::BTreeSet<&String> = outcomes.keys().map(|(_, l)| l).collect();
+    let distinct: std::collections::BTreeSet<&String> = t.outcomes.keys().map(|(_, l)| l).collect();
     assert!(
         distinct.len() >= 20,
         "only {} kinds of rejection: {distinct:?}",
         distinct.len()
     );
     assert!(
-        accepted[9] > 0 && rejected[9] > 0,
+        t.accepted[9] > 0 && t.rejected[9] > 0,
         "sealed chunk damage: {} / {}",
-        accepted[9],
-        rejected[9]
+        t.accepted[9],
+        t.rejected[9]
     );
-    assert!(accepted[6] + accepted[7] + accepted[8] > 0);
-    assert_eq!(accepted[5], 0, "random garbage opened as a package");
+    assert!(t.accepted[6] + t.accepted[7] + t.accepted[8] > 0);
+    assert_eq!(t.accepted[5], 0, "random garbage opened as a package");
+}
+
+/// The same on a package of the current version, whose predicted
+/// positions, vertex sources and deflated camera maps the version-1
+/// sample lacks.
+#[test]
+fn mutated_version_2_packages_never_panic() {
+    let t = fuzz(
+        "sample-v2",
+        &sample_package_v2(),
+        20_000,
+        0x5EED_F00D_CAFE_0002,
+    );
+    let reached = |variant: &str| t.outcomes.keys().any(|(_, l)| l == variant);
+    for variant in ["Positions", "VertexSources", "CameraMap"] {
+        assert!(
+            reached(variant),
+            "no mutation reached the {variant} decoder"
+        );
+    }
+    assert!(t.accepted[9] > 0 && t.rejected[9] > 0);
+    assert_eq!(t.accepted[5], 0, "random garbage opened as a package");
 }

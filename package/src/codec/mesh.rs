@@ -109,6 +109,49 @@ pub fn decode_mesh(
     Ok(MeshTopology { indices, uvs })
 }
 
+/// Bytes of a vertex sources chunk (format version 2) for this many
+/// (seam-split) vertices: one u32 each.
+#[must_use]
+pub fn sources_bytes(vertex_count: u32) -> u64 {
+    4 * u64::from(vertex_count)
+}
+
+/// Encodes the vertex sources chunk: for each vertex of the mesh chunk, the
+/// welded ("source") vertex it is a copy of. A UV seam splits one surface
+/// point into several vertices with the same position and normal; version-2
+/// packages store positions once per source vertex and normals not at all.
+pub fn encode_sources(sources: &[u32], source_count: u32) -> Result<Vec<u8>, PackageError> {
+    count_u32("vertex count", sources.len())?;
+    check_sources(sources, source_count)?;
+    Ok(sources.iter().flat_map(|s| s.to_le_bytes()).collect())
+}
+
+fn check_sources(sources: &[u32], source_count: u32) -> Result<(), PackageError> {
+    match sources.iter().position(|&s| s >= source_count) {
+        Some(at) => Err(PackageError::VertexSources(format!(
+            "vertex {at} names source {}, not below the source count {source_count}",
+            sources[at]
+        ))),
+        None => Ok(()),
+    }
+}
+
+/// Decodes a vertex sources chunk, checking its length against
+/// `vertex_count` and every entry against `source_count`.
+pub fn decode_sources(
+    bytes: &[u8],
+    vertex_count: u32,
+    source_count: u32,
+) -> Result<Vec<u32>, PackageError> {
+    check_len("vertex sources", bytes, sources_bytes(vertex_count))?;
+    let sources: Vec<u32> = bytes
+        .chunks_exact(4)
+        .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    check_sources(&sources, source_count)?;
+    Ok(sources)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -196,5 +239,16 @@ mod tests {
             prop_assert_eq!(mesh.indices, indices);
             prop_assert_eq!(mesh.uvs, uvs);
         }
+    }
+
+    #[test]
+    fn sources_round_trip_and_refuse_out_of_range() {
+        let b = encode_sources(&[0, 1, 1, 2], 3).expect("valid");
+        assert_eq!(b.len() as u64, sources_bytes(4));
+        assert_eq!(&b[8..12], &1u32.to_le_bytes());
+        assert_eq!(decode_sources(&b, 4, 3).expect("decodes"), [0, 1, 1, 2]);
+        assert!(encode_sources(&[0, 3], 3).is_err());
+        assert!(decode_sources(&b, 4, 2).is_err(), "2 is not below 2");
+        assert!(decode_sources(&b, 3, 3).is_err(), "length");
     }
 }

@@ -1,21 +1,29 @@
 //! Chunk codecs: pure functions between plain values and chunk bytes.
 //!
 //! Every chunk is little-endian. Geometry chunks carry no header of their
-//! own: their counts come from the manifest ([`crate::manifest::Geometry`]),
-//! and each decoder checks the byte length against them before reading.
+//! own (predicted positions: a predictor byte): their counts come from the
+//! manifest ([`crate::manifest::Geometry`]), and each decoder checks the
+//! byte length against them before reading.
 //! Camera maps carry their size in a 16-byte header.
 //!
-//! - [`mesh`]: topology and UVs, shared by every frame.
-//! - [`positions`]: per-frame positions, u16 per axis in the sequence's box;
-//!   at most half a step of error per axis.
-//! - [`normals`]: per-frame normals, octahedral in 2 × i16; at most
-//!   [`normals::MAX_ANGLE_ERROR_DEG`] of error.
+//! - [`mesh`]: topology and UVs, shared by every frame; and (format
+//!   version 2) each vertex's welded source vertex.
+//! - [`positions`]: the quantisation, u16 per axis in the sequence's box
+//!   (at most half a step of error per axis), and version 1's per-frame
+//!   positions chunk.
+//! - [`predicted`]: version 2's per-frame positions of the welded mesh,
+//!   predicted from earlier frames and deflated; lossless on the
+//!   quantised values.
+//! - [`normals`]: version 1's per-frame normals, octahedral in 2 × i16 (at
+//!   most [`normals::MAX_ANGLE_ERROR_DEG`] of error), and the area-weighted
+//!   normals version 2's reader derives.
 //! - [`camera_map`]: a layer's camera index per texel, deflated, lossless.
 
 pub mod camera_map;
 pub mod mesh;
 pub mod normals;
 pub mod positions;
+pub mod predicted;
 
 use crate::PackageError;
 

@@ -1,5 +1,6 @@
-//! The normals chunk: one frame's vertex normals in octahedral encoding,
-//! two snorm16 values per normal.
+//! The normals chunk of format version 1: one frame's vertex normals in
+//! octahedral encoding, two snorm16 values per normal. Version 2 stores no
+//! normals; its reader derives them with [`area_weighted_normals`].
 //!
 //! Layout: `2 × vertex_count` i16, little-endian: `4 × vertex_count` bytes.
 //! The unit sphere is projected onto the octahedron `|x| + |y| + |z| = 1`
@@ -127,6 +128,29 @@ pub fn decode_normals(bytes: &[u8], vertex_count: u32) -> Result<Vec<Vec3>, Pack
             ])
         })
         .collect())
+}
+
+/// Area-weighted vertex normals of a triangle mesh (`indices`: three per
+/// triangle), as the exporter computes them: each triangle adds its
+/// unnormalised cross product to its corners. A vertex that touches only
+/// degenerate triangles gets a zero normal, never NaN. Version-2 packages
+/// store no normals: the reader derives them with this from the decoded
+/// positions of the welded mesh.
+#[must_use]
+pub fn area_weighted_normals(positions: &[Vec3], indices: &[u32]) -> Vec<Vec3> {
+    let mut acc = vec![Vec3::ZERO; positions.len()];
+    let at = |i: u32| positions.get(i as usize).copied().unwrap_or(Vec3::ZERO);
+    for t in indices.chunks_exact(3) {
+        let n = (at(t[1]) - at(t[0])).cross(at(t[2]) - at(t[0]));
+        if n.is_finite() {
+            for &i in t {
+                if let Some(s) = acc.get_mut(i as usize) {
+                    *s += n;
+                }
+            }
+        }
+    }
+    acc.into_iter().map(Vec3::normalize_or_zero).collect()
 }
 
 #[cfg(test)]

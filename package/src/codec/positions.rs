@@ -135,30 +135,40 @@ pub fn positions_bytes(vertex_count: u32) -> u64 {
 /// Quantises one frame's positions. Fails on a non-finite point or one
 /// outside `bounds` (compute the box over the whole sequence with
 /// [`QuantBounds::around`]).
-pub fn encode_positions(points: &[Vec3], bounds: &QuantBounds) -> Result<Vec<u8>, PackageError> {
+pub fn quantise_all(points: &[Vec3], bounds: &QuantBounds) -> Result<Vec<[u16; 3]>, PackageError> {
     bounds.check()?;
     count_u32("vertex count", points.len())?;
-    let mut out = Vec::with_capacity(6 * points.len());
-    for (index, &p) in points.iter().enumerate() {
-        if !p.is_finite() {
-            return Err(PackageError::NonFinite {
-                what: "position",
-                index,
-            });
-        }
-        if !bounds.contains(p) {
-            return Err(PackageError::OutsideBounds {
-                index,
-                point: p.to_array(),
-                min: bounds.min.to_array(),
-                max: bounds.max.to_array(),
-            });
-        }
-        for q in bounds.quantise(p) {
-            out.extend_from_slice(&q.to_le_bytes());
-        }
-    }
-    Ok(out)
+    points
+        .iter()
+        .enumerate()
+        .map(|(index, &p)| {
+            if !p.is_finite() {
+                return Err(PackageError::NonFinite {
+                    what: "position",
+                    index,
+                });
+            }
+            if !bounds.contains(p) {
+                return Err(PackageError::OutsideBounds {
+                    index,
+                    point: p.to_array(),
+                    min: bounds.min.to_array(),
+                    max: bounds.max.to_array(),
+                });
+            }
+            Ok(bounds.quantise(p))
+        })
+        .collect()
+}
+
+/// Encodes one frame's positions as a version-1 `positions` chunk
+/// ([`quantise_all`], then `x, y, z` u16 per vertex).
+pub fn encode_positions(points: &[Vec3], bounds: &QuantBounds) -> Result<Vec<u8>, PackageError> {
+    Ok(quantise_all(points, bounds)?
+        .iter()
+        .flatten()
+        .flat_map(|q| q.to_le_bytes())
+        .collect())
 }
 
 /// Decodes one frame's positions, checking the length against the count.

@@ -1,5 +1,7 @@
-//! A small but complete package for the tests: two frames, a quad of two
-//! triangles, two layers, both modes, every chunk kind.
+//! Small but complete packages for the tests: two frames, a quad of two
+//! triangles, two layers, both modes; [`sample_package`] in format version
+//! 1 with every kind of that version, [`sample_package_v2`] as the
+//! exporter writes today.
 
 #![allow(dead_code, reason = "each test file uses part of the helpers")]
 
@@ -151,6 +153,8 @@ pub fn manifest() -> Manifest {
             vertex_count: 4,
             triangle_count: 2,
             bounds: bounds(),
+            source_vertex_count: 0,
+            keyframe_interval: 0,
         },
         texture_size: 8,
         chunks: Vec::new(),
@@ -162,9 +166,10 @@ pub fn manifest() -> Manifest {
     }
 }
 
-/// A complete package in memory, written through the public writer.
+/// A complete version-1 package in memory, written through the public
+/// writer: positions and normals per mesh vertex, camera maps as KTX2.
 pub fn sample_package() -> Vec<u8> {
-    let mut w = PackageWriter::new(Vec::new()).expect("header");
+    let mut w = PackageWriter::with_version(Vec::new(), 1).expect("header");
     w.add_chunk(
         ChunkKind::Mesh,
         None,
@@ -219,6 +224,80 @@ pub fn sample_package() -> Vec<u8> {
         }
     }
     w.finish(manifest()).expect("complete")
+}
+
+/// Keyframe interval of [`sample_package_v2`].
+pub const KEYFRAME_INTERVAL: u32 = 30;
+
+/// The manifest of [`sample_package_v2`] before the writer adds version
+/// and chunks: the quad's four vertices are their own sources.
+pub fn manifest_v2() -> Manifest {
+    let mut m = manifest();
+    m.geometry.source_vertex_count = 4;
+    m.geometry.keyframe_interval = KEYFRAME_INTERVAL;
+    m
+}
+
+/// Adds the version-2 geometry of [`positions`]: the mesh, its vertex
+/// sources (each vertex its own) and every frame's predicted positions.
+pub fn add_geometry_v2(mut add: impl FnMut(ChunkKind, Option<u32>, &[u8])) {
+    use fvv_package::codec::mesh::encode_sources;
+    use fvv_package::codec::predicted::SequenceEncoder;
+    add(
+        ChunkKind::Mesh,
+        None,
+        &encode_mesh(&indices(), &uvs()).expect("mesh"),
+    );
+    add(
+        ChunkKind::VertexSources,
+        None,
+        &encode_sources(&[0, 1, 2, 3], 4).expect("sources"),
+    );
+    let mut enc = SequenceEncoder::new(bounds(), KEYFRAME_INTERVAL).expect("encoder");
+    for f in 0..FRAMES {
+        let b = enc.encode_next(&positions(f)).expect("positions");
+        add(ChunkKind::PredictedPositions, Some(f), &b);
+    }
+}
+
+/// A complete package of the current format version in memory: geometry
+/// as [`add_geometry_v2`], one zlib layer and one plain one per frame,
+/// deflated camera maps, shared material and detail maps.
+pub fn sample_package_v2() -> Vec<u8> {
+    use fvv_package::codec::camera_map::encode_camera_map;
+    let mut w = PackageWriter::new(Vec::new()).expect("header");
+    let mut chunks = Vec::new();
+    add_geometry_v2(|k, f, b| chunks.push((k, f, b.to_vec())));
+    for (k, f, b) in chunks {
+        w.add_chunk(k, f, &b).expect("geometry chunk");
+    }
+    w.add_texture(
+        ChunkKind::MaterialMap,
+        None,
+        None,
+        &ktx2(TextureFormat::R8Uint, 8, 8, 1, 1),
+    )
+    .expect("material map");
+    for f in 0..FRAMES {
+        for l in 0..LAYERS {
+            let make = if l == 1 { ktx2_zlib } else { ktx2 };
+            w.add_texture(
+                ChunkKind::LayerTexture,
+                Some(f),
+                Some(l),
+                &make(TextureFormat::Rgba8Srgb, 8, 8, 4, (10 * f + l) as u8),
+            )
+            .expect("layer");
+            let map: Vec<u8> = (0..64u32).map(|i| ((i / 8 + f + l) % 3) as u8).collect();
+            w.add_camera_map(
+                Some(f),
+                l,
+                &encode_camera_map(&map, 8, 8, 2).expect("camera map"),
+            )
+            .expect("camera map chunk");
+        }
+    }
+    w.finish(manifest_v2()).expect("complete")
 }
 
 /// Where the manifest lies, read from the footer.
