@@ -21,10 +21,14 @@ struct VertexIn {
     @location(2) normal: vec3<f32>,
 };
 
+// Centroid: under MSAA a pixel the triangle covers in part is shaded at a
+// point inside it, so its UV never reaches past the chart into the gutter
+// (the player's layered pass does the same). Whole pixels are shaded at
+// their centre, as without MSAA.
 struct VertexOut {
     @builtin(position) clip: vec4<f32>,
-    @location(0) uv: vec2<f32>,
-    @location(1) normal: vec3<f32>,
+    @location(0) @interpolate(perspective, centroid) uv: vec2<f32>,
+    @location(1) @interpolate(perspective, centroid) normal: vec3<f32>,
 };
 
 @vertex

@@ -13,17 +13,90 @@ use fvv_core::raster::{NO_TRI, rasterize_camera, uv_to_texel};
 use fvv_core::scene::Scene;
 use fvv_core::texture::taps;
 
-fn device() -> (wgpu::Device, wgpu::Queue) {
+fn device() -> (wgpu::Adapter, wgpu::Device, wgpu::Queue) {
     let instance =
         wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
     let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions::default()))
         .expect("no graphics adapter: install Mesa's software drivers (Debian: mesa-vulkan-drivers libvulkan1)");
-    pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+    let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
         required_limits:
             wgpu::Limits::downlevel_webgl2_defaults().using_resolution(adapter.limits()),
         ..Default::default()
     }))
-    .expect("device")
+    .expect("device");
+    (adapter, device, queue)
+}
+
+/// The sample's first frame, a test overlay, a 200×240 view of it and
+/// its uniforms.
+struct View {
+    scene: Scene,
+    pos: Vec<Vec3>,
+    tex: RgbaImage,
+    cam: Camera,
+    u: view3d::Uniforms,
+}
+
+fn view(dir: &std::path::Path) -> View {
+    let params = fvv_samples::SampleParams {
+        frames: 1,
+        image_size: 64,
+        uv_size: 64,
+        ..Default::default()
+    };
+    fvv_samples::write_sample(dir, &params, &|_, _| {}).expect("sample");
+    let scene = Scene::open(dir).expect("scene");
+    let pos = scene.load_positions(0).expect("mesh");
+    let target = Vec3::new(0.0, 0.95, 0.0);
+    let cam = Camera::look_at(
+        "v",
+        200,
+        240,
+        40f32.to_radians(),
+        Vec3::new(1.5, 1.6, 2.8),
+        target,
+    )
+    .expect("camera");
+    let u = view3d::uniforms_for(&cam, target);
+    View {
+        scene,
+        pos,
+        tex: overlay(256),
+        cam,
+        u,
+    }
+}
+
+/// The view drawn by the studio's mesh pass at `samples` per pixel.
+fn draw(device: &wgpu::Device, queue: &wgpu::Queue, v: &View, samples: u32) -> RgbaImage {
+    let mut res = MeshResources::new(device, wgpu::TextureFormat::Rgba8Unorm, samples);
+    let mut pending = Pending {
+        vertices: Some(std::sync::Arc::new(view3d::vertices(
+            &v.scene.topology,
+            &v.pos,
+        ))),
+        overlay: Some(std::sync::Arc::new(v.tex.clone())),
+        patches: Vec::new(),
+    };
+    let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+    res.draw(
+        device,
+        queue,
+        &mut enc,
+        &mut pending,
+        &v.u,
+        [v.cam.width, v.cam.height],
+    );
+    queue.submit([enc.finish()]);
+    res.read_back(device, queue).expect("read back")
+}
+
+fn clear() -> [u8; 3] {
+    [
+        (0.12f64 * 255.0).round() as u8,
+        (0.12f64 * 255.0).round() as u8,
+        (0.13f64 * 255.0).round() as u8,
+    ]
 }
 
 /// A texture with smooth gradients and a few sharp blocks, alpha 255.
@@ -86,53 +159,11 @@ fn cpu_reference(
 #[test]
 fn gpu_view_matches_cpu_reference() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let params = fvv_samples::SampleParams {
-        frames: 1,
-        image_size: 64,
-        uv_size: 64,
-        ..Default::default()
-    };
-    fvv_samples::write_sample(dir.path(), &params, &|_, _| {}).expect("sample");
-    let scene = Scene::open(dir.path()).expect("scene");
-    let pos = scene.load_positions(0).expect("mesh");
-    let tex = overlay(256);
-    let target = Vec3::new(0.0, 0.95, 0.0);
-    let cam = Camera::look_at(
-        "v",
-        200,
-        240,
-        40f32.to_radians(),
-        Vec3::new(1.5, 1.6, 2.8),
-        target,
-    )
-    .expect("camera");
-    let u = view3d::uniforms_for(&cam, target);
-
-    let (device, queue) = device();
-    let mut res = MeshResources::new(&device, wgpu::TextureFormat::Rgba8Unorm);
-    let mut pending = Pending {
-        vertices: Some(std::sync::Arc::new(view3d::vertices(&scene.topology, &pos))),
-        overlay: Some(std::sync::Arc::new(tex.clone())),
-        patches: Vec::new(),
-    };
-    let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
-    res.draw(
-        &device,
-        &queue,
-        &mut enc,
-        &mut pending,
-        &u,
-        [cam.width, cam.height],
-    );
-    queue.submit([enc.finish()]);
-    let gpu = res.read_back(&device, &queue).expect("read back");
-
-    let (covered, rgb) = cpu_reference(&cam, &scene, &pos, &tex, &u);
-    let clear = [
-        (0.12f64 * 255.0).round() as u8,
-        (0.12f64 * 255.0).round() as u8,
-        (0.13f64 * 255.0).round() as u8,
-    ];
+    let v = view(dir.path());
+    let (_, device, queue) = device();
+    let gpu = draw(&device, &queue, &v, 1);
+    let (covered, rgb) = cpu_reference(&v.cam, &v.scene, &v.pos, &v.tex, &v.u);
+    let clear = clear();
     let mut both = 0usize;
     let mut either = 0usize;
     let mut err = 0.0f64;
@@ -160,5 +191,92 @@ fn gpu_view_matches_cpu_reference() {
         mean < 3.0 / 255.0,
         "mean colour error {} /255",
         mean * 255.0
+    );
+}
+
+/// With MSAA the view differs from the one-sample view only along
+/// silhouettes and occlusion edges, where it blends the two sides. A pixel
+/// the figure covers whole is shaded once, at a point inside the pixel
+/// (centroid interpolation: the driver may pick a sample position rather
+/// than the centre), so its colour lies within what the one-sample view
+/// shows around it.
+#[test]
+fn multisampling_changes_only_edge_pixels() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let v = view(dir.path());
+    let (adapter, device, queue) = device();
+    let samples = view3d::msaa_samples(&adapter);
+    assert_eq!(
+        samples,
+        fvv_player::layered::MSAA_SAMPLES,
+        "Mesa's software drivers support 4× MSAA of RGBA8 and Depth32Float"
+    );
+    let one = draw(&device, &queue, &v, 1);
+    let msaa = draw(&device, &queue, &v, samples);
+    let (w, h) = (one.width(), one.height());
+    let clear = clear();
+    // A silhouette pixel: one whose 3×3 neighbourhood in the one-sample
+    // view holds both figure and background.
+    let covered = |x: u32, y: u32| one.get_pixel(x, y).0[..3] != clear;
+    let mut edge_changed = 0usize;
+    let mut blended = 0usize;
+    let (mut interior, mut interior_outside) = (0usize, 0usize);
+    for y in 0..h {
+        for x in 0..w {
+            let a = one.get_pixel(x, y).0;
+            let b = msaa.get_pixel(x, y).0;
+            let diff = (0..3).map(|k| a[k].abs_diff(b[k])).max().unwrap_or(0);
+            let near_edge = (x.saturating_sub(1)..=(x + 1).min(w - 1)).any(|nx| {
+                (y.saturating_sub(1)..=(y + 1).min(h - 1))
+                    .any(|ny| covered(nx, ny) != covered(x, y))
+            });
+            if near_edge {
+                if diff > 0 {
+                    edge_changed += 1;
+                }
+                // Between the background and the figure's colour there.
+                let lies_between = (0..3).all(|k| {
+                    let (lo, hi) = if covered(x, y) {
+                        (a[k].min(clear[k]), a[k].max(clear[k]))
+                    } else {
+                        (0, 255)
+                    };
+                    (lo..=hi).contains(&b[k])
+                });
+                if covered(x, y) && diff > 8 && lies_between {
+                    blended += 1;
+                }
+            } else if covered(x, y) {
+                // Within the one-sample 3×3 neighbourhood's range, ±2.
+                interior += 1;
+                let outside = (0..3).any(|k| {
+                    let around = (x - 1..=x + 1)
+                        .flat_map(|nx| (y - 1..=y + 1).map(move |ny| (nx, ny)))
+                        .map(|(nx, ny)| one.get_pixel(nx, ny).0[k]);
+                    let (lo, hi) = around.fold((255u8, 0u8), |(lo, hi), v| (lo.min(v), hi.max(v)));
+                    b[k] < lo.saturating_sub(2) || b[k] > hi.saturating_add(2)
+                });
+                interior_outside += usize::from(outside);
+            }
+        }
+    }
+    eprintln!(
+        "MSAA {samples}×: {edge_changed} silhouette pixels changed, {blended} blended; \
+         {interior_outside} of {interior} interior pixels outside their neighbourhood"
+    );
+    assert!(
+        edge_changed > 200,
+        "MSAA changed {edge_changed} silhouette pixels"
+    );
+    assert!(
+        blended > 100,
+        "{blended} silhouette pixels blend figure and background"
+    );
+    // Inside the figure only occlusion edges (an arm before the body) may
+    // step outside: a few percent of the pixels.
+    assert!(interior > 3000, "{interior} interior pixels");
+    assert!(
+        (interior_outside as f64) < 0.03 * interior as f64,
+        "{interior_outside} of {interior} interior pixels lie outside their one-sample neighbourhood"
     );
 }

@@ -647,15 +647,9 @@ impl<R: Read + Seek> Package<R> {
             let bytes = self.read_kind(index, ChunkKind::Positions)?;
             return decode_positions(&bytes, g.vertex_count, &g.bounds);
         }
-        // The mesh's structure first, then the frame.
-        self.welded()?;
-        let q = self.read_quantised(frame)?;
+        let points = self.welded_positions(frame)?;
         let welded = self.welded()?;
-        Ok(welded
-            .sources
-            .iter()
-            .map(|&s| g.bounds.dequantise(q[s as usize]))
-            .collect())
+        Ok(welded.sources.iter().map(|&s| points[s as usize]).collect())
     }
 
     /// Reads one frame's normals, one per mesh vertex: the stored ones in
@@ -663,15 +657,12 @@ impl<R: Read + Seek> Package<R> {
     /// welded mesh at the decoded positions, so the vertices a UV seam
     /// split share one normal.
     pub fn read_normals(&mut self, frame: u32) -> Result<Vec<Vec3>, PackageError> {
-        let g = self.manifest.geometry;
         if self.manifest.format_version < 2 {
             let index = self.required(ChunkKind::Normals, Some(frame))?;
             let bytes = self.read_kind(index, ChunkKind::Normals)?;
-            return decode_normals(&bytes, g.vertex_count);
+            return decode_normals(&bytes, self.manifest.geometry.vertex_count);
         }
-        self.welded()?;
-        let q = self.read_quantised(frame)?;
-        let points: Vec<Vec3> = q.iter().map(|&v| g.bounds.dequantise(v)).collect();
+        let points = self.welded_positions(frame)?;
         let welded = self.welded()?;
         let normals = area_weighted_normals(&points, &welded.indices);
         Ok(welded
@@ -679,6 +670,15 @@ impl<R: Read + Seek> Package<R> {
             .iter()
             .map(|&s| normals[s as usize])
             .collect())
+    }
+
+    /// Version 2: frame `frame`'s positions of the welded vertices, after
+    /// checking the mesh's structure.
+    fn welded_positions(&mut self, frame: u32) -> Result<Vec<Vec3>, PackageError> {
+        self.welded()?;
+        let bounds = self.manifest.geometry.bounds;
+        let q = self.read_quantised(frame)?;
+        Ok(q.iter().map(|&v| bounds.dequantise(v)).collect())
     }
 
     /// The vertex sources and welded triangles, read on first use.

@@ -256,13 +256,24 @@ fn pipelines(
 /// features gets exactly those).
 #[must_use]
 pub fn msaa_supported(adapter: &wgpu::Adapter) -> bool {
-    let colour = adapter.get_texture_format_features(LAYERED_TARGET_FORMAT);
-    let depth = adapter.get_texture_format_features(DEPTH_FORMAT);
-    colour.flags.sample_count_supported(MSAA_SAMPLES)
-        && colour
-            .flags
+    msaa_supported_for(adapter, LAYERED_TARGET_FORMAT, DEPTH_FORMAT)
+}
+
+/// Whether `adapter` can draw [`MSAA_SAMPLES`] samples per pixel into
+/// `colour` with `depth` and resolve the colour (what a view other than
+/// this pass's, such as the studio's, needs to know).
+#[must_use]
+pub fn msaa_supported_for(
+    adapter: &wgpu::Adapter,
+    colour: wgpu::TextureFormat,
+    depth: wgpu::TextureFormat,
+) -> bool {
+    let c = adapter.get_texture_format_features(colour);
+    let d = adapter.get_texture_format_features(depth);
+    c.flags.sample_count_supported(MSAA_SAMPLES)
+        && c.flags
             .contains(wgpu::TextureFormatFeatureFlags::MULTISAMPLE_RESOLVE)
-        && depth.flags.sample_count_supported(MSAA_SAMPLES)
+        && d.flags.sample_count_supported(MSAA_SAMPLES)
 }
 
 impl LayeredPass {

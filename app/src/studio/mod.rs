@@ -163,7 +163,8 @@ impl StudioApp {
     /// Creates the app and opens `path` (a project folder or a scene) if given.
     pub fn new(cc: &eframe::CreationContext<'_>, path: Option<&Path>) -> Self {
         let gpu = cc.wgpu_render_state.as_ref().map(|rs| {
-            let res = MeshResources::new(&rs.device, rs.target_format);
+            let samples = view3d::msaa_samples(&rs.adapter);
+            let res = MeshResources::new(&rs.device, rs.target_format, samples);
             rs.renderer.write().callback_resources.insert(res);
             let info = rs.adapter.get_info();
             GpuDevice {

@@ -4,7 +4,10 @@
 //! frame sends a small uniform block plus whatever geometry or texels
 //! changed. The mesh is drawn into an offscreen target with its own depth
 //! buffer, then copied into egui's pass, so it does not depend on how
-//! egui's render pass is configured.
+//! egui's render pass is configured. Where the adapter can, the offscreen
+//! pass is multisampled ([`msaa_samples`]) and resolved, so silhouettes
+//! are anti-aliased as the player's are; pixels the figure covers whole
+//! are shaded once, at their centre, exactly as without it.
 
 use std::sync::{Arc, Mutex};
 
@@ -119,6 +122,9 @@ struct Offscreen {
     size: [u32; 2],
     color: wgpu::Texture,
     color_view: wgpu::TextureView,
+    /// The multisampled colour the pass draws into and resolves into
+    /// `color` (none at one sample).
+    msaa_view: Option<wgpu::TextureView>,
     depth_view: wgpu::TextureView,
     blit_group: wgpu::BindGroup,
 }
@@ -135,10 +141,23 @@ pub struct MeshResources {
     mesh_group: Option<wgpu::BindGroup>,
     vertex_buffer: Option<(wgpu::Buffer, u32)>,
     offscreen: Option<Offscreen>,
+    samples: u32,
 }
 
 const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
+/// Samples per pixel the 3D view draws with on `adapter`: the player's
+/// [`fvv_player::layered::MSAA_SAMPLES`] where its colour and depth
+/// formats support them, else 1.
+#[must_use]
+pub fn msaa_samples(adapter: &wgpu::Adapter) -> u32 {
+    if fvv_player::layered::msaa_supported_for(adapter, COLOR_FORMAT, DEPTH_FORMAT) {
+        fvv_player::layered::MSAA_SAMPLES
+    } else {
+        1
+    }
+}
+
 /// Background of the 3D view.
 pub const CLEAR: wgpu::Color = wgpu::Color {
     r: 0.12,
@@ -148,9 +167,12 @@ pub const CLEAR: wgpu::Color = wgpu::Color {
 };
 
 impl MeshResources {
-    /// Builds the pipelines for egui's output format.
+    /// Builds the pipelines for egui's output format, drawing the mesh
+    /// with `samples` per pixel (1, or what [`msaa_samples`] says the
+    /// adapter supports).
     #[must_use]
-    pub fn new(device: &wgpu::Device, target_format: wgpu::TextureFormat) -> Self {
+    pub fn new(device: &wgpu::Device, target_format: wgpu::TextureFormat, samples: u32) -> Self {
+        let samples = samples.max(1);
         let mesh_module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("studio_mesh"),
             source: wgpu::ShaderSource::Wgsl(
@@ -228,7 +250,10 @@ impl MeshResources {
                 stencil: wgpu::StencilState::default(),
                 bias: wgpu::DepthBiasState::default(),
             }),
-            multisample: wgpu::MultisampleState::default(),
+            multisample: wgpu::MultisampleState {
+                count: samples,
+                ..Default::default()
+            },
             fragment: Some(wgpu::FragmentState {
                 module: &mesh_module,
                 entry_point: Some("fs_main"),
@@ -290,7 +315,14 @@ impl MeshResources {
             mesh_group: None,
             vertex_buffer: None,
             offscreen: None,
+            samples,
         }
+    }
+
+    /// Samples per pixel of the mesh pass.
+    #[must_use]
+    pub fn samples(&self) -> u32 {
+        self.samples
     }
 
     /// Uploads what is pending and draws the mesh into the offscreen target.
@@ -311,14 +343,26 @@ impl MeshResources {
         };
         let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
             label: Some("studio_mesh"),
-            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                view: &off.color_view,
-                resolve_target: None,
-                ops: wgpu::Operations {
-                    load: wgpu::LoadOp::Clear(CLEAR),
-                    store: wgpu::StoreOp::Store,
+            color_attachments: &[Some(match &off.msaa_view {
+                Some(msaa) => wgpu::RenderPassColorAttachment {
+                    view: msaa,
+                    resolve_target: Some(&off.color_view),
+                    ops: wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(CLEAR),
+                        // Only the resolved colour is read.
+                        store: wgpu::StoreOp::Discard,
+                    },
+                    depth_slice: None,
                 },
-                depth_slice: None,
+                None => wgpu::RenderPassColorAttachment {
+                    view: &off.color_view,
+                    resolve_target: None,
+                    ops: wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(CLEAR),
+                        store: wgpu::StoreOp::Store,
+                    },
+                    depth_slice: None,
+                },
             })],
             depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
                 view: &off.depth_view,
@@ -407,6 +451,7 @@ impl MeshResources {
                     size,
                     COLOR_FORMAT,
                     wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+                    1,
                 );
                 let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
                 self.mesh_group = Some(device.create_bind_group(&wgpu::BindGroupDescriptor {
@@ -477,16 +522,31 @@ impl MeshResources {
         if self.offscreen.as_ref().is_some_and(|o| o.size == size) {
             return;
         }
-        let make = |format, usage| texture_2d(device, "studio_offscreen", size, format, usage);
+        let make = |format, usage, samples| {
+            texture_2d(device, "studio_offscreen", size, format, usage, samples)
+        };
         let color = make(
             COLOR_FORMAT,
             wgpu::TextureUsages::RENDER_ATTACHMENT
                 | wgpu::TextureUsages::TEXTURE_BINDING
                 | wgpu::TextureUsages::COPY_SRC,
+            1,
         );
         let color_view = color.create_view(&wgpu::TextureViewDescriptor::default());
-        let depth_view = make(DEPTH_FORMAT, wgpu::TextureUsages::RENDER_ATTACHMENT)
-            .create_view(&wgpu::TextureViewDescriptor::default());
+        let msaa_view = (self.samples > 1).then(|| {
+            make(
+                COLOR_FORMAT,
+                wgpu::TextureUsages::RENDER_ATTACHMENT,
+                self.samples,
+            )
+            .create_view(&wgpu::TextureViewDescriptor::default())
+        });
+        let depth_view = make(
+            DEPTH_FORMAT,
+            wgpu::TextureUsages::RENDER_ATTACHMENT,
+            self.samples,
+        )
+        .create_view(&wgpu::TextureViewDescriptor::default());
         let blit_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("blit"),
             layout: &self.blit_layout,
@@ -505,6 +565,7 @@ impl MeshResources {
             size,
             color,
             color_view,
+            msaa_view,
             depth_view,
             blit_group,
         });
@@ -517,6 +578,7 @@ fn texture_2d(
     size: [u32; 2],
     format: wgpu::TextureFormat,
     usage: wgpu::TextureUsages,
+    samples: u32,
 ) -> wgpu::Texture {
     device.create_texture(&wgpu::TextureDescriptor {
         label: Some(label),
@@ -526,7 +588,7 @@ fn texture_2d(
             depth_or_array_layers: 1,
         },
         mip_level_count: 1,
-        sample_count: 1,
+        sample_count: samples,
         dimension: wgpu::TextureDimension::D2,
         format,
         usage,
