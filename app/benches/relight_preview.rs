@@ -6,7 +6,9 @@
 //! - `slider`: a k_d, i_s or ρ change, on the cached shading factors;
 //! - `light_strength`: a light's strength, on the same cached factors
 //!   (strengths enter only when shading);
-//! - `light_moved`: a light's direction: its shadow map and its factors;
+//! - `light_moved`: a light's direction: its shadow map and its factors
+//!   (`light_moved_shadow_map` and `light_moved_factors` time the two
+//!   halves apart);
 //! - `cutoff`: σ, the detail job's filter (off the UI thread).
 
 #![allow(
@@ -145,6 +147,30 @@ fn preview(c: &mut Criterion) {
                 materials: &mats[0],
                 lighting: &lit,
                 shadows: &s,
+                eye,
+            };
+            cpu.relit(&input, ids(10 + k as u64)).expect("relit")
+        });
+    });
+    // The two halves of `light_moved`: the shadow map alone, and the
+    // factors and shading with shadow maps made beforehand.
+    g.bench_function("light_moved_shadow_map", |b| {
+        b.iter(|| {
+            k += 1;
+            shadow(dirs[k % 2])
+        });
+    });
+    g.bench_function("light_moved_factors", |b| {
+        b.iter(|| {
+            k += 1;
+            let lit = lighting(dirs[k % 2], 1.0);
+            let input = RelightInput {
+                surface: &surface,
+                labels: &labels,
+                detail: &detail,
+                materials: &mats[0],
+                lighting: &lit,
+                shadows: &shadows[k % 2],
                 eye,
             };
             cpu.relit(&input, ids(10 + k as u64)).expect("relit")
