@@ -88,9 +88,9 @@ fn file_write_is_atomic() {
         partial.file_name().and_then(|n| n.to_str()),
         Some("take.fvvpkg.partial")
     );
-    add_geometry_v2(|k, f, b| {
-        out.add_chunk(k, f, b).expect("geometry");
-    });
+    for (k, f, b) in geometry_v2() {
+        out.add_chunk(k, f, &b).expect("geometry");
+    }
     // Until finished only the partial file exists.
     assert!(partial.exists());
     assert!(!path.exists());
@@ -111,9 +111,9 @@ fn file_write_is_atomic() {
 
     // Again, completely.
     let mut out = PackageFile::create(&path).expect("create");
-    add_geometry_v2(|k, f, b| {
-        out.add_chunk(k, f, b).expect("geometry");
-    });
+    for (k, f, b) in geometry_v2() {
+        out.add_chunk(k, f, &b).expect("geometry");
+    }
     let mut m = manifest_v2();
     m.modes.layered = false;
     m.modes.relit = true;
@@ -737,20 +737,7 @@ fn the_blend_rule_round_trips_and_defaults_to_the_paper() {
 /// The sample package with each layer's camera map as a deflated chunk
 /// instead of an R8Uint texture (None: without camera maps).
 fn package_with_deflated_maps(maps: Option<&[Vec<u8>]>) -> Result<Vec<u8>, PackageError> {
-    use fvv_package::PackageWriter;
-    let mut w = PackageWriter::new(Vec::new()).expect("header");
-    let mut geometry = Vec::new();
-    add_geometry_v2(|k, f, b| geometry.push((k, f, b.to_vec())));
-    for (k, f, b) in geometry {
-        w.add_chunk(k, f, &b).expect("geometry chunk");
-    }
-    w.add_texture(
-        ChunkKind::MaterialMap,
-        None,
-        None,
-        &ktx2(TextureFormat::R8Uint, 8, 8, 1, 1),
-    )
-    .expect("material map");
+    let mut w = writer_with_geometry_v2();
     w.add_texture(
         ChunkKind::DetailMap,
         None,

@@ -238,37 +238,37 @@ pub fn manifest_v2() -> Manifest {
     m
 }
 
-/// Adds the version-2 geometry of [`positions`]: the mesh, its vertex
-/// sources (each vertex its own) and every frame's predicted positions.
-pub fn add_geometry_v2(mut add: impl FnMut(ChunkKind, Option<u32>, &[u8])) {
+/// The version-2 geometry chunks of [`positions`] (kind, frame, bytes):
+/// the mesh, its vertex sources (each vertex its own) and every frame's
+/// predicted positions.
+pub fn geometry_v2() -> Vec<(ChunkKind, Option<u32>, Vec<u8>)> {
     use fvv_package::codec::mesh::encode_sources;
     use fvv_package::codec::predicted::SequenceEncoder;
-    add(
-        ChunkKind::Mesh,
-        None,
-        &encode_mesh(&indices(), &uvs()).expect("mesh"),
-    );
-    add(
-        ChunkKind::VertexSources,
-        None,
-        &encode_sources(&[0, 1, 2, 3], 4).expect("sources"),
-    );
+    let mut chunks = vec![
+        (
+            ChunkKind::Mesh,
+            None,
+            encode_mesh(&indices(), &uvs()).expect("mesh"),
+        ),
+        (
+            ChunkKind::VertexSources,
+            None,
+            encode_sources(&[0, 1, 2, 3], 4).expect("sources"),
+        ),
+    ];
     let mut enc = SequenceEncoder::new(bounds(), KEYFRAME_INTERVAL).expect("encoder");
     for f in 0..FRAMES {
         let b = enc.encode_next(&positions(f)).expect("positions");
-        add(ChunkKind::PredictedPositions, Some(f), &b);
+        chunks.push((ChunkKind::PredictedPositions, Some(f), b));
     }
+    chunks
 }
 
-/// A complete package of the current format version in memory: geometry
-/// as [`add_geometry_v2`], one zlib layer and one plain one per frame,
-/// deflated camera maps, shared material and detail maps.
-pub fn sample_package_v2() -> Vec<u8> {
-    use fvv_package::codec::camera_map::encode_camera_map;
+/// A writer of the current version holding [`geometry_v2`] and the shared
+/// material map (what a relit package needs besides its own chunks).
+pub fn writer_with_geometry_v2() -> PackageWriter<Vec<u8>> {
     let mut w = PackageWriter::new(Vec::new()).expect("header");
-    let mut chunks = Vec::new();
-    add_geometry_v2(|k, f, b| chunks.push((k, f, b.to_vec())));
-    for (k, f, b) in chunks {
+    for (k, f, b) in geometry_v2() {
         w.add_chunk(k, f, &b).expect("geometry chunk");
     }
     w.add_texture(
@@ -278,6 +278,15 @@ pub fn sample_package_v2() -> Vec<u8> {
         &ktx2(TextureFormat::R8Uint, 8, 8, 1, 1),
     )
     .expect("material map");
+    w
+}
+
+/// A complete package of the current format version in memory: geometry
+/// as [`geometry_v2`], one zlib layer and one plain one per frame,
+/// deflated camera maps, shared material and detail maps.
+pub fn sample_package_v2() -> Vec<u8> {
+    use fvv_package::codec::camera_map::encode_camera_map;
+    let mut w = writer_with_geometry_v2();
     for f in 0..FRAMES {
         for l in 0..LAYERS {
             let make = if l == 1 { ktx2_zlib } else { ktx2 };
