@@ -1000,15 +1000,11 @@ fn version_2_geometry_errors() {
     ));
     // Version-2 kinds in a version-1 package, and a version-2 package
     // without its vertex sources.
-    let f = edit_manifest(&file, |m| m["format_version"] = json!(1));
-    let mut v1 = f.clone();
+    let mut v1 = edit_manifest(&file, |m| m["format_version"] = json!(1));
     v1[8..12].copy_from_slice(&1u32.to_le_bytes());
     assert!(matches!(
         open_err(v1),
         PackageError::BadChunkEntry {
-            kind: ChunkKind::Mesh,
-            ..
-        } | PackageError::BadChunkEntry {
             kind: ChunkKind::VertexSources,
             ..
         }
