@@ -141,13 +141,9 @@ fn preview(c: &mut Criterion) {
             let s = vec![shadow(dirs[k % 2])];
             let lit = lighting(dirs[k % 2], 1.0);
             let input = RelightInput {
-                surface: &surface,
-                labels: &labels,
-                detail: &detail,
-                materials: &mats[0],
                 lighting: &lit,
                 shadows: &s,
-                eye,
+                ..at(0, 0, 0)
             };
             cpu.relit(&input, ids(10 + k as u64)).expect("relit")
         });
@@ -165,13 +161,9 @@ fn preview(c: &mut Criterion) {
             k += 1;
             let lit = lighting(dirs[k % 2], 1.0);
             let input = RelightInput {
-                surface: &surface,
-                labels: &labels,
-                detail: &detail,
-                materials: &mats[0],
                 lighting: &lit,
                 shadows: &shadows[k % 2],
-                eye,
+                ..at(0, 0, 0)
             };
             cpu.relit(&input, ids(10 + k as u64)).expect("relit")
         });

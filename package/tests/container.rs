@@ -893,13 +893,7 @@ fn grid_package(side: u32, frames: u32, interval: u32) -> (Vec<u8>, Vec<Vec<Vec3
         w.add_chunk(ChunkKind::PredictedPositions, Some(f as u32), &b)
             .expect("positions");
     }
-    w.add_texture(
-        ChunkKind::MaterialMap,
-        None,
-        None,
-        &ktx2(TextureFormat::R8Uint, 8, 8, 1, 1),
-    )
-    .expect("material map");
+    add_material_map(&mut w);
     let mut m = manifest_v2();
     m.frame_count = frames;
     m.modes.layered = false;

@@ -271,6 +271,12 @@ pub fn writer_with_geometry_v2() -> PackageWriter<Vec<u8>> {
     for (k, f, b) in geometry_v2() {
         w.add_chunk(k, f, &b).expect("geometry chunk");
     }
+    add_material_map(&mut w);
+    w
+}
+
+/// Adds an 8×8 material map shared by every frame.
+pub fn add_material_map(w: &mut PackageWriter<Vec<u8>>) {
     w.add_texture(
         ChunkKind::MaterialMap,
         None,
@@ -278,7 +284,6 @@ pub fn writer_with_geometry_v2() -> PackageWriter<Vec<u8>> {
         &ktx2(TextureFormat::R8Uint, 8, 8, 1, 1),
     )
     .expect("material map");
-    w
 }
 
 /// A complete package of the current format version in memory: geometry
