@@ -1,7 +1,9 @@
 //! The studio's 3D view rendered headless with wgpu and compared with the
 //! CPU reference: `core`'s rasteriser, the same overlay texture sampled
-//! bilinearly, the same head-light shading. Needs a Vulkan or GL driver;
-//! CI installs Mesa's lavapipe (Debian package mesa-vulkan-drivers).
+//! bilinearly, the same head-light shading; and its *As played* mode
+//! against `core`'s layered renderer over the view's background. Needs a
+//! Vulkan or GL driver; CI installs Mesa's lavapipe (Debian package
+//! mesa-vulkan-drivers).
 
 use glam::Vec3;
 use image::RgbaImage;
@@ -76,7 +78,7 @@ fn draw(device: &wgpu::Device, queue: &wgpu::Queue, v: &View, samples: u32) -> R
             &v.pos,
         ))),
         overlay: Some(std::sync::Arc::new(v.tex.clone())),
-        patches: Vec::new(),
+        ..Pending::default()
     };
     let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
     res.draw(
@@ -86,6 +88,7 @@ fn draw(device: &wgpu::Device, queue: &wgpu::Queue, v: &View, samples: u32) -> R
         &mut pending,
         &v.u,
         [v.cam.width, v.cam.height],
+        None,
     );
     queue.submit([enc.finish()]);
     res.read_back(device, queue).expect("read back")
@@ -279,4 +282,154 @@ fn multisampling_changes_only_edge_pixels() {
         (interior_outside as f64) < 0.03 * interior as f64,
         "{interior_outside} of {interior} interior pixels lie outside their one-sample neighbourhood"
     );
+}
+
+/// The *As played* mode: the player's layered pass over the view's
+/// background equals the CPU reference (`fvv_core::render::render`, laid
+/// over the same background in linear light) within a mean of 2/255, on
+/// the sample's held-out cameras, with the layered export's k, γ and λ.
+/// A frame the renderer refuses is reported, and the mesh is drawn.
+#[test]
+fn the_played_view_is_the_players_render_over_the_background() {
+    use std::sync::Arc;
+
+    use fvv_app::studio::view3d::{PlayedFrame, PlayedView};
+    use fvv_core::color::{decode_u8, encode_u8};
+    use fvv_core::sequence::{Sequence, SequenceParams};
+
+    let dir = tempfile::tempdir().expect("tempdir");
+    let params = fvv_samples::SampleParams {
+        frames: 1,
+        image_size: 160,
+        uv_size: 256,
+        ..Default::default()
+    };
+    fvv_samples::write_sample(dir.path(), &params, &|_, _| {}).expect("sample");
+    let seq = Sequence::open(dir.path(), SequenceParams::default()).expect("sequence");
+    let scene = seq.scene();
+    let export = fvv_export::LayeredParams {
+        uv_size: 256,
+        ..fvv_export::LayeredParams::default()
+    };
+    let rp = fvv_app::studio::render_params(&export);
+    assert_eq!((rp.k, rp.layers), (3, 4), "the exporter's k and λ");
+    let stack = seq.layer_stack(0, 256, export.layers).expect("layers");
+    let positions = seq.positions(0).expect("positions");
+    let cameras = Arc::new(seq.cameras().to_vec());
+    let frame = Arc::new(PlayedFrame {
+        frame: 0,
+        stack: stack.clone(),
+        topology: scene.topology.clone(),
+        positions: positions.clone(),
+    });
+    let bg = clear().map(decode_u8);
+    let (_, device, queue) = device();
+    let mut checked = 0;
+    for &h in &scene.heldout {
+        let cam = &scene.cameras[h];
+        let mut res = MeshResources::new(&device, wgpu::TextureFormat::Rgba8Unorm, 1);
+        let mut pending = Pending {
+            vertices: Some(Arc::new(view3d::vertices(&scene.topology, &positions))),
+            overlay: Some(Arc::new(overlay(256))),
+            played: Some(frame.clone()),
+            ..Pending::default()
+        };
+        let view = PlayedView {
+            viewer: cam.clone(),
+            cameras: cameras.clone(),
+            params: rp.clone(),
+        };
+        let u = view3d::uniforms_for(cam, Vec3::new(0.0, 0.95, 0.0));
+        let mut enc =
+            device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+        res.draw(
+            &device,
+            &queue,
+            &mut enc,
+            &mut pending,
+            &u,
+            [cam.width, cam.height],
+            Some(&view),
+        );
+        queue.submit([enc.finish()]);
+        assert_eq!(pending.played_error, None);
+        assert_eq!(res.played_frame(), Some(0));
+        let gpu = res.read_back(&device, &queue).expect("read back");
+        let cpu = fvv_core::render::render(cam, &scene.topology, &positions, &stack, &cameras, &rp)
+            .expect("cpu render");
+        // Over the pixels the figure touches: the background alone would
+        // hide an error there.
+        let (mut sum, mut touched, mut figure, mut background) = (0u64, 0usize, 0usize, 0usize);
+        for (px, c) in gpu.pixels().zip(&cpu.data) {
+            assert_eq!(px.0[3], 255, "the view is opaque");
+            if c.w == 0.0 && px.0[..3] == clear() {
+                background += 1;
+                continue;
+            }
+            touched += 1;
+            figure += usize::from(c.w >= 0.999);
+            for k in 0..3 {
+                let want = encode_u8(c[k] + bg[k] * (1.0 - c.w));
+                sum += u64::from(px.0[k].abs_diff(want));
+            }
+        }
+        let mean = sum as f64 / (3 * touched.max(1)) as f64;
+        eprintln!(
+            "played view {}: {touched} px touched by the figure ({figure} whole), {background} background px; mean {mean:.3}/255 over the touched against the CPU reference",
+            cam.name
+        );
+        assert!(
+            figure > 1500,
+            "{}: the figure is in view ({figure} px)",
+            cam.name
+        );
+        assert!(
+            background > 5 * touched,
+            "{}: the rest is the background ({background} px)",
+            cam.name
+        );
+        assert!(mean <= 2.0, "{}: mean {mean}/255", cam.name);
+        checked += 1;
+    }
+    assert!(checked >= 2, "held-out views: {checked}");
+
+    // Positions that do not fit the topology: refused with the reason, and
+    // the mesh is drawn instead (the view is not left blank).
+    let bad = Arc::new(PlayedFrame {
+        frame: 1,
+        stack,
+        topology: scene.topology.clone(),
+        positions: positions[..positions.len() - 1].to_vec(),
+    });
+    let cam = &scene.cameras[scene.heldout[0]];
+    let mut res = MeshResources::new(&device, wgpu::TextureFormat::Rgba8Unorm, 1);
+    let mut pending = Pending {
+        vertices: Some(Arc::new(view3d::vertices(&scene.topology, &positions))),
+        overlay: Some(Arc::new(overlay(256))),
+        played: Some(bad),
+        ..Pending::default()
+    };
+    let view = PlayedView {
+        viewer: cam.clone(),
+        cameras,
+        params: rp,
+    };
+    let u = view3d::uniforms_for(cam, Vec3::new(0.0, 0.95, 0.0));
+    let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+    res.draw(
+        &device,
+        &queue,
+        &mut enc,
+        &mut pending,
+        &u,
+        [cam.width, cam.height],
+        Some(&view),
+    );
+    queue.submit([enc.finish()]);
+    let e = pending.played_error.expect("refused");
+    assert!(e.contains("vertices") || e.contains("vertex"), "{e}");
+    assert_eq!(res.played_frame(), None);
+    let img = res.read_back(&device, &queue).expect("read back");
+    let textured = img.pixels().filter(|p| p.0[..3] != clear()).count();
+    assert!(textured > 1500, "the mesh is drawn instead ({textured} px)");
 }

@@ -358,3 +358,51 @@ fn the_mode_selector_and_the_light_gizmo_change_what_the_view_shows() {
         captured.as_raw()
     );
 }
+
+/// The *As played* mode asks for the frame's λ layers at the project's UV
+/// size, as a layered export writes them, on a background job; while the
+/// next frame's are built the view keeps the last frame's.
+#[test]
+fn the_played_view_gets_the_layers_a_layered_export_writes() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let proj = setup(dir.path());
+    let mut app = StudioApp::headless(Some(&proj));
+    app.set_view_mode(ViewMode::Played);
+    until(&mut app, "frame 0 played", |a| a.played_frame().is_some());
+    let seq = fvv_core::sequence::Sequence::open(
+        &dir.path().join("scene"),
+        fvv_core::sequence::SequenceParams::default(),
+    )
+    .expect("sequence");
+    let export = fvv_app::studio::layered_params(&app.document().expect("open").data);
+    assert_eq!((export.uv_size, export.layers), (UV, 4));
+    let check = |app: &StudioApp, frame: usize| {
+        let f = app.played_frame().expect("a frame");
+        assert_eq!(f.frame, frame);
+        let want = seq.layer_stack(frame, UV, 4).expect("layers");
+        assert_eq!(f.stack.size, UV);
+        assert_eq!(f.stack.layers.len(), 4);
+        assert!(
+            f.stack.layers == want.layers,
+            "frame {frame}: the layers a layered export builds"
+        );
+        assert_eq!(f.positions, seq.positions(frame).expect("positions"));
+    };
+    check(&app, 0);
+    app.push(Command::SetFrame(1));
+    app.process();
+    // The job has only just started: the view still has frame 0's.
+    check(&app, 0);
+    until(&mut app, "frame 1 played", |a| {
+        a.played_frame().is_some_and(|f| f.frame == 1)
+    });
+    check(&app, 1);
+    // Other modes build nothing for the played view.
+    app.set_view_mode(ViewMode::Captured);
+    app.push(Command::SetFrame(0));
+    for _ in 0..20 {
+        app.process();
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    check(&app, 1);
+}

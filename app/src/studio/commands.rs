@@ -186,11 +186,8 @@ impl StudioApp {
         } else {
             path
         };
-        let uv_size = o.doc.data.uv_size.min(fvv_package::MAX_TEXTURE_SIZE);
-        let layered = fvv_export::LayeredParams {
-            uv_size,
-            ..fvv_export::LayeredParams::default()
-        };
+        let layered = super::played::layered_params(&o.doc.data);
+        let uv_size = layered.uv_size;
         let relit = fvv_export::RelitParams::from_project(&o.doc.data, uv_size);
         match jobs::export(
             o.seq.clone(),

@@ -21,6 +21,7 @@ pub mod jobs;
 mod open;
 mod overlay;
 mod panels;
+mod played;
 mod propagation;
 mod relight;
 pub mod view3d;
@@ -43,6 +44,7 @@ use jobs::{Job, LayerMsg, Saved, Wake};
 pub use open::default_project_dir;
 pub use panels::canvas::CanvasView;
 use panels::canvas::Surface;
+pub use played::{layered_params, render_params};
 use propagation::PropagationRun;
 pub use relight::{CpuRelit, EYE_EVERY, GpuRelit, InputIds, RelightStats, RelitSource, ViewMode};
 use view3d::{MeshResources, Orbit, SharedPending};
@@ -80,6 +82,8 @@ struct Open {
     preview: Option<(usize, egui::TextureHandle)>,
     /// View modes of the 3D view and the relighting jobs behind them.
     relight: relight::Relight,
+    /// The *As played* mode's layers.
+    played: played::Played,
     /// Per propagated frame, the texels the last propagation doubted
     /// ([`fvv_core::propagate::FrameResult::doubt`]); a frame's entry goes
     /// when its labels are edited.
@@ -338,6 +342,7 @@ impl StudioApp {
         self.apply_queue();
         self.poll_propagation(u64::MAX);
         self.refresh_relight();
+        self.refresh_played();
     }
 
     /// Where the relit preview of projects opened from now on is computed.
@@ -384,6 +389,7 @@ impl eframe::App for StudioApp {
         self.apply_queue();
         self.poll_propagation(ctx.cumulative_frame_nr());
         self.refresh_overlay(&ctx);
+        self.refresh_played();
         // A view change waiting for its turn to be shaded, or an estimate
         // that has just finished and is queued to land: come back.
         if self.refresh_relight() || !self.queue.is_empty() {

@@ -190,6 +190,7 @@ impl StudioApp {
             self.orbit.distance = doc.data.view.orbit_distance;
         }
         let charts = uv_charts(&seq.scene().topology.tri_uvs);
+        let played = super::played::Played::new(&seq);
         self.open = Some(Open {
             doc,
             seq,
@@ -209,6 +210,7 @@ impl StudioApp {
             preview: None,
             doubt: Default::default(),
             relight: super::relight::Relight::new(self.relit_source()),
+            played,
         });
         if let Ok(mut p) = self.pending3d.lock() {
             *p = Pending::default();

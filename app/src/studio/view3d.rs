@@ -8,6 +8,12 @@
 //! pass is multisampled ([`msaa_samples`]) and resolved, so silhouettes
 //! are anti-aliased as the player's are; pixels the figure covers whole
 //! are shaded once, at their centre, exactly as without it.
+//!
+//! In the *As played* mode the view is drawn instead by the player's own
+//! renderer ([`fvv_player::LayeredPass`], Eq. 1 over the frame's λ layers
+//! in `shaders/layered.wgsl`) and laid over the background by
+//! `fs_over_background` in `shaders/blit.wgsl`, so the artist sees what
+//! the phone draws from the same layers.
 
 use std::sync::{Arc, Mutex};
 
@@ -16,8 +22,11 @@ use glam::{Mat4, Vec3};
 use image::RgbaImage;
 
 use fvv_core::camera::Camera;
+use fvv_core::layers::LayerStack;
 use fvv_core::mesh::{Topology, vertex_normals};
 use fvv_core::paint::Rect;
+use fvv_core::render::RenderParams;
+use fvv_player::{LAYERED_TARGET_FORMAT, LayeredPass, LayeredPassError};
 
 /// One corner of the expanded triangle list.
 #[repr(C)]
@@ -104,7 +113,32 @@ pub fn vertices(topo: &Topology, positions: &[Vec3]) -> Vec<Vertex> {
         .collect()
 }
 
-/// What the UI hands the GPU side between frames.
+/// One frame as the player draws it: its λ layers and its mesh.
+#[derive(Debug)]
+pub struct PlayedFrame {
+    /// The frame.
+    pub frame: usize,
+    /// Its layers (sRGB colour, camera map in alpha).
+    pub stack: LayerStack,
+    /// The sequence's topology.
+    pub topology: Arc<Topology>,
+    /// The frame's vertex positions.
+    pub positions: Vec<Vec3>,
+}
+
+/// How the *As played* view is drawn this frame.
+#[derive(Debug, Clone)]
+pub struct PlayedView {
+    /// The viewer.
+    pub viewer: Camera,
+    /// The capture cameras, in camera-map order.
+    pub cameras: Arc<Vec<Camera>>,
+    /// k, γ, λ and the blend rule, as the package's manifest holds them.
+    pub params: RenderParams,
+}
+
+/// What the UI hands the GPU side between frames, and what the GPU side
+/// reports back.
 #[derive(Default)]
 pub struct Pending {
     /// New geometry (frame changed).
@@ -113,6 +147,11 @@ pub struct Pending {
     pub overlay: Option<Arc<RgbaImage>>,
     /// Changed texel rectangles of the overlay, with their RGBA bytes.
     pub patches: Vec<(Rect, Vec<u8>)>,
+    /// A new frame for the *As played* view.
+    pub played: Option<Arc<PlayedFrame>>,
+    /// Why the player's renderer refused the last frame or view (set by
+    /// the GPU side, cleared when it draws one).
+    pub played_error: Option<String>,
 }
 
 /// Shared between the app and the paint callbacks.
@@ -142,16 +181,31 @@ pub struct MeshResources {
     vertex_buffer: Option<(wgpu::Buffer, u32)>,
     offscreen: Option<Offscreen>,
     samples: u32,
+    /// `fs_over_background` of `shaders/blit.wgsl`.
+    over: wgpu::RenderPipeline,
+    played: Option<Played>,
+}
+
+/// The player's renderer with a frame sent, and the target it draws into.
+struct Played {
+    pass: LayeredPass,
+    /// Side of the layers the pass holds.
+    size: u32,
+    frame: usize,
+    /// Sized as the offscreen target; sampled through an sRGB view.
+    target: Option<(wgpu::Texture, wgpu::TextureView, wgpu::BindGroup)>,
 }
 
 const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 /// Samples per pixel the 3D view draws with on `adapter`: the player's
-/// [`fvv_player::layered::MSAA_SAMPLES`] where its colour and depth
-/// formats support them, else 1.
+/// [`fvv_player::layered::MSAA_SAMPLES`] where the studio's colour and
+/// depth formats and the player's support them, else 1.
 #[must_use]
 pub fn msaa_samples(adapter: &wgpu::Adapter) -> u32 {
-    if fvv_player::layered::msaa_supported_for(adapter, COLOR_FORMAT, DEPTH_FORMAT) {
+    if fvv_player::layered::msaa_supported_for(adapter, COLOR_FORMAT, DEPTH_FORMAT)
+        && fvv_player::layered::msaa_supported(adapter)
+    {
         fvv_player::layered::MSAA_SAMPLES
     } else {
         1
@@ -292,6 +346,31 @@ impl MeshResources {
             multiview_mask: None,
             cache: None,
         });
+        let over = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("played_over_background"),
+            layout: Some(&blit_pl),
+            vertex: wgpu::VertexState {
+                module: &blit_module,
+                entry_point: Some("vs_main"),
+                compilation_options: wgpu::PipelineCompilationOptions::default(),
+                buffers: &[],
+            },
+            primitive: wgpu::PrimitiveState::default(),
+            depth_stencil: None,
+            multisample: wgpu::MultisampleState::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: &blit_module,
+                entry_point: Some("fs_over_background"),
+                compilation_options: wgpu::PipelineCompilationOptions::default(),
+                targets: &[Some(wgpu::ColorTargetState {
+                    format: COLOR_FORMAT,
+                    blend: None,
+                    write_mask: wgpu::ColorWrites::ALL,
+                })],
+            }),
+            multiview_mask: None,
+            cache: None,
+        });
         let uniforms = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("studio_mesh_uniforms"),
             size: std::mem::size_of::<Uniforms>() as u64,
@@ -316,6 +395,8 @@ impl MeshResources {
             vertex_buffer: None,
             offscreen: None,
             samples,
+            over,
+            played: None,
         }
     }
 
@@ -325,7 +406,19 @@ impl MeshResources {
         self.samples
     }
 
-    /// Uploads what is pending and draws the mesh into the offscreen target.
+    /// The frame the *As played* view has layers of.
+    #[must_use]
+    pub fn played_frame(&self) -> Option<usize> {
+        self.played.as_ref().map(|p| p.frame)
+    }
+
+    /// Uploads what is pending and draws into the offscreen target: the
+    /// player's view of the sent layers when `played` is given and a frame
+    /// has been sent, else the textured mesh.
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the device, the frame's commands, what changed and the view"
+    )]
     pub fn draw(
         &mut self,
         device: &wgpu::Device,
@@ -334,10 +427,23 @@ impl MeshResources {
         pending: &mut Pending,
         uniforms: &Uniforms,
         size: [u32; 2],
+        played: Option<&PlayedView>,
     ) {
         self.upload(device, queue, pending);
         self.ensure_offscreen(device, size);
         queue.write_buffer(&self.uniforms, 0, bytemuck::bytes_of(uniforms));
+        if let Some(view) = played
+            && self.played.is_some()
+        {
+            match self.draw_played(device, queue, encoder, view) {
+                Ok(()) => {
+                    pending.played_error = None;
+                    return;
+                }
+                // The mesh is drawn instead, and the UI says why.
+                Err(e) => pending.played_error = Some(e.to_string()),
+            }
+        }
         let Some(off) = &self.offscreen else {
             return;
         };
@@ -382,6 +488,109 @@ impl MeshResources {
             pass.set_vertex_buffer(0, vb.slice(..));
             pass.draw(0..*n, 0..1);
         }
+    }
+
+    /// Sends a frame's layers and mesh to the player's renderer, made for
+    /// their size the first time and when it changes.
+    fn set_played(
+        &mut self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        f: &PlayedFrame,
+    ) -> Result<(), LayeredPassError> {
+        let size = f.stack.size;
+        let mut p = match self.played.take().filter(|p| p.size == size) {
+            Some(p) => p,
+            None => {
+                let mut pass = LayeredPass::new(device, size)?;
+                pass.set_samples(self.samples)?;
+                Played {
+                    pass,
+                    size,
+                    frame: f.frame,
+                    target: None,
+                }
+            }
+        };
+        p.pass.set_layers(queue, &f.stack)?;
+        p.pass.set_mesh(queue, &f.topology, &f.positions)?;
+        p.frame = f.frame;
+        self.played = Some(p);
+        Ok(())
+    }
+
+    /// The player's view into its own target, then laid over the
+    /// background into the offscreen target.
+    fn draw_played(
+        &mut self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        encoder: &mut wgpu::CommandEncoder,
+        view: &PlayedView,
+    ) -> Result<(), LayeredPassError> {
+        let (Some(off), Some(p)) = (&self.offscreen, &mut self.played) else {
+            return Ok(());
+        };
+        if p.target
+            .as_ref()
+            .is_none_or(|(t, ..)| [t.width(), t.height()] != off.size)
+        {
+            let texture = texture_2d(
+                device,
+                "played_view",
+                off.size,
+                LAYERED_TARGET_FORMAT,
+                wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING,
+                1,
+            );
+            let tv = texture.create_view(&wgpu::TextureViewDescriptor::default());
+            let group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("played_over_background"),
+                layout: &self.blit_layout,
+                entries: &[
+                    wgpu::BindGroupEntry {
+                        binding: 0,
+                        resource: wgpu::BindingResource::TextureView(&tv),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 1,
+                        resource: wgpu::BindingResource::Sampler(&self.sampler),
+                    },
+                ],
+            });
+            p.target = Some((texture, tv, group));
+        }
+        let Some((_, target, group)) = &p.target else {
+            return Ok(());
+        };
+        p.pass.encode(
+            queue,
+            encoder,
+            &view.viewer,
+            &view.cameras,
+            &view.params,
+            target,
+        )?;
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("played_over_background"),
+            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                view: &off.color_view,
+                resolve_target: None,
+                ops: wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(CLEAR),
+                    store: wgpu::StoreOp::Store,
+                },
+                depth_slice: None,
+            })],
+            depth_stencil_attachment: None,
+            occlusion_query_set: None,
+            timestamp_writes: None,
+            multiview_mask: None,
+        });
+        pass.set_pipeline(&self.over);
+        pass.set_bind_group(0, group, &[]);
+        pass.draw(0..3, 0..1);
+        Ok(())
     }
 
     /// Reads the offscreen target back (for tests comparing with the CPU reference).
@@ -432,6 +641,15 @@ impl MeshResources {
     }
 
     fn upload(&mut self, device: &wgpu::Device, queue: &wgpu::Queue, pending: &mut Pending) {
+        if let Some(f) = pending.played.take() {
+            pending.played_error = self
+                .set_played(device, queue, &f)
+                .err()
+                .map(|e| e.to_string());
+            if pending.played_error.is_some() {
+                self.played = None;
+            }
+        }
         if let Some(v) = pending.vertices.take() {
             let buffer = device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("studio_mesh_vertices"),
@@ -604,6 +822,8 @@ pub struct MeshCallback {
     pub size: [u32; 2],
     /// Geometry and texels changed since the last draw.
     pub pending: SharedPending,
+    /// Draw with the player's renderer (the *As played* mode).
+    pub played: Option<PlayedView>,
 }
 
 impl egui_wgpu::CallbackTrait for MeshCallback {
@@ -618,7 +838,15 @@ impl egui_wgpu::CallbackTrait for MeshCallback {
         if let Some(res) = resources.get_mut::<MeshResources>()
             && let Ok(mut p) = self.pending.lock()
         {
-            res.draw(device, queue, encoder, &mut p, &self.uniforms, self.size);
+            res.draw(
+                device,
+                queue,
+                encoder,
+                &mut p,
+                &self.uniforms,
+                self.size,
+                self.played.as_ref(),
+            );
         }
         Vec::new()
     }

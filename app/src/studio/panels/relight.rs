@@ -75,12 +75,34 @@ impl StudioApp {
     pub(in crate::studio) fn view_modes(&mut self, ui: &mut egui::Ui) {
         let current = self.view_mode();
         for (mode, name) in ViewMode::ALL {
-            if ui.selectable_label(current == mode, name).clicked() {
+            // The player's renderer needs the window's wgpu device.
+            if mode == ViewMode::Played && !self.wgpu {
+                continue;
+            }
+            let b = ui.selectable_label(current == mode, name);
+            let b = if mode == ViewMode::Played {
+                b.on_hover_text(
+                    "Drawn by the player from this frame's layers, as a layered export \
+                     blends them (before block compression)",
+                )
+            } else {
+                b
+            };
+            if b.clicked() {
                 self.set_view_mode(mode);
             }
         }
-        if self.open.as_ref().is_some_and(|o| o.relight.busy()) {
+        if self
+            .open
+            .as_ref()
+            .is_some_and(|o| o.relight.busy() || (current == ViewMode::Played && o.played.busy()))
+        {
             ui.spinner();
+        }
+        if current == ViewMode::Played
+            && let Some(e) = self.played_error()
+        {
+            ui.colored_label(egui::Color32::from_rgb(230, 120, 90), e);
         }
     }
 

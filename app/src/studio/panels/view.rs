@@ -1,4 +1,6 @@
-//! The 3D view: the frame's mesh with the label overlay, orbit and dolly, and painting on the surface.
+//! The 3D view: the frame's mesh with the label overlay (or another
+//! mode's texture, or the player's view of its layers), orbit and dolly,
+//! and painting on the surface.
 
 use egui::{Color32, PointerButton, Pos2, Sense};
 use glam::Vec2;
@@ -30,8 +32,10 @@ impl StudioApp {
             );
             return;
         }
-        let paint_here = self.paint_in_3d && !matches!(self.tool, Tool::Polygon);
         let mode = self.view_mode();
+        // The played view shows no labels: there a drag orbits.
+        let paint_here =
+            self.paint_in_3d && !matches!(self.tool, Tool::Polygon) && mode != ViewMode::Played;
         let split_x = self
             .open
             .as_ref()
@@ -95,10 +99,16 @@ impl StudioApp {
             // These textures are shaded already (or are data): no head light.
             uniforms.eye_dir[3] = 0.0;
         }
+        let played = if mode == ViewMode::Played {
+            self.played_view(cam)
+        } else {
+            None
+        };
         let cb = MeshCallback {
             uniforms,
             size,
             pending: self.pending3d.clone(),
+            played,
         };
         painter.add(egui_wgpu::Callback::new_paint_callback(rect, cb));
         if mode == ViewMode::Wipe {

@@ -58,16 +58,20 @@ pub enum ViewMode {
     Relit,
     /// Relit left of a line the artist drags, captured right of it.
     Wipe,
+    /// What the player draws: the frame's λ layers blended by Eq. 1 for
+    /// this view, with the layered export's k and γ (see `played`).
+    Played,
 }
 
 impl ViewMode {
     /// Every mode with the name its button shows.
-    pub const ALL: [(ViewMode, &'static str); 5] = [
+    pub const ALL: [(ViewMode, &'static str); 6] = [
         (ViewMode::Captured, "Captured"),
         (ViewMode::Materials, "Material map"),
         (ViewMode::Detail, "Detail map"),
         (ViewMode::Relit, "Relit"),
         (ViewMode::Wipe, "Wipe"),
+        (ViewMode::Played, "As played"),
     ];
 
     fn needs_detail(self) -> bool {
@@ -558,6 +562,12 @@ impl StudioApp {
         let Ok(mut p) = self.pending3d.lock() else {
             return;
         };
+        if r.mode == ViewMode::Played {
+            // The mesh's texture is not drawn meanwhile and the overlay's
+            // edits are not sent: it is sent whole on the way back.
+            r.showing_other = true;
+            return;
+        }
         if r.mode == ViewMode::Captured {
             if std::mem::take(&mut r.showing_other) {
                 p.patches.clear();
@@ -709,7 +719,7 @@ fn compose(o: &mut Open, cam: Option<&fvv_core::camera::Camera>, eye: Vec3) {
     let guide = o.tops.get(frame).and_then(Option::as_ref);
     let relit_id = |r: &Relight| r.relit.as_ref().map(|(_, img)| Arc::as_ptr(img) as usize);
     let key = match r.mode {
-        ViewMode::Captured => return,
+        ViewMode::Captured | ViewMode::Played => return,
         ViewMode::Materials => Some(Shown::Materials {
             frame,
             labels: r.labels_version,
