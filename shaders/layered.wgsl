@@ -18,10 +18,12 @@
 //   between the viewing ray and the direction to the camera (the chord
 //   between the unit directions), θ_t the (k+1)-th smallest such (π with
 //   at most k), a camera at the viewer taking all.
-// - Natural neighbour: the same gathered cameras, weighted by their
+// - Natural neighbour: the cameras the taps name, weighted by their
 //   per-view natural-neighbour weights (computed on the CPU, `cams[c].w`)
 //   times N·D and renormalised; unstructured-lumigraph weights where none
-//   weighs.
+//   weighs. The few cameras that weigh for a view are listed in `near`
+//   (SHADE_NATURAL_LISTED) and looked up as Eq. 1's k are; only where more
+//   than MAX_K weigh are the taps' cameras gathered (SHADE_NATURAL).
 // A camera counts only where it covers half the tap footprint; the top
 // layer is the fallback where no blended camera has data, and transparent
 // black where no layer has any.
@@ -45,6 +47,8 @@ const SHADE_PAPER: u32 = 0u;
 const SHADE_BEST: u32 = 1u;
 const SHADE_ULR: u32 = 2u;
 const SHADE_NATURAL: u32 = 3u;
+// SHADE_NATURAL with the cameras that weigh listed in `near`.
+const SHADE_NATURAL_LISTED: u32 = 4u;
 
 struct View {
     clip_from_world: mat4x4<f32>,
@@ -54,9 +58,11 @@ struct View {
     // lumigraph), y: layers searched (λ), z: atlas size, w: SHADE_PAPER,
     // SHADE_BEST (the top layer only), SHADE_ULR or SHADE_NATURAL.
     counts: vec4<u32>,
-    // Per nearest camera j: xyz its centre, w its angular weight.
+    // Per listed camera j (Eq. 1's nearest, or the natural neighbours of
+    // SHADE_NATURAL_LISTED): xyz its centre, w its weight for the view.
     near: array<vec4<f32>, 16>,
-    // Camera j's 1-based index in the camera maps: near_ids[j / 4][j % 4].
+    // Camera j's 1-based index in the camera maps: near_ids[j / 4][j % 4];
+    // 0 after the last.
     near_ids: array<vec4<u32>, 4>,
     // Per capture camera c (0-based, camera-map value c + 1): xyz its
     // centre, w its natural-neighbour weight for this view (0 unless
@@ -80,8 +86,10 @@ struct VertexIn {
 // Centroid interpolation: multisampled, a silhouette pixel is shaded at a
 // point the triangle covers, not at a pixel centre outside it (which would
 // extrapolate the UV off the chart); single-sampled it is the centre.
+// The position is invariant: the depth pass and the colour pass compute
+// the same depth, so the colour pass shades exactly the nearest surface.
 struct VertexOut {
-    @builtin(position) clip: vec4<f32>,
+    @builtin(position) @invariant clip: vec4<f32>,
     @location(0) @interpolate(perspective, centroid) uv: vec2<f32>,
     @location(1) @interpolate(perspective, centroid) normal: vec3<f32>,
     @location(2) @interpolate(perspective, centroid) world: vec3<f32>,
@@ -411,19 +419,28 @@ fn fs_main(f: VertexOut) -> @location(0) vec4<f32> {
     ids.c = slice_ids(t.xy[2], 0u);
     ids.d = slice_ids(t.xy[3], 0u);
     let shade = view.counts.w;
-    if (shade == SHADE_PAPER) {
-        // Σ_j w_j·I_j and α = Σ_j w_j in one pass (no per-camera arrays,
-        // which software rasterisers keep in memory).
+    var ulr_fallback = false;
+    if (shade == SHADE_PAPER || shade == SHADE_NATURAL_LISTED) {
+        // Σ_j w_j·(N·D_j)·I_j and α = Σ_j w_j·(N·D_j) over the listed
+        // cameras in one pass (no per-camera arrays, which software
+        // rasterisers keep in memory).
         var sum = vec3<f32>(0.0);
         var alpha = 0.0;
-        let k = min(view.counts.x, MAX_K);
-        for (var j = 0u; j < k; j++) {
+        var count = MAX_K;
+        if (shade == SHADE_PAPER) {
+            count = min(view.counts.x, MAX_K);
+        }
+        for (var j = 0u; j < count; j++) {
+            let id = view.near_ids[j / 4u][j % 4u];
+            if (id == 0u) {
+                break;
+            }
             let c = view.near[j];
             let cos = dot(n, normalize_or_zero(c.xyz - p));
             if (cos > 0.0) {
                 let wj = cos * c.w;
                 if (wj > 0.0 && wj < 3.0e38) {
-                    let s = camera_view(t, ids, view.near_ids[j / 4u][j % 4u]);
+                    let s = camera_view(t, ids, id);
                     if (s.ok) {
                         sum += s.rgb * wj;
                         alpha += wj;
@@ -434,7 +451,11 @@ fn fs_main(f: VertexOut) -> @location(0) vec4<f32> {
         if (alpha > 0.0 && alpha < 3.0e38) {
             return vec4<f32>(sum / alpha, 1.0);
         }
-    } else if (shade == SHADE_ULR || shade == SHADE_NATURAL) {
+        // As blend_natural: the unstructured lumigraph where no listed
+        // camera weighs.
+        ulr_fallback = shade == SHADE_NATURAL_LISTED && alpha == 0.0;
+    }
+    if (shade == SHADE_ULR || shade == SHADE_NATURAL || ulr_fallback) {
         gather(t, ids);
         var b: Sample;
         if (shade == SHADE_NATURAL) {

@@ -7,7 +7,10 @@
 //! `fvv_core::render::nearest_cameras`; the natural-neighbour weights,
 //! `fvv_core::blend::natural_weights`), and the per-pixel part (the
 //! unstructured-lumigraph weights, the gather of the cameras the taps name)
-//! in the shader.
+//! in the shader. A depth-only pass draws the mesh first, so the shading
+//! pass runs once per pixel on the nearest surface alone: on a software
+//! rasteriser that halves the cost of a view, and a phone's GPU that
+//! removes hidden surfaces itself pays one cheap pass over a small mesh.
 
 use std::num::NonZeroU64;
 
@@ -121,6 +124,9 @@ const SHADE_PAPER: u32 = 0;
 const SHADE_BEST: u32 = 1;
 const SHADE_ULR: u32 = 2;
 const SHADE_NATURAL: u32 = 3;
+/// Natural neighbours over the list of cameras that weigh for the view
+/// (`near`, as Eq. 1's), where they fit in it.
+const SHADE_NATURAL_LISTED: u32 = 4;
 
 /// Mirrors `View` in `shaders/layered.wgsl`.
 #[repr(C)]
@@ -178,8 +184,7 @@ pub struct LayeredPass {
     /// Samples per pixel of the colour and depth targets (1 or
     /// [`MSAA_SAMPLES`]).
     samples: u32,
-    pipeline: wgpu::RenderPipeline,
-    pipeline_over: wgpu::RenderPipeline,
+    pipelines: Pipelines,
     uniform: wgpu::Buffer,
     /// Colour of the λ layers, in `colour_format` (sRGB, decoded on read).
     colour: wgpu::Texture,
@@ -196,17 +201,41 @@ pub struct LayeredPass {
     depth: Option<(wgpu::Texture, wgpu::TextureView)>,
     /// The multisampled colour target, resolved into the caller's.
     msaa: Option<(wgpu::Texture, wgpu::TextureView)>,
+    /// Natural-neighbour views list the cameras that weigh when they fit
+    /// ([`LayeredPass::set_natural_listing`]).
+    list_natural: bool,
 }
 
-/// The pass's pipelines at `samples` per pixel: drawing over a cleared
-/// target, and over a backdrop (fragments without data, alpha 0, keep it).
+/// The pass's pipelines at one sample count.
+#[derive(Debug)]
+struct Pipelines {
+    /// Depth only: the nearest surface per pixel (or sample), so the
+    /// colour pass shades each once rather than once per overlapping
+    /// triangle (a figure overlaps itself about twice over).
+    depth: wgpu::RenderPipeline,
+    /// Shading the nearest surface over a cleared target.
+    clear: wgpu::RenderPipeline,
+    /// The same over a backdrop (fragments without data, alpha 0, keep it).
+    over: wgpu::RenderPipeline,
+}
+
+/// The pass's pipelines at `samples` per pixel.
 fn pipelines(
     device: &wgpu::Device,
     module: &wgpu::ShaderModule,
     layout: &wgpu::PipelineLayout,
     samples: u32,
-) -> (wgpu::RenderPipeline, wgpu::RenderPipeline) {
-    let make = |blend: Option<wgpu::BlendState>| {
+) -> Pipelines {
+    // The colour pass keeps the fragments at the depth the depth pass
+    // wrote (the same vertex shader, its position `@invariant`).
+    let make = |colour: Option<Option<wgpu::BlendState>>| {
+        let targets = colour.map(|blend| {
+            [Some(wgpu::ColorTargetState {
+                format: LAYERED_TARGET_FORMAT,
+                blend,
+                write_mask: wgpu::ColorWrites::ALL,
+            })]
+        });
         device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
             label: Some("layered"),
             layout: Some(layout),
@@ -224,8 +253,12 @@ fn pipelines(
             primitive: wgpu::PrimitiveState::default(),
             depth_stencil: Some(wgpu::DepthStencilState {
                 format: DEPTH_FORMAT,
-                depth_write_enabled: Some(true),
-                depth_compare: Some(wgpu::CompareFunction::Less),
+                depth_write_enabled: Some(colour.is_none()),
+                depth_compare: Some(if colour.is_none() {
+                    wgpu::CompareFunction::Less
+                } else {
+                    wgpu::CompareFunction::LessEqual
+                }),
                 stencil: wgpu::StencilState::default(),
                 bias: wgpu::DepthBiasState::default(),
             }),
@@ -233,21 +266,21 @@ fn pipelines(
                 count: samples,
                 ..wgpu::MultisampleState::default()
             },
-            fragment: Some(wgpu::FragmentState {
+            fragment: targets.as_ref().map(|targets| wgpu::FragmentState {
                 module,
                 entry_point: Some("fs_main"),
                 compilation_options: wgpu::PipelineCompilationOptions::default(),
-                targets: &[Some(wgpu::ColorTargetState {
-                    format: LAYERED_TARGET_FORMAT,
-                    blend,
-                    write_mask: wgpu::ColorWrites::ALL,
-                })],
+                targets,
             }),
             multiview_mask: None,
             cache: None,
         })
     };
-    (make(None), make(Some(wgpu::BlendState::ALPHA_BLENDING)))
+    Pipelines {
+        depth: make(None),
+        clear: make(Some(None)),
+        over: make(Some(Some(wgpu::BlendState::ALPHA_BLENDING))),
+    }
 }
 
 /// Whether `adapter` renders and resolves [`MSAA_SAMPLES`]× multisampled
@@ -351,7 +384,7 @@ impl LayeredPass {
             bind_group_layouts: &[Some(&layout)],
             immediate_size: 0,
         });
-        let (pipeline, pipeline_over) = pipelines(device, &module, &pipeline_layout, 1);
+        let pipelines = pipelines(device, &module, &pipeline_layout, 1);
         let uniform = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("layered_view"),
             size: std::mem::size_of::<ViewBlock>() as u64,
@@ -412,8 +445,7 @@ impl LayeredPass {
             module,
             pipeline_layout,
             samples: 1,
-            pipeline,
-            pipeline_over,
+            pipelines,
             uniform,
             colour,
             colour_format,
@@ -424,6 +456,7 @@ impl LayeredPass {
             radius: 1.0,
             depth: None,
             msaa: None,
+            list_natural: true,
         })
     }
 
@@ -736,13 +769,20 @@ impl LayeredPass {
             return Err(LayeredPassError::Samples(samples));
         }
         if samples != self.samples {
-            (self.pipeline, self.pipeline_over) =
-                pipelines(&self.device, &self.module, &self.pipeline_layout, samples);
+            self.pipelines = pipelines(&self.device, &self.module, &self.pipeline_layout, samples);
             self.samples = samples;
             self.depth = None;
             self.msaa = None;
         }
         Ok(())
+    }
+
+    /// Whether a natural-neighbour view looks up only the cameras that
+    /// weigh for it, listed per view when at most 16 do (the default), or
+    /// gathers every camera a fragment's taps name, as views where more
+    /// weigh always do. Both give the same view; the list is faster.
+    pub fn set_natural_listing(&mut self, on: bool) {
+        self.list_natural = on;
     }
 
     /// Samples per pixel the view is drawn at.
@@ -802,7 +842,26 @@ impl LayeredPass {
                         entry[3] += w;
                     }
                 }
-                (SHADE_NATURAL, k)
+                // Few cameras weigh for a view (its natural neighbours):
+                // listed, a fragment looks up only those, as Eq. 1's k,
+                // instead of gathering every camera its taps name.
+                let weigh: Vec<(usize, f32)> = block
+                    .cams
+                    .iter()
+                    .take(cameras.len())
+                    .enumerate()
+                    .filter(|(_, e)| e[3] > 0.0)
+                    .map(|(c, e)| (c, e[3]))
+                    .collect();
+                if self.list_natural && weigh.len() <= MAX_K {
+                    for (j, &(c, w)) in weigh.iter().enumerate() {
+                        block.near[j] = centres[c].extend(w).to_array();
+                        block.near_ids[j / 4][j % 4] = c as u32 + 1;
+                    }
+                    (SHADE_NATURAL_LISTED, k)
+                } else {
+                    (SHADE_NATURAL, k)
+                }
             }
         };
         let layers = params.layers.clamp(1, self.layer_count.max(1) as usize) as u32;
@@ -909,6 +968,28 @@ impl LayeredPass {
             (Some((_, m)), true) => (m, Some(target)),
             _ => (target, None),
         };
+        // The nearest surface first, kept for the colour pass.
+        {
+            let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+                label: Some("layered_depth"),
+                color_attachments: &[],
+                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                    view: depth,
+                    depth_ops: Some(wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(1.0),
+                        store: wgpu::StoreOp::Store,
+                    }),
+                    stencil_ops: None,
+                }),
+                occlusion_query_set: None,
+                timestamp_writes: None,
+                multiview_mask: None,
+            });
+            pass.set_pipeline(&self.pipelines.depth);
+            pass.set_bind_group(0, &self.group, &[]);
+            pass.set_vertex_buffer(0, vertices.slice(..));
+            pass.draw(0..*count, 0..1);
+        }
         let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
             label: Some("layered"),
             color_attachments: &[Some(wgpu::RenderPassColorAttachment {
@@ -932,7 +1013,7 @@ impl LayeredPass {
             depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
                 view: depth,
                 depth_ops: Some(wgpu::Operations {
-                    load: wgpu::LoadOp::Clear(1.0),
+                    load: wgpu::LoadOp::Load,
                     store: wgpu::StoreOp::Discard,
                 }),
                 stencil_ops: None,
@@ -942,9 +1023,9 @@ impl LayeredPass {
             multiview_mask: None,
         });
         pass.set_pipeline(if clear {
-            &self.pipeline
+            &self.pipelines.clear
         } else {
-            &self.pipeline_over
+            &self.pipelines.over
         });
         pass.set_bind_group(0, &self.group, &[]);
         pass.set_vertex_buffer(0, vertices.slice(..));

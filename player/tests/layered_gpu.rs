@@ -166,6 +166,63 @@ fn the_gpu_layered_render_matches_the_cpu_reference() {
 /// alpha and premultiplied colour stay close to the reference, much closer
 /// than the single-sampled view's all-or-nothing alpha; inside, the colour
 /// is as at one sample.
+/// Natural-neighbour views drawn from the list of cameras that weigh (the
+/// default) equal those that gather every camera the taps name (the path
+/// of views where more than 16 weigh).
+#[test]
+fn listed_natural_neighbours_equal_gathered_ones() {
+    let (_dir, seq) = small_sample();
+    let scene = seq.scene();
+    let stack = seq.layer_stack(0, 256, 4).expect("layers");
+    let positions = seq.positions(0).expect("positions");
+    let cameras = seq.cameras().to_vec();
+    let rp = RenderParams {
+        blend: BlendRule::Natural,
+        ..RenderParams::default()
+    };
+    let mut checked = 0;
+    for (device, queue, adapter) in support::devices() {
+        let mut pass = LayeredPass::new(&device, 256).expect("pass");
+        pass.set_mesh(&queue, &scene.topology, &positions)
+            .expect("mesh");
+        pass.set_layers(&queue, &stack).expect("layers");
+        let mut views: Vec<usize> = scene.heldout.clone();
+        views.extend(scene.capture.first().copied());
+        for &h in &views {
+            let cam = &scene.cameras[h];
+            pass.set_natural_listing(true);
+            let listed_block = pass.view_block(cam, &cameras, &rp).expect("view");
+            let listed = gpu_view(&device, &queue, &mut pass, cam, &cameras, &rp);
+            pass.set_natural_listing(false);
+            let gathered_block = pass.view_block(cam, &cameras, &rp).expect("view");
+            let gathered = gpu_view(&device, &queue, &mut pass, cam, &cameras, &rp);
+            // Two paths in the shader, not one twice.
+            assert_ne!(listed_block, gathered_block, "{}", cam.name);
+            let (sum, max, figure) = listed.chunks_exact(4).zip(gathered.chunks_exact(4)).fold(
+                (0u64, 0u8, 0usize),
+                |(s, m, n), (a, b)| {
+                    let d = (0..4).map(|k| a[k].abs_diff(b[k])).max().unwrap_or(0);
+                    (
+                        s + (0..3).map(|k| u64::from(a[k].abs_diff(b[k]))).sum::<u64>(),
+                        m.max(d),
+                        n + usize::from(a[3] > 0 || b[3] > 0),
+                    )
+                },
+            );
+            let mean = sum as f64 / (3 * figure.max(1)) as f64;
+            eprintln!(
+                "{adapter} {}: listed vs gathered natural neighbours over {figure} px: mean {mean:.4}/255, max {max}/255",
+                cam.name
+            );
+            assert!(figure > 1500, "{}: the figure is in view", cam.name);
+            assert!(mean <= 0.05, "{}: mean {mean}/255", cam.name);
+            assert!(max <= 2, "{}: max {max}/255", cam.name);
+            checked += 1;
+        }
+    }
+    assert!(checked >= 2, "views: {checked}");
+}
+
 #[test]
 fn the_multisampled_view_matches_the_supersampled_cpu_reference() {
     let (_dir, seq) = small_sample();
