@@ -149,12 +149,13 @@ pub fn decode_rgba8(
         }
     };
     r.map_err(|e| format!("{format:?}: {e}"))?;
-    let mut out = Vec::with_capacity((width * height * 4) as usize);
-    for y in 0..height as usize {
-        for &p in &px[y * w..y * w + width as usize] {
+    let mut out = vec![0u8; (width * height * 4) as usize];
+    let row = width as usize;
+    for (dst, src) in out.chunks_exact_mut(row * 4).zip(px.chunks_exact(w)) {
+        for (d, &p) in dst.chunks_exact_mut(4).zip(&src[..row]) {
             // The decoder packs B, G, R, A little-endian.
             let [b, g, r, a] = p.to_le_bytes();
-            out.extend_from_slice(&[r, g, b, a]);
+            d.copy_from_slice(&[r, g, b, a]);
         }
     }
     Ok(out)
