@@ -1,6 +1,7 @@
 //! The *As played* mode of the 3D view: the frame drawn by the player's
 //! renderer from the λ layers a layered export would write, blended for
-//! the orbit camera by Eq. 1 with the export's k and γ. The layers are
+//! the orbit camera by the export's rule, k and γ (natural neighbours by
+//! default; `fvv export --blend` names the others). The layers are
 //! built (or read from the sequence's cache) on a background job, one
 //! frame at a time; while the next frame is being built the view keeps
 //! the last one, as a player that falls behind does. What the view does
@@ -20,8 +21,8 @@ use super::view3d::{PlayedFrame, PlayedView};
 use super::{StudioApp, ViewMode};
 
 /// The layered export's parameters for a project: the exporter's defaults
-/// (λ 4, k 3, γ 0.7, ASTC 8x8) at the project's UV size, within what the
-/// package holds.
+/// (λ 4, natural-neighbour blending, k 3, γ 0.7, ASTC 8x8) at the
+/// project's UV size, within what the package holds.
 #[must_use]
 pub fn layered_params(data: &ProjectData) -> fvv_export::LayeredParams {
     fvv_export::LayeredParams {

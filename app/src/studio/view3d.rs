@@ -10,8 +10,8 @@
 //! are shaded once, at their centre, exactly as without it.
 //!
 //! In the *As played* mode the view is drawn instead by the player's own
-//! renderer ([`fvv_player::LayeredPass`], Eq. 1 over the frame's λ layers
-//! in `shaders/layered.wgsl`) and laid over the background by
+//! renderer ([`fvv_player::LayeredPass`], `shaders/layered.wgsl` over the
+//! frame's λ layers, blended as the package says) and laid over the background by
 //! `fs_over_background` in `shaders/blit.wgsl`, so the artist sees what
 //! the phone draws from the same layers.
 

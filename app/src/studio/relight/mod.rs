@@ -58,8 +58,8 @@ pub enum ViewMode {
     Relit,
     /// Relit left of a line the artist drags, captured right of it.
     Wipe,
-    /// What the player draws: the frame's λ layers blended by Eq. 1 for
-    /// this view, with the layered export's k and γ (see `played`).
+    /// What the player draws: the frame's λ layers blended for this view
+    /// by the layered export's rule, k and γ (see `played`).
     Played,
 }
 
