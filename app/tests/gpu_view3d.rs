@@ -284,6 +284,40 @@ fn multisampling_changes_only_edge_pixels() {
     );
 }
 
+/// The studio's 3D view of `view` after `frame` was sent for the *As
+/// played* mode (with the mesh at `positions` and a test overlay, which it
+/// draws instead when the frame is refused), and what it reported.
+fn draw_played(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    positions: &[Vec3],
+    frame: std::sync::Arc<fvv_app::studio::view3d::PlayedFrame>,
+    view: &fvv_app::studio::view3d::PlayedView,
+) -> (MeshResources, Pending) {
+    use std::sync::Arc;
+    let cam = &view.viewer;
+    let mut res = MeshResources::new(device, wgpu::TextureFormat::Rgba8Unorm, 1);
+    let mut pending = Pending {
+        vertices: Some(Arc::new(view3d::vertices(&frame.topology, positions))),
+        overlay: Some(Arc::new(overlay(256))),
+        played: Some(frame),
+        ..Pending::default()
+    };
+    let u = view3d::uniforms_for(cam, Vec3::new(0.0, 0.95, 0.0));
+    let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+    res.draw(
+        device,
+        queue,
+        &mut enc,
+        &mut pending,
+        &u,
+        [cam.width, cam.height],
+        Some(view),
+    );
+    queue.submit([enc.finish()]);
+    (res, pending)
+}
+
 /// The *As played* mode: the player's layered pass over the view's
 /// background equals the CPU reference (`fvv_core::render::render`, laid
 /// over the same background in linear light) within a mean of 2/255, on
@@ -327,31 +361,12 @@ fn the_played_view_is_the_players_render_over_the_background() {
     let mut checked = 0;
     for &h in &scene.heldout {
         let cam = &scene.cameras[h];
-        let mut res = MeshResources::new(&device, wgpu::TextureFormat::Rgba8Unorm, 1);
-        let mut pending = Pending {
-            vertices: Some(Arc::new(view3d::vertices(&scene.topology, &positions))),
-            overlay: Some(Arc::new(overlay(256))),
-            played: Some(frame.clone()),
-            ..Pending::default()
-        };
         let view = PlayedView {
             viewer: cam.clone(),
             cameras: cameras.clone(),
             params: rp.clone(),
         };
-        let u = view3d::uniforms_for(cam, Vec3::new(0.0, 0.95, 0.0));
-        let mut enc =
-            device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
-        res.draw(
-            &device,
-            &queue,
-            &mut enc,
-            &mut pending,
-            &u,
-            [cam.width, cam.height],
-            Some(&view),
-        );
-        queue.submit([enc.finish()]);
+        let (res, pending) = draw_played(&device, &queue, &positions, frame.clone(), &view);
         assert_eq!(pending.played_error, None);
         assert_eq!(res.played_frame(), Some(0));
         let gpu = res.read_back(&device, &queue).expect("read back");
@@ -401,31 +416,12 @@ fn the_played_view_is_the_players_render_over_the_background() {
         topology: scene.topology.clone(),
         positions: positions[..positions.len() - 1].to_vec(),
     });
-    let cam = &scene.cameras[scene.heldout[0]];
-    let mut res = MeshResources::new(&device, wgpu::TextureFormat::Rgba8Unorm, 1);
-    let mut pending = Pending {
-        vertices: Some(Arc::new(view3d::vertices(&scene.topology, &positions))),
-        overlay: Some(Arc::new(overlay(256))),
-        played: Some(bad),
-        ..Pending::default()
-    };
     let view = PlayedView {
-        viewer: cam.clone(),
+        viewer: scene.cameras[scene.heldout[0]].clone(),
         cameras,
         params: rp,
     };
-    let u = view3d::uniforms_for(cam, Vec3::new(0.0, 0.95, 0.0));
-    let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
-    res.draw(
-        &device,
-        &queue,
-        &mut enc,
-        &mut pending,
-        &u,
-        [cam.width, cam.height],
-        Some(&view),
-    );
-    queue.submit([enc.finish()]);
+    let (res, pending) = draw_played(&device, &queue, &positions, bad, &view);
     let e = pending.played_error.expect("refused");
     assert!(e.contains("vertices") || e.contains("vertex"), "{e}");
     assert_eq!(res.played_frame(), None);
