@@ -524,20 +524,7 @@ impl MeshResources {
                 1,
             );
             let tv = texture.create_view(&wgpu::TextureViewDescriptor::default());
-            let group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("played_over_background"),
-                layout: &self.blit_layout,
-                entries: &[
-                    wgpu::BindGroupEntry {
-                        binding: 0,
-                        resource: wgpu::BindingResource::TextureView(&tv),
-                    },
-                    wgpu::BindGroupEntry {
-                        binding: 1,
-                        resource: wgpu::BindingResource::Sampler(&self.sampler),
-                    },
-                ],
-            });
+            let group = blit_group(device, &self.blit_layout, &self.sampler, &tv);
             p.target = Some((texture, tv, group));
         }
         let Some((_, target, group)) = &p.target else {
@@ -745,20 +732,7 @@ impl MeshResources {
             self.samples,
         )
         .create_view(&wgpu::TextureViewDescriptor::default());
-        let blit_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("blit"),
-            layout: &self.blit_layout,
-            entries: &[
-                wgpu::BindGroupEntry {
-                    binding: 0,
-                    resource: wgpu::BindingResource::TextureView(&color_view),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 1,
-                    resource: wgpu::BindingResource::Sampler(&self.sampler),
-                },
-            ],
-        });
+        let blit_group = blit_group(device, &self.blit_layout, &self.sampler, &color_view);
         self.offscreen = Some(Offscreen {
             size,
             color,
@@ -768,6 +742,29 @@ impl MeshResources {
             blit_group,
         });
     }
+}
+
+/// What `blit.wgsl` reads: `view` and the view's sampler.
+fn blit_group(
+    device: &wgpu::Device,
+    layout: &wgpu::BindGroupLayout,
+    sampler: &wgpu::Sampler,
+    view: &wgpu::TextureView,
+) -> wgpu::BindGroup {
+    device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("blit"),
+        layout,
+        entries: &[
+            wgpu::BindGroupEntry {
+                binding: 0,
+                resource: wgpu::BindingResource::TextureView(view),
+            },
+            wgpu::BindGroupEntry {
+                binding: 1,
+                resource: wgpu::BindingResource::Sampler(sampler),
+            },
+        ],
+    })
 }
 
 fn texture_2d(
